@@ -1,0 +1,3 @@
+from interagent.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Two-person kinematic reference motions: clips, the procedural library, InterHuman import."""

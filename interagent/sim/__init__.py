@@ -1,0 +1,1 @@
+"""The simulated two-humanoid world: MJCF, scene builder, constants. No rendering here."""
