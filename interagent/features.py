@@ -1,0 +1,182 @@
+"""State features of the paper, batched over any leading axes (time, environments), for torch
+tensors and numpy arrays alike.
+
+Frame convention. "The agent's root frame" is its *heading frame*: origin at the pelvis, axes
+rotated from the world by the pelvis yaw only (z stays vertical). We use heading rather than the
+full pelvis orientation, as PHC and UniPhys do, so that the direction of gravity stays visible in
+the features: with the full pelvis frame, the pelvis rotation would always be the identity and a
+tilting (falling) humanoid would look upright in its own frame.
+
+* proprioception (Eq. "state"), x_p = (R_h, p, r, v, w), 223 numbers per agent:
+  R_h  pelvis height above the floor                                   1
+  p    the 14 non-root body positions relative to the pelvis           14 x 3
+  r    the 15 body orientations, 6D (first two matrix columns)         15 x 6
+  v, w the 15 body-origin linear and angular velocities                15 x 3, 15 x 3
+  all expressed in the agent's heading frame.
+* RS exteroception: the other agent's proprioception in this agent's heading frame, 226 numbers:
+  other pelvis height (1), its 15 body positions relative to this pelvis (45), orientations (90),
+  linear and angular velocities (45, 45).
+* FIG exteroception (Eq. "FIG extra"): for every body j of this agent and i of the other, the
+  edge e_ji = p_i - p_j in this agent's heading frame, shape (15, 15, 3) indexed [j, i].
+* edge velocities (for the interaction-graph reward): v_i - v_j, same layout.
+
+`pair_features` computes all of them for a pair, the exteroception of agent k looking at 1 - k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from interagent import rotations as R
+from interagent.sim import constants as C
+from interagent.sim.kinematics import BodyState, forward
+
+J = C.N_BODIES
+RS_DIM = 1 + J * 3 + J * 6 + J * 3 + J * 3  # 226
+
+# Slices of the 223-vector.
+PROPRIO_SLICES = {
+    "root_height": slice(0, 1),
+    "pos": slice(1, 1 + (J - 1) * 3),
+    "rot6d": slice(1 + (J - 1) * 3, 1 + (J - 1) * 3 + J * 6),
+    "linvel": slice(1 + (J - 1) * 3 + J * 6, 1 + (J - 1) * 3 + J * 9),
+    "angvel": slice(1 + (J - 1) * 3 + J * 9, C.PROPRIO_DIM),
+}
+
+
+def heading_inverse(state: BodyState) -> torch.Tensor:
+    """World -> heading frame rotation of each agent, (..., 3, 3)."""
+    return R.yaw_matrix(-R.heading(state.rot[..., 0, :, :]))
+
+
+def _to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
+    """Rotate (..., N, 3) vectors by (..., 3, 3)."""
+    return torch.einsum("...ab,...nb->...na", h_inv, vecs)
+
+
+def proprioception(state: BodyState) -> torch.Tensor:
+    """(..., 15, ·) body state of one agent -> (..., 223)."""
+    h_inv = heading_inverse(state)
+    root = state.pos[..., :1, :]
+    p = _to_frame(h_inv, state.pos[..., 1:, :] - root)
+    r = R.matrix_to_6d(h_inv[..., None, :, :] @ state.rot)
+    v = _to_frame(h_inv, state.linvel)
+    w = _to_frame(h_inv, state.angvel)
+    lead = state.pos.shape[:-2]
+    return torch.cat(
+        [state.pos[..., 0, 2:3], p.reshape(lead + (-1,)), r.reshape(lead + (-1,)),
+         v.reshape(lead + (-1,)), w.reshape(lead + (-1,))],
+        dim=-1,
+    )  # fmt: skip
+
+
+def relative_state(me: BodyState, other: BodyState) -> torch.Tensor:
+    """RS exteroception: `other` in `me`'s heading frame, (..., 226)."""
+    h_inv = heading_inverse(me)
+    p = _to_frame(h_inv, other.pos - me.pos[..., :1, :])
+    r = R.matrix_to_6d(h_inv[..., None, :, :] @ other.rot)
+    v = _to_frame(h_inv, other.linvel)
+    w = _to_frame(h_inv, other.angvel)
+    lead = me.pos.shape[:-2]
+    return torch.cat(
+        [other.pos[..., 0, 2:3], p.reshape(lead + (-1,)), r.reshape(lead + (-1,)),
+         v.reshape(lead + (-1,)), w.reshape(lead + (-1,))],
+        dim=-1,
+    )  # fmt: skip
+
+
+def interaction_graph(me: BodyState, other: BodyState) -> tuple[torch.Tensor, torch.Tensor]:
+    """FIG edges and edge velocities in `me`'s heading frame, each (..., 15, 15, 3) as [j_me, i_other]."""
+    h_inv = heading_inverse(me)
+    edges = other.pos[..., None, :, :] - me.pos[..., :, None, :]
+    edge_vel = other.linvel[..., None, :, :] - me.linvel[..., :, None, :]
+    rot = lambda x: torch.einsum("...ab,...jib->...jia", h_inv, x)  # noqa: E731
+    return rot(edges), rot(edge_vel)
+
+
+def _agent(state: BodyState, k: int) -> BodyState:
+    return BodyState(state.pos[..., k, :, :], state.rot[..., k, :, :, :], state.linvel[..., k, :, :], state.angvel[..., k, :, :])
+
+
+@dataclass(frozen=True)
+class PairFeatures:
+    """Features of both agents, agent axis just before the feature axes."""
+
+    proprio: torch.Tensor  # (..., 2, 223)
+    rs: torch.Tensor  # (..., 2, 226)
+    fig: torch.Tensor  # (..., 2, 15, 15, 3)
+    fig_vel: torch.Tensor  # (..., 2, 15, 15, 3)
+
+
+def pair_features(state: BodyState) -> PairFeatures:
+    """Body state of a pair with agent axis (..., 2, 15, ·) -> PairFeatures."""
+    a, b = _agent(state, 0), _agent(state, 1)
+    fig_a, vel_a = interaction_graph(a, b)
+    fig_b, vel_b = interaction_graph(b, a)
+    return PairFeatures(
+        proprio=torch.stack([proprioception(a), proprioception(b)], dim=-2),
+        rs=torch.stack([relative_state(a, b), relative_state(b, a)], dim=-2),
+        fig=torch.stack([fig_a, fig_b], dim=-4),
+        fig_vel=torch.stack([vel_a, vel_b], dim=-4),
+    )
+
+
+def unpack_proprioception(x) -> dict:
+    """Inverse of the flattening: (..., 223) -> named parts, rotations as matrices (..., 15, 3, 3)."""
+    t = R.as_torch(x)
+    lead = t.shape[:-1]
+    parts = {k: t[..., s] for k, s in PROPRIO_SLICES.items()}
+    out = {
+        "root_height": parts["root_height"][..., 0],
+        "pos": parts["pos"].reshape(lead + (J - 1, 3)),
+        "rot": R.sixd_to_matrix(parts["rot6d"].reshape(lead + (J, 6))),
+        "linvel": parts["linvel"].reshape(lead + (J, 3)),
+        "angvel": parts["angvel"].reshape(lead + (J, 3)),
+    }
+    return {k: R.like(v, x) for k, v in out.items()}
+
+
+@dataclass
+class Normalizer:
+    """Per-feature mean and standard deviation; works on numpy arrays and torch tensors."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    MIN_STD = 1e-3
+
+    @classmethod
+    def fit(cls, x, axis_dims: int = 1) -> Normalizer:
+        """Statistics over every axis but the last `axis_dims` ones."""
+        arr = np.asarray(x.numpy() if isinstance(x, torch.Tensor) else x, dtype=np.float64)
+        flat = arr.reshape((-1,) + arr.shape[arr.ndim - axis_dims :])
+        return cls(flat.mean(0).astype(np.float32), np.maximum(flat.std(0), cls.MIN_STD).astype(np.float32))
+
+    def _stats(self, x):
+        if isinstance(x, torch.Tensor):
+            return torch.as_tensor(self.mean, dtype=x.dtype), torch.as_tensor(self.std, dtype=x.dtype)
+        return self.mean.astype(np.asarray(x).dtype), self.std.astype(np.asarray(x).dtype)
+
+    def normalize(self, x):
+        mean, std = self._stats(x)
+        return (x - mean) / std
+
+    def denormalize(self, x):
+        mean, std = self._stats(x)
+        return x * std + mean
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"mean": self.mean, "std": self.std}
+
+    @classmethod
+    def from_state_dict(cls, d) -> Normalizer:
+        return cls(np.asarray(d["mean"], dtype=np.float32), np.asarray(d["std"], dtype=np.float32))
+
+
+def pair_features_from_qpos(qpos, qvel=None) -> PairFeatures:
+    """Pair qpos (..., 2, 35) and qvel (..., 2, 34), numpy or torch -> PairFeatures of the same kind."""
+    f = pair_features(forward(qpos, qvel))
+    return PairFeatures(*(R.like(x, qpos) for x in (f.proprio, f.rs, f.fig, f.fig_vel)))

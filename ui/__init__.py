@@ -1,0 +1,1 @@
+"""Browser studio (viser). The only package in the repo that imports viser."""
