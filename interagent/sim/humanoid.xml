@@ -60,7 +60,7 @@
         <body name="right_upper_arm" pos="0 -0.19 0.26">
           <joint name="right_shoulder_y" axis="0 1 0" range="-180 60" class="shoulder"/>
           <joint name="right_shoulder_x" axis="1 0 0" range="-170 35" class="shoulder"/>
-          <joint name="right_shoulder_z" axis="0 0 1" range="-90 90" class="shoulder"/>
+          <joint name="right_shoulder_z" axis="0 0 1" range="-120 120" class="shoulder"/>
           <geom name="right_upper_arm" type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.045" mass="1.8"/>
           <body name="right_lower_arm" pos="0 0 -0.28">
             <joint name="right_elbow" axis="0 -1 0" range="0 150" class="elbow"/>
@@ -73,7 +73,7 @@
         <body name="left_upper_arm" pos="0 0.19 0.26">
           <joint name="left_shoulder_y" axis="0 1 0" range="-180 60" class="shoulder"/>
           <joint name="left_shoulder_x" axis="1 0 0" range="-35 170" class="shoulder"/>
-          <joint name="left_shoulder_z" axis="0 0 1" range="-90 90" class="shoulder"/>
+          <joint name="left_shoulder_z" axis="0 0 1" range="-120 120" class="shoulder"/>
           <geom name="left_upper_arm" type="capsule" fromto="0 0 -0.03 0 0 -0.24" size="0.045" mass="1.8"/>
           <body name="left_lower_arm" pos="0 0 -0.28">
             <joint name="left_elbow" axis="0 -1 0" range="0 150" class="elbow"/>
