@@ -249,3 +249,22 @@ class MotionLibrary:
             "quality": m["quality"],
             "held_out_paraphrases": sum(len(v) for v in self.paraphrases["kinds"].values()),
         }
+
+
+class PreviewLibrary:
+    """A few clips of every kind generated in memory (about a second): what the studio shows
+    before `interagent motions build` has written the full library."""
+
+    def __init__(self, per_kind: int = 1, seed: int = 0):
+        self._clips = {}
+        for seed_, kind, index in _tasks(per_kind * len(L.KINDS), seed):
+            clip, _ = _build_clip((seed_, kind, index))
+            self._clips[clip.clip_id] = clip
+
+    def clip_ids(self, split: str | None = None) -> list[str]:
+        return list(self._clips)
+
+    def get(self, clip_id: str) -> MotionClip:
+        if clip_id not in self._clips:
+            raise KeyError(f"unknown motion {clip_id!r} in the preview library")
+        return self._clips[clip_id]

@@ -377,7 +377,7 @@ def sample_params(kind: str, rng: np.random.Generator) -> dict:
         "delay": float(rng.uniform(0.1, 0.6)),
         "actor": int(rng.integers(2)),
         "direction": float(rng.choice([-1.0, 1.0])),
-        "height": float(rng.uniform(0.88, 0.915)),
+        "height": float(rng.uniform(0.9, 0.925)),
         "yaw": float(rng.uniform(-np.pi, np.pi)),
     }
 

@@ -1,0 +1,56 @@
+"""InterAgent Studio in the browser: python app.py [--host H] [--port P] [--motions PATH]."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from interagent.motion.clip import MotionClip
+from interagent.motion.dataset import MotionLibrary, PreviewLibrary
+from ui.studio import ClipSource, create_studio
+
+
+class NpzClips:
+    """Clips saved with MotionClip.save: one .npz file, or a folder of them."""
+
+    def __init__(self, path: Path) -> None:
+        files = [path] if path.is_file() else sorted(path.glob("*.npz"))
+        if not files:
+            raise SystemExit(f"--motions {path}: no .npz clip files there")
+        self._clips = {c.clip_id: c for c in map(MotionClip.load, files)}
+
+    def clip_ids(self) -> list[str]:
+        return list(self._clips)
+
+    def get(self, clip_id: str) -> MotionClip:
+        return self._clips[clip_id]
+
+
+
+
+def open_clips(motions: str | None) -> ClipSource:
+    """--motions: a library folder (with manifest.json), a clip .npz file or a folder of them.
+    Without it: the newest library under data/motions, or a preview of every kind if none is built."""
+    if motions:
+        path = Path(motions)
+        return MotionLibrary.open(path) if (path / "manifest.json").is_file() else NpzClips(path)
+    try:
+        return MotionLibrary.open_default()
+    except FileNotFoundError as err:
+        print(f"[studio] {err}\n[studio] showing a preview (one clip per kind) meanwhile")
+        return PreviewLibrary()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    parser.add_argument("--port", type=int, default=8080, help="port to listen on")
+    parser.add_argument("--motions", metavar="PATH", help="a motion library folder, or clip .npz file(s)")
+    args = parser.parse_args(argv)
+    app = create_studio(open_clips(args.motions), host=args.host, port=args.port)
+    print(f"[studio] open http://{args.host}:{args.port} (Ctrl-C to stop)")
+    app.serve_forever()
+
+
+if __name__ == "__main__":
+    main()

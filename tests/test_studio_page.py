@@ -1,0 +1,242 @@
+"""The studio page: geom drawing, playback state, and the real page in headless Chromium."""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import socket
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+import viser
+
+from interagent.motion.clip import MotionClip
+from interagent.sim import constants as C
+from interagent.sim.scene import build_world
+from ui.scene_draw import SceneDraw
+from ui.studio import create_studio, frame_camera
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--enable-unsafe-swiftshader",
+]  # fmt: skip
+
+
+def hand_clip(clip_id: str, text: str, wave: bool, frames: int = 60) -> MotionClip:
+    """Both agents standing face to face; with `wave`, agent 0 swings its right arm."""
+    root_pos = np.tile([[-0.5, 0.0, 0.93], [0.5, 0.0, 0.93]], (frames, 1, 1))
+    root_quat = np.tile([[1.0, 0, 0, 0], [0.0, 0, 0, 1]], (frames, 1, 1))
+    dof = np.zeros((frames, 2, C.N_DOF))
+    if wave:
+        s = np.sin(np.linspace(0, 4 * np.pi, frames))
+        dof[:, 0, C.DOF_INDEX["right_shoulder_y"]] = -1.4
+        dof[:, 0, C.DOF_INDEX["right_shoulder_z"]] = 0.5 * s
+        dof[:, 0, C.DOF_INDEX["right_elbow"]] = 1.7 + 0.2 * s
+    return MotionClip(clip_id, "test", [text], root_pos, root_quat, dof)
+
+
+class HandClips:
+    def __init__(self) -> None:
+        clips = [
+            hand_clip("tiny_wave", "A waves at B.", True),
+            hand_clip("tiny_stand", "They stand still.", False, frames=40),
+        ]
+        self._clips = {c.clip_id: c for c in clips}
+
+    def clip_ids(self) -> list[str]:
+        return list(self._clips)
+
+    def get(self, clip_id: str) -> MotionClip:
+        return self._clips[clip_id]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout: float = 10.0, interval: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(q), 9))
+    for i, qi in enumerate(q):
+        mujoco.mju_quat2Mat(out[i], qi / np.linalg.norm(qi))
+    return out
+
+
+# -- (a) scene_draw ------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["batched", "per_geom"])
+def test_scene_draw_follows_mujoco_geom_poses(mode):
+    world = build_world()
+    model, data = world.model, world.data
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        draw = SceneDraw(server.scene, model, data, mode=mode)
+        solid = [g for g in range(model.ngeom) if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE]
+        assert draw.geom_ids.tolist() == solid  # one mesh (or instance) per geom, floor excluded
+        assert len(solid) == sum(len(a.geom_ids) for a in world.agents)
+        if mode == "per_geom":
+            assert draw.num_handles == len(solid)
+        else:  # identical geoms (left/right limbs of one agent) share a handle
+            assert draw.num_handles < len(solid)
+
+        rng = np.random.default_rng(3)
+        qpos = world.get_qpos()
+        qpos[:, 7:] += rng.uniform(-0.4, 0.4, size=(2, C.N_DOF))
+        qpos[0, :3] += [0.2, -0.3, 0.05]
+        qpos[1, 3:7] = [np.cos(0.4), 0.0, 0.0, np.sin(0.4)]
+        world.set_qpos(qpos)
+        mujoco.mj_kinematics(model, data)
+        draw.update(data)
+
+        pos, quat = draw.drawn_poses()
+        np.testing.assert_allclose(pos, data.geom_xpos[draw.geom_ids], atol=1e-5)
+        np.testing.assert_allclose(quat_to_mat(quat), data.geom_xmat[draw.geom_ids], atol=1e-5)
+    finally:
+        server.stop()
+
+
+# -- playback state, no browser ------------------------------------------------------------
+def test_studio_playback_state():
+    app = create_studio(HandClips(), port=free_port(), verbose=False)
+    try:
+        assert app.clip_id == "tiny_wave" and app.frame == 0
+        app.seek(10)
+        assert app.frame == 10 and app.gui.frame.value == 10
+        drawn, _ = app.draw.drawn_poses()
+        np.testing.assert_allclose(drawn, app.world.data.geom_xpos[app.draw.geom_ids], atol=1e-5)
+
+        app.start()
+        assert wait_for(lambda: app.frame not in (10, 11), timeout=5.0), "frame does not advance"
+        app.set_playing(False)
+        paused_at = app.frame
+        time.sleep(0.3)
+        assert app.frame == paused_at and app.gui.play.label == "Play"
+
+        app.gui.clip.value = "tiny_stand"  # as if picked in the dropdown
+        assert app.clip_id == "tiny_stand" and app.frame == 0 and app.gui.frame.max == 39
+        assert "They stand still." in app.gui.texts.content
+    finally:
+        app.close()
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, 2.4, -2.0])
+def test_camera_sees_the_pair_side_on_with_agent0_left(yaw):
+    clip = hand_clip("turned", "x", False)
+    rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    clip.root_pos[..., :2] = clip.root_pos[..., :2] @ rot.T + [2.0, -1.0]
+    position, look_at = frame_camera(clip)
+    forward = (look_at - position)[:2] / np.linalg.norm((look_at - position)[:2])
+    right = np.array([forward[1], -forward[0]])  # forward x up, in the floor plane
+    axis = clip.root_pos[0, 1, :2] - clip.root_pos[0, 0, :2]
+    np.testing.assert_allclose(look_at[:2], [2.0, -1.0], atol=1e-6)
+    assert right @ axis > 0.8 * np.linalg.norm(axis)  # agent 0 left, agent 1 right, no occlusion
+    assert position[2] > look_at[2]
+
+
+def test_app_opens_a_library_or_a_preview(tmp_path, monkeypatch):
+    """Without a built library the studio shows one generated clip per kind, not an error."""
+    spec = importlib.util.spec_from_file_location("studio_app_main", ROOT / "app.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path))
+    from interagent.motion.library import KINDS
+
+    preview = module.open_clips(None)
+    assert {cid.rsplit("_", 1)[0] for cid in preview.clip_ids()} == set(KINDS)
+    clip = preview.get(preview.clip_ids()[0])
+    assert clip.texts and clip.num_frames > 30
+    clip.save(tmp_path / "one.npz")
+    assert module.open_clips(str(tmp_path / "one.npz")).clip_ids() == [clip.clip_id]
+
+
+# -- (b) the page in headless Chromium -----------------------------------------------------
+# viser's page holds two canvases: an empty overlay and the WebGL one (the largest buffer).
+TAG_SCENE_CANVAS = """() => { const cs = Array.from(document.querySelectorAll('canvas'));
+  const c = cs.reduce((a, b) => (b.width * b.height > a.width * a.height ? b : a));
+  c.dataset.scene = '1'; return [c.width, c.height, !!c.getContext('webgl2')]; }"""
+HIDE_OVERLAYS = """(hide) => { const c = document.querySelector('canvas[data-scene]');
+  for (const el of document.body.querySelectorAll('*'))
+    if (!el.contains(c)) el.style.visibility = hide ? 'hidden' : ''; }"""
+
+
+def scene_pixels(page) -> np.ndarray:
+    """The WebGL canvas as RGB, captured with the panel and notifications hidden."""
+    from PIL import Image
+
+    page.evaluate(HIDE_OVERLAYS, True)
+    try:
+        box = page.locator("canvas[data-scene]").bounding_box()
+        png = page.screenshot(clip=box)  # much faster than an element screenshot here
+    finally:
+        page.evaluate(HIDE_OVERLAYS, False)
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+
+
+def looks_drawn(rgb: np.ndarray) -> tuple[float, int, int]:
+    """Pixel spread, and counts of agent-0 blue and agent-1 orange pixels."""
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    blue = np.count_nonzero((b - r > 60) & (g - r > 20))
+    orange = np.count_nonzero((r - b > 60) & (g - b > 20) & (r > 120))
+    return float(rgb.reshape(-1, 3).std(axis=0).max()), blue, orange
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is not installed (apt-get install chromium)")
+def test_studio_page_in_chromium():
+    sync_api = pytest.importorskip("playwright.sync_api")
+    pytest.importorskip("PIL")
+    port = free_port()
+    app = create_studio(HandClips(), port=port, verbose=False).start()
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 800, "height": 560})
+                page.goto(f"http://127.0.0.1:{port}")
+                page.wait_for_selector("canvas", timeout=30_000)
+                assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
+                page.get_by_text("A waves at B.").wait_for(timeout=15_000)
+                width, height, webgl2 = page.evaluate(TAG_SCENE_CANVAS)
+                assert width > 0 and height > 0 and webgl2
+
+                # The canvas is drawn: not one flat colour, and both agents' colours show.
+                state = {}
+
+                def drawn() -> bool:
+                    state["v"] = spread, blue, orange = looks_drawn(scene_pixels(page))
+                    return spread > 10 and blue > 2000 and orange > 2000
+
+                assert wait_for(drawn, timeout=30.0, interval=0.5), f"canvas not drawn: {state.get('v')}"
+
+                # The frame advances while playing (server state).
+                start = app.frame
+                assert wait_for(lambda: app.frame != start, timeout=5.0)
+
+                # Choosing another clip in the dropdown changes the server's clip.
+                page.get_by_label("Clip", exact=True).click()
+                page.get_by_role("option", name="tiny_stand").click()
+                assert wait_for(lambda: app.clip_id == "tiny_stand", timeout=10.0)
+                page.get_by_text("They stand still.").wait_for(timeout=10_000)
+                assert wait_for(lambda: app.frame > 3, timeout=5.0), "new clip does not play"
+            finally:
+                browser.close()
+    finally:
+        app.close()
