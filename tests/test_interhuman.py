@@ -14,14 +14,8 @@ import pytest
 
 from interagent.motion.clip import MotionClip, MotionFormatError
 from interagent.motion.interhuman import InterHumanDataset, yup_to_zup, zup_to_yup
-from interagent.motion.retarget import (
-    Retargeter,
-    decompose_yxz,
-    euler_yxz,
-    matrix_to_quat,
-    quat_to_matrix,
-    rot,
-)
+from interagent.motion.retarget import Retargeter
+from interagent.motion.rig import decompose_yxz, euler_yxz, matrix_to_quat, quat_to_matrix, rot_x, rot_y, rot_z
 from interagent.sim import constants as C
 
 # SMPL neutral rest joints (Y up, +x left, +z forward), metres.
@@ -67,7 +61,7 @@ def humanoid_poses(rng, T):
         dof[:, C.DOF_INDEX[f"{side}_knee"]] = rng.uniform(np.deg2rad(40), np.deg2rad(140), T)
         dof[:, C.DOF_INDEX[f"{side}_ankle_x"]] = 0.0  # foot roll is not observable from ankle + toe
     yaw = rng.uniform(-np.pi, np.pi, T)
-    R = rot(2, yaw) @ rot(1, rng.uniform(-0.2, 0.2, T)) @ rot(0, rng.uniform(-0.2, 0.2, T))
+    R = rot_z(yaw) @ rot_y(rng.uniform(-0.2, 0.2, T)) @ rot_x(rng.uniform(-0.2, 0.2, T))
     return np.concatenate([np.c_[rng.uniform(-2, 2, (T, 2)), np.full(T, 0.9)], matrix_to_quat(R), dof], 1)
 
 
@@ -121,12 +115,12 @@ def smpl_walk(T=60, arms_down=80.0):
     ph = 2 * np.pi * t
     L = np.tile(np.eye(3), (T, 22, 1, 1))
     deg = np.deg2rad
-    L[:, 16], L[:, 17] = rot(0, np.full(T, -deg(arms_down))), rot(0, np.full(T, deg(arms_down)))
-    L[:, 18], L[:, 19] = rot(2, -deg(20 + 20 * np.sin(ph))), rot(2, deg(20 - 20 * np.sin(ph)))
-    L[:, 1], L[:, 2] = rot(1, -deg(25 * np.sin(ph))), rot(1, deg(25 * np.sin(ph)))
-    L[:, 4], L[:, 5] = rot(1, deg(30 + 30 * np.cos(ph))), rot(1, deg(30 - 30 * np.cos(ph)))
+    L[:, 16], L[:, 17] = rot_x(np.full(T, -deg(arms_down))), rot_x(np.full(T, deg(arms_down)))
+    L[:, 18], L[:, 19] = rot_z(-deg(20 + 20 * np.sin(ph))), rot_z(deg(20 - 20 * np.sin(ph)))
+    L[:, 1], L[:, 2] = rot_y(-deg(25 * np.sin(ph))), rot_y(deg(25 * np.sin(ph)))
+    L[:, 4], L[:, 5] = rot_y(deg(30 + 30 * np.cos(ph))), rot_y(deg(30 - 30 * np.cos(ph)))
     yaw = 0.6 + 0.3 * t
-    return smpl_fk(L, rot(2, yaw), np.c_[np.cos(yaw) * t, np.sin(yaw) * t, np.full(T, 0.95)]), yaw
+    return smpl_fk(L, rot_z(yaw), np.c_[np.cos(yaw) * t, np.sin(yaw) * t, np.full(T, 0.95)]), yaw
 
 
 def angle_between(Ra, Rb):
@@ -192,7 +186,7 @@ def test_load_clip(round_trip, retargeter):
 def test_smpl_rest_pose_maps_to_standing(retargeter):
     T = 4
     local = np.tile(np.eye(3), (T, 22, 1, 1))
-    local[:, 16], local[:, 17] = rot(0, np.full(T, -1.4)), rot(0, np.full(T, 1.4))  # arms down
+    local[:, 16], local[:, 17] = rot_x(np.full(T, -1.4)), rot_x(np.full(T, 1.4))  # arms down
     res = retargeter.retarget(smpl_fk(local, np.tile(np.eye(3), (T, 1, 1)), np.zeros((T, 3))))
     assert np.rad2deg(np.abs(res.dof)).max() < 15.0  # SMPL's rest offsets (spine, head, toes) are undone
     assert 0.88 < res.root_pos[0, 0, 2] < 0.95  # standing, feet on the floor
@@ -221,13 +215,46 @@ def test_floor_rule_keeps_jumps(retargeter):
     np.testing.assert_allclose(per_frame.root_pos[:, 0, 2], 0.93, atol=2e-3)
 
 
+def arm_through_singular(side, twist, elbow, T=90, k=27):
+    """One arm raised sideways from down (shoulder_x 0) over the horizontal (+-90 deg, the Euler
+    singularity: frames k and T - k hit it exactly) to 156 deg and back down, T / 30 s; the rest
+    stands still (root turned by 0.7 rad). Returns qpos (T + 1, 35)."""
+    t = np.arange(T + 1)
+    phi = 0.5 * np.pi * (1 - np.cos(2 * np.pi * t / T)) / (1 - np.cos(2 * np.pi * k / T))  # pi/2 at frame k
+    qpos = np.zeros((T + 1, 35))
+    qpos[:, 2], qpos[:, 3], qpos[:, 6] = 0.93, np.cos(0.35), np.sin(0.35)
+    s = 1.0 if side == "left" else -1.0
+    qpos[:, 7 + C.DOF_INDEX[f"{side}_shoulder_x"]] = s * 0.5 * np.pi * (1 - np.cos(phi))
+    qpos[:, 7 + C.DOF_INDEX[f"{side}_shoulder_z"]] = s * np.deg2rad(twist)
+    qpos[:, 7 + C.DOF_INDEX[f"{side}_elbow"]] = np.deg2rad(elbow)
+    qpos[:, 2] -= fk(qpos)[2]
+    return qpos
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+@pytest.mark.parametrize("twist, elbow", [(60.0, 60.0), (0.0, 60.0), (60.0, 0.0)])
+def test_arm_raised_through_singular_pose_stays_continuous(retargeter, side, twist, elbow):
+    qpos = arm_through_singular(side, twist, elbow)
+    res = retargeter.retarget(smpl_like(qpos))
+    assert np.abs(np.diff(res.dof[:, 0], axis=0)).max() < 0.5  # rad per frame at 30 fps, every hinge
+    for name in ("upper_arm", "lower_arm", "hand"):
+        assert res.per_body_mm[f"{side}_{name}"] < 2.0, name
+    assert np.linalg.norm(res.body_pos - res.target_pos, axis=-1)[:, 0, C.BODY_INDEX[f"{side}_hand"]].max() < 2e-3
+    i = C.DOF_INDEX[f"{side}_shoulder_y"]
+    fitted, true = res.dof[:, 0, i : i + 3], qpos[:, 7 + i : 7 + i + 3]
+    if elbow > 0:  # the bend plane gives the twist: the known (continuous) angles come back
+        np.testing.assert_allclose(fitted, true, atol=1e-3)
+    else:  # straight arm: twist unobservable, zero on the branch kept
+        np.testing.assert_allclose(fitted, true * [1, 1, 0], atol=1e-3)
+
+
 def test_rotation_helpers():
     rng = np.random.default_rng(3)
     ang = rng.uniform(-np.pi, np.pi, (200, 3)) * [1, 0.49, 1]
-    R = euler_yxz(ang)
+    R = euler_yxz(*ang.T)
     np.testing.assert_allclose(decompose_yxz(R), ang, atol=1e-9)
-    R = np.concatenate([R, rot(0, np.full(3, np.pi)), euler_yxz(np.array([[0.3, np.pi / 2, 0.1]]))])
-    np.testing.assert_allclose(euler_yxz(decompose_yxz(R)), R, atol=1e-9)
+    R = np.concatenate([R, rot_x(np.full(3, np.pi)), euler_yxz([0.3], [np.pi / 2], [0.1])])
+    np.testing.assert_allclose(euler_yxz(*decompose_yxz(R).T), R, atol=1e-9)
     q = matrix_to_quat(R)
     np.testing.assert_allclose(quat_to_matrix(q), R, atol=1e-9)
     ref = np.zeros(4)

@@ -23,10 +23,18 @@ Conventions
   twist from the knee plane; knees from the knee angle; ankles (y, z; roll 0) from ankle->toe.
   With a (nearly) straight elbow or knee the plane is undefined (and SMPL's rest pose already bends
   them ~9 degrees, partly sideways): below `ARM_BEND` / `LEG_BEND` the twist is blended towards a
-  reference, zero twist for arms, the toe direction less the rest toe-out for legs.
-  Head and toe directions are corrected by their SMPL rest-pose angles (38 degrees forward, 23 down).
-* Limits: every angle is clipped to the joint range of the compiled MuJoCo model (`jnt_range`); of
-  the two Euler triples of a rotation, the one needing the least clipping is used.
+  reference, zero twist for arms, the toe direction less the rest toe-out for legs. The twist is
+  measured on each of the two Euler branches of the swing, so "zero twist" means hinge z = 0 on the
+  branch that is kept. Head and toe directions are corrected by their SMPL rest-pose angles (38
+  degrees forward, 23 down). Rotation maths (rotations, Euler angles, quaternions) is `rig`'s.
+* Limits and branches: every angle is clipped to the joint range of the compiled MuJoCo model
+  (`jnt_range`). Every 3-DoF joint has two Euler triples per pose, (a, b, c) and (a + pi, pi - b,
+  c + pi); they swap roles where the limb passes b = +-90 degrees (e.g. an arm raised sideways over
+  the horizontal). Per person, over the clip's frames, `rig.pick_within` keeps the choice continuous
+  in time: the first frame takes the least-violating triple, later frames the one nearest the previous
+  frame's angles, limit violations costing `VIOLATION_COST` per radian (a branch switch is taken
+  rather than clipping by more than about `BRANCH_CLIP`). At b = +-90 exactly, where only a -+ c is
+  defined, a is kept from the frame before.
 * Error: MuJoCo forward kinematics of the result vs the scaled, floor-shifted SMPL joints at the
   correspondences `BODY_TO_SMPL`, in mm (`RetargetResult.mpjpe_mm`, `.per_body_mm`).
 """
@@ -38,6 +46,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from interagent.motion import rig
 from interagent.motion.clip import MotionClip, MotionFormatError
 from interagent.sim import constants as C
 
@@ -76,87 +85,23 @@ TOE_OUT = np.deg2rad(12.0)  # ... and outwards (left foot towards +y)
 ARM_BEND = np.deg2rad((10.0, 25.0))
 LEG_BEND = np.deg2rad((15.0, 35.0))
 CONTACT_BAND = 0.03  # m, see module docstring
+# Branch choice (`rig.pick_within`): switching Euler branch moves the three hinges by >= 2 pi in sum; that
+# jump is taken rather than clipping a joint by more than about BRANCH_CLIP (rig's own weight, 3, would
+# clip by up to ~2 rad: fine for tracking its own smooth IK, too lossy for fitting recorded poses).
+BRANCH_CLIP = np.deg2rad(12.0)
+VIOLATION_COST = 2 * np.pi / BRANCH_CLIP
 
 
-# ----------------------------------------------------------------------------------- rotation maths
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
-
-
+# ----------------------------------------------------------- geometry (rotation maths: motion.rig)
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sum(a * b, axis=-1)
 
 
-def rot(axis: int, angle) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) about coordinate axis 0/1/2 (x/y/z) by `angle` (...,) radians."""
-    angle = np.asarray(angle, dtype=float)
-    c, s = np.cos(angle), np.sin(angle)
-    m = np.zeros(angle.shape + (3, 3))
-    i, j = ((1, 2), (2, 0), (0, 1))[axis]
-    m[..., axis, axis] = 1.0
-    m[..., i, i] = m[..., j, j] = c
-    m[..., i, j], m[..., j, i] = -s, s
-    return m
-
-
-def euler_yxz(ang: np.ndarray) -> np.ndarray:
-    """R = R_y(a) R_x(b) R_z(c) for angles (..., 3) = (a, b, c): MuJoCo's order for our 3-hinge joints."""
-    return rot(1, ang[..., 0]) @ rot(0, ang[..., 1]) @ rot(2, ang[..., 2])
-
-
-def _pick(a, b, c, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Of the two Euler triples (a, b, c) ~ (a+pi, pi-b, c+pi) of one rotation, wrapped to the joint
-    range, return the one that needs the least clipping, clipped. Shapes (...,) -> (..., 3)."""
-    sols = np.stack([np.stack([a, b, c], -1), np.stack([a + np.pi, np.pi - b, c + np.pi], -1)], -2)
-    mid = 0.5 * (lo + hi)
-    sols = mid + (sols - mid + np.pi) % (2 * np.pi) - np.pi
-    excess = (np.maximum(lo - sols, 0) + np.maximum(sols - hi, 0)).sum(-1)
-    best = np.take_along_axis(sols, np.argmin(excess, -1)[..., None, None], -2)[..., 0, :]
-    return np.clip(best, lo, hi)
-
-
-def decompose_yxz(R: np.ndarray, lo=None, hi=None) -> np.ndarray:
-    """Angles (..., 3) with euler_yxz(angles) == R (up to clipping to [lo, hi] when given)."""
-    b = np.arcsin(np.clip(-R[..., 1, 2], -1.0, 1.0))
-    gimbal = np.hypot(R[..., 0, 2], R[..., 2, 2]) < 1e-9  # limb along +-y: only a -+ c is defined
-    a = np.where(gimbal, np.arctan2(-R[..., 2, 0], R[..., 0, 0]), np.arctan2(R[..., 0, 2], R[..., 2, 2]))
-    c = np.where(gimbal, 0.0, np.arctan2(R[..., 1, 0], R[..., 1, 1]))
-    if lo is None:
-        return np.stack([a, b, c], -1)
-    return _pick(a, b, c, np.asarray(lo), np.asarray(hi))
-
-
 def frame_zy(z: np.ndarray, y_ref: np.ndarray) -> np.ndarray:
     """Rotation whose z column is along `z` and whose y column is `y_ref` made orthogonal to it."""
-    z = _unit(z)
-    y = _unit(y_ref - _dot(y_ref, z)[..., None] * z)
+    z = rig._unit(z)
+    y = rig._unit(y_ref - _dot(y_ref, z)[..., None] * z)
     return np.stack([np.cross(y, z), y, z], -1)
-
-
-def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Unit quaternions (..., 4) wxyz with w >= 0 from rotation matrices (..., 3, 3) (Shepperd)."""
-    m = lambda i, j: R[..., i, j]  # noqa: E731
-    d0, d1, d2 = m(0, 0), m(1, 1), m(2, 2)
-    wx, wy, wz = m(2, 1) - m(1, 2), m(0, 2) - m(2, 0), m(1, 0) - m(0, 1)
-    xy, xz, yz = m(0, 1) + m(1, 0), m(0, 2) + m(2, 0), m(1, 2) + m(2, 1)
-    diag = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2, 1 - d0 - d1 + d2], -1)
-    rows = np.stack([  # row k = 4 q_k * q; use the row with the largest q_k
-        np.stack([diag[..., 0], wx, wy, wz], -1),
-        np.stack([wx, diag[..., 1], xy, xz], -1),
-        np.stack([wy, xy, diag[..., 2], yz], -1),
-        np.stack([wz, xz, yz, diag[..., 3]], -1),
-    ], -2)  # fmt: skip
-    q = _unit(np.take_along_axis(rows, np.argmax(diag, -1)[..., None, None], -2)[..., 0, :])
-    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.moveaxis(_unit(np.asarray(q, dtype=float)), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)  # fmt: skip
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:
@@ -164,15 +109,6 @@ def _continuous(q: np.ndarray) -> np.ndarray:
     flips = np.ones(q.shape[:-1])
     flips[1:] = np.where(_dot(q[1:], q[:-1]) < 0, -1.0, 1.0)
     return q * np.cumprod(flips, axis=0)[..., None]
-
-
-def _smooth(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
-
-
-def _wrap(x):
-    return (x + np.pi) % (2 * np.pi) - np.pi
 
 
 # ----------------------------------------------------------------------------------------- results
@@ -246,7 +182,7 @@ class Retargeter:
         target = P[:, :, SMPL_OF_BODY].copy()
         for n in range(N):
             R0, dof = self._fit(P[:, n])
-            root, quat = P[:, n, 0].copy(), _continuous(matrix_to_quat(R0))
+            root, quat = P[:, n, 0].copy(), _continuous(rig.matrix_to_quat(R0))
             body, sole = self.forward(root, quat, dof)
             if floor == "clip":
                 contact = sole <= np.percentile(sole, 5) + CONTACT_BAND
@@ -280,57 +216,59 @@ class Retargeter:
         return body, sole
 
     # -- fitting -------------------------------------------------------------------------------
-    def _range(self, first: str, n: int = 3) -> tuple[slice, np.ndarray, np.ndarray]:
+    def _range(self, first: str, n: int = 3) -> tuple[slice, np.ndarray]:
         i = C.DOF_INDEX[first]
-        return slice(i, i + n), self.lo[i : i + n], self.hi[i : i + n]
+        return slice(i, i + n), np.stack([self.lo[i : i + n], self.hi[i : i + n]], -1)
+
+    @staticmethod
+    def _within(cands: np.ndarray, limits: np.ndarray) -> np.ndarray:
+        """Candidate triples (K, T, 3) -> (T, 3): rig's time-continuous branch choice, clipped."""
+        return np.clip(rig.pick_within(cands, limits, VIOLATION_COST), *limits.T)
 
     def _fit(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One person, P (T, 22, 3) already scaled: root rotation (T, 3, 3) and hinge angles (T, 28)."""
         T = len(P)
         dof = np.zeros((T, C.N_DOF))
+        zero = np.zeros(T)
         R0 = frame_zy(P[:, J["spine1"]] - P[:, J["pelvis"]], P[:, J["left_hip"]] - P[:, J["right_hip"]])
-        R0 = R0 @ rot(1, -SPINE1_PITCH)
+        R0 = R0 @ rig.rot_y(-SPINE1_PITCH)
         # abdomen: aim our neck pivot at the SMPL neck, shoulder line as lateral axis
         pivot = P[:, J["pelvis"]] + R0 @ self.torso_offset
         Rt_goal = frame_zy(P[:, J["neck"]] - pivot, P[:, J["left_shoulder"]] - P[:, J["right_shoulder"]])
-        sl, lo, hi = self._range("abdomen_y")
-        dof[:, sl] = decompose_yxz(_local(R0, Rt_goal), lo, hi)
-        Rt = R0 @ euler_yxz(dof[:, sl])
+        sl, lim = self._range("abdomen_y")
+        dof[:, sl] = np.clip(rig.decompose_yxz_within(_local(R0, Rt_goal), lim, VIOLATION_COST), *lim.T)
+        Rt = R0 @ rig.euler_yxz(*dof[:, sl].T)
         # neck: R_y(a) R_x(b) (sin p, 0, cos p) = head direction, no twist
-        d = _unit(_to_local(Rt, P[:, J["head"]] - P[:, J["neck"]]))
+        d = rig._unit(_to_local(Rt, P[:, J["head"]] - P[:, J["neck"]]))
         b = np.arcsin(np.clip(-d[:, 1] / np.cos(HEAD_PITCH), -1, 1))
         a = np.arctan2(d[:, 0], d[:, 2]) - np.arctan2(np.sin(HEAD_PITCH), np.cos(b) * np.cos(HEAD_PITCH))
-        sl, lo, hi = self._range("neck_y")
-        dof[:, sl] = _pick(a, b, np.zeros(T), lo, hi)
+        sl, lim = self._range("neck_y")
+        dof[:, sl] = self._within(rig.yxz_branches(np.stack([a, b, zero], -1)), lim)
         for side in ("right", "left"):
             # shoulder + elbow; the elbow bends the forearm towards +x of the upper arm
             sh, el, wr = (P[:, J[f"{side}_{k}"]] for k in ("shoulder", "elbow", "wrist"))
             u, f = _to_local(Rt, el - sh), _to_local(Rt, wr - el)
-            sl, lo, hi = self._range(f"{side}_shoulder_y")
-            dof[:, sl], bend = _swing_twist(u, f, +1.0, np.zeros(T), ARM_BEND, lo, hi)
+            sl, lim = self._range(f"{side}_shoulder_y")
+            cands, bend = _swing_twist(u, f, +1.0, ARM_BEND)
+            dof[:, sl] = self._within(cands, lim)
             i = C.DOF_INDEX[f"{side}_elbow"]
             dof[:, i] = np.clip(bend, self.lo[i], self.hi[i])
             # hip + knee (bends the shin towards -x); straight-leg twist from the toe direction
             hip, kn, an, toe = (P[:, J[f"{side}_{k}"]] for k in ("hip", "knee", "ankle", "foot"))
             u, f, d = (_to_local(R0, v) for v in (kn - hip, an - kn, toe - an))
-            sl, lo, hi = self._range(f"{side}_hip_y")
-            a, b = _swing(u)
-            frame = euler_yxz(np.stack([a, b, np.zeros(T)], -1))
-            dx, dy = _dot(d, frame[..., 0]), _dot(d, frame[..., 1])
-            toe_perp = np.hypot(dx, dy) / np.maximum(np.linalg.norm(d, axis=-1), 1e-12)
-            w_toe = _smooth(toe_perp / 0.2 - 1.0)  # 0 if the toe runs along the thigh (no twist information)
+            sl, lim = self._range(f"{side}_hip_y")
             toe_out = TOE_OUT if side == "left" else -TOE_OUT
-            ref = w_toe * (np.arctan2(dy, dx) - toe_out)
-            dof[:, sl], bend = _swing_twist(u, f, -1.0, ref, LEG_BEND, lo, hi)
+            cands, bend = _swing_twist(u, f, -1.0, LEG_BEND, toe=d, toe_out=toe_out)
+            dof[:, sl] = self._within(cands, lim)
             i = C.DOF_INDEX[f"{side}_knee"]
             dof[:, i] = np.clip(bend, self.lo[i], self.hi[i])
-            Rs = R0 @ euler_yxz(dof[:, sl]) @ rot(1, dof[:, i])
+            Rs = R0 @ rig.euler_yxz(*dof[:, sl].T) @ rig.rot_y(dof[:, i])
             # ankle: R_y(a) R_z(c) (cos p, 0, -sin p) = toe direction, no roll
-            d = _unit(_to_local(Rs, toe - an))
+            d = rig._unit(_to_local(Rs, toe - an))
             c = np.arcsin(np.clip(d[:, 1] / np.cos(TOE_PITCH), -1, 1))
             a = np.arctan2(d[:, 0], d[:, 2]) - np.arctan2(np.cos(TOE_PITCH) * np.cos(c), -np.sin(TOE_PITCH))
-            sl, lo, hi = self._range(f"{side}_ankle_y")
-            dof[:, sl] = _pick(a, np.zeros(T), c, lo, hi)
+            sl, lim = self._range(f"{side}_ankle_y")
+            dof[:, sl] = self._within(rig.yxz_branches(np.stack([a, zero, c], -1)), lim)
         return R0, dof
 
 
@@ -342,22 +280,51 @@ def _local(R_parent: np.ndarray, R: np.ndarray) -> np.ndarray:
     return np.swapaxes(R_parent, -1, -2) @ R
 
 
+GIMBAL = 1e-6  # below this horizontal extent of a unit bone direction, the swing's y angle is undefined
+
+
 def _swing(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(a, b) with R_y(a) R_x(b) (0, 0, -1) along u (parent frame): the zero-twist Euler swing."""
-    u = _unit(u)
-    return np.arctan2(-u[..., 0], -u[..., 2]), np.arcsin(np.clip(u[..., 1], -1.0, 1.0))
+    """(a, b) with R_y(a) R_x(b) (0, 0, -1) along u (T, 3) (parent frame): the zero-twist Euler swing,
+    b in [-pi/2, pi/2]. With u (nearly) along +-y (b = +-pi/2) a is undefined; it is kept from the
+    last frame where it was defined (leading frames: the first such frame; none: 0), so that the
+    branch choice and the twist stay continuous through the singular pose."""
+    u = rig._unit(u)
+    a = np.arctan2(-u[..., 0], -u[..., 2])
+    defined = np.hypot(u[..., 0], u[..., 2]) >= GIMBAL
+    if not defined.all():
+        if defined.any():
+            last = np.maximum.accumulate(np.where(defined, np.arange(len(a)), -1))
+            a = a[np.where(last < 0, np.argmax(defined), last)]
+        else:
+            a = np.zeros_like(a)
+    return a, np.arcsin(np.clip(u[..., 1], -1.0, 1.0))
 
 
-def _swing_twist(u, f, sign, ref_twist, bend_window, lo, hi):
-    """3-DoF limb joint from the bone direction u and the child bone f (parent frame). The twist c puts
-    sign * f in the body's +x half of the x-z plane; for bends below bend_window (lo, hi) it blends to
-    ref_twist. Returns the clipped angles (T, 3) and the bend angle between u and f (T,)."""
+def _swing_twist(u, f, sign, bend_window, toe=None, toe_out=0.0):
+    """3-DoF limb joint from the bone direction u (T, 3) and the child bone f (parent frame).
+
+    The swing has two Euler branches, (a, b) and (a + pi, pi - b), whose zero-twist frames differ by a
+    half turn about the bone. In each, the twist c puts sign * f in the body's +x half of the x-z
+    plane; for bends below bend_window (lo, hi) it blends to a reference: zero twist on that branch, or
+    with `toe` (T, 3) given, the toe direction less `toe_out` (fading to zero when the toe runs along
+    the bone). So a straight limb keeps its twist when its branch is kept across the singular pose
+    (bone along +-y). Returns the candidate triples (2, T, 3), one per branch (unclipped, for
+    `rig.pick_within`), and the bend angle between u and f (T,)."""
     a, b = _swing(u)
-    frame = euler_yxz(np.stack([a, b, np.zeros_like(a)], -1))
-    fx, fy = sign * _dot(f, frame[..., 0]), sign * _dot(f, frame[..., 1])
-    perp = np.hypot(fx, fy) / np.maximum(np.linalg.norm(f, axis=-1), 1e-12)
+    zero = np.zeros_like(a)
     s_lo, s_hi = np.sin(bend_window)
-    w = _smooth((perp - s_lo) / (s_hi - s_lo))
-    c = ref_twist + w * _wrap(np.arctan2(fy, fx) - ref_twist)
-    bend = np.arccos(np.clip(_dot(_unit(u), _unit(f)), -1.0, 1.0))
-    return _pick(a, b, c, lo, hi), bend
+    f_len = np.maximum(np.linalg.norm(f, axis=-1), 1e-12)
+    cands = []
+    for a_, b_ in ((a, b), (a + np.pi, np.pi - b)):
+        frame = rig.euler_yxz(a_, b_, zero)
+        ref = zero
+        if toe is not None:
+            dx, dy = _dot(toe, frame[..., 0]), _dot(toe, frame[..., 1])
+            toe_perp = np.hypot(dx, dy) / np.maximum(np.linalg.norm(toe, axis=-1), 1e-12)
+            w_toe = rig.smoothstep(toe_perp / 0.2 - 1.0)  # 0 if the toe runs along the bone (no twist information)
+            ref = w_toe * (np.arctan2(dy, dx) - toe_out)
+        fx, fy = sign * _dot(f, frame[..., 0]), sign * _dot(f, frame[..., 1])
+        w = rig.smoothstep((np.hypot(fx, fy) / f_len - s_lo) / (s_hi - s_lo))
+        cands.append(np.stack([a_, b_, ref + w * rig.wrap_angle(np.arctan2(fy, fx) - ref)], -1))
+    bend = np.arccos(np.clip(_dot(rig._unit(u), rig._unit(f)), -1.0, 1.0))
+    return np.stack(cands), bend

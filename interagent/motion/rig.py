@@ -60,34 +60,58 @@ def decompose_yxz(r: np.ndarray) -> np.ndarray:
     return np.stack([y, x, z], -1)
 
 
-def decompose_yxz_within(r: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """`decompose_yxz` for a sequence of frames (T, 3, 3) that stays continuous in time.
+def wrap_angle(a):
+    """Angles wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
-    Every rotation has two y-x-z solutions, (y, x, z) and (y + pi, pi - x, z + pi), each
-    wrappable by 2 pi. The first frame takes the candidate that violates `limits` (3, 2)
-    least (then the smallest); every later frame the one nearest the previous frame's
-    angles, with a violation costing only 3x its size: a branch switch is a jump of the PD
-    targets, worse for tracking than a pose clipped at a limit. Near the singular pose
-    (x = +-90 deg, limb pointing straight sideways) this keeps a limb on one branch.
+
+def yxz_branches(ang: np.ndarray) -> np.ndarray:
+    """Both y-x-z triples of each rotation: angles (..., 3) -> (2, ..., 3), the given (y, x, z) and
+    the other branch (y + pi, pi - x, z + pi). Each is one rotation; at x = +-pi/2 only y -+ z is."""
+    other = ang + np.array([np.pi, 0.0, np.pi])
+    other[..., 1] = np.pi - ang[..., 1]
+    return np.stack([ang, other])
+
+
+def pick_within(cands: np.ndarray, limits: np.ndarray, violation_cost: float = 3.0) -> np.ndarray:
+    """Choose among candidate y-x-z triples (K, ..., 3), e.g. `yxz_branches`, one per rotation.
+
+    Each candidate is wrapped to [-pi, pi) and also tried with y shifted by -+2 pi (only y's
+    range reaches past +-pi). For one rotation (K, 3) the least violation of `limits` (3, 2)
+    wins, then the smallest angles. For a sequence of frames (K, T, 3) the choice stays
+    continuous in time: the first frame as for one rotation, every later frame the candidate
+    nearest the previous frame's angles, with a violation costing only `violation_cost` (3)
+    times its size: a branch switch is a jump of the PD targets, worse for tracking than a pose
+    clipped at a limit. Near the singular pose (x = +-90 deg, limb pointing straight sideways)
+    this keeps a limb on one branch. Returns (..., 3), not clipped.
     """
-    a = decompose_yxz(r)
-    b = a + np.array([np.pi, 0.0, np.pi])
-    b[..., 1] = np.pi - a[..., 1]
-    cands = []
-    for cand in (a, b):
-        c = (cand + np.pi) % (2 * np.pi) - np.pi
+    cands_out = []
+    for cand in cands:
+        c = wrap_angle(cand)
         for shift in (0.0, -2 * np.pi, 2 * np.pi):  # only y's range reaches past +-pi
-            cands.append(c + np.array([shift, 0.0, 0.0]))
-    cands = np.stack(cands)  # (6, ..., 3)
+            cands_out.append(c + np.array([shift, 0.0, 0.0]))
+    cands = np.stack(cands_out)  # (3K, ..., 3)
     over = (np.maximum(limits[:, 0] - cands, 0) + np.maximum(cands - limits[:, 1], 0)).sum(-1)
     if cands.ndim == 2:
         return cands[np.argmin(over * 100 + np.abs(cands).sum(-1))]
     out = np.empty(cands.shape[1:])
     prev = np.zeros(3)
     for f in range(cands.shape[1]):
-        k = np.argmin(over[:, f] * 100 + np.abs(cands[:, f]).sum(-1)) if f == 0 else np.argmin(over[:, f] * 3 + np.abs(cands[:, f] - prev).sum(-1))
+        if f == 0:
+            k = np.argmin(over[:, f] * 100 + np.abs(cands[:, f]).sum(-1))
+        else:
+            k = np.argmin(over[:, f] * violation_cost + np.abs(cands[:, f] - prev).sum(-1))
         out[f] = prev = cands[k, f]
     return out
+
+
+def decompose_yxz_within(r: np.ndarray, limits: np.ndarray, violation_cost: float = 3.0) -> np.ndarray:
+    """`decompose_yxz` for a sequence of frames (T, 3, 3) that stays continuous in time.
+
+    Every rotation has two y-x-z solutions, (y, x, z) and (y + pi, pi - x, z + pi), each
+    wrappable by 2 pi: `pick_within` chooses among them against `limits` (3, 2).
+    """
+    return pick_within(yxz_branches(decompose_yxz(r)), limits, violation_cost)
 
 
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
@@ -98,6 +122,16 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     z = np.copysign(np.sqrt(np.maximum(1 - r[..., 0, 0] - r[..., 1, 1] + r[..., 2, 2], 0)) / 2, r[..., 1, 0] - r[..., 0, 1])
     q = np.stack([w, x, y, z], -1)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) (w, x, y, z) quaternions, normalised here -> (..., 3, 3) rotation matrices."""
+    w, x, y, z = np.moveaxis(_unit(np.asarray(q, dtype=float)), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)  # fmt: skip
 
 
 def two_bone(target: np.ndarray, len1: float, len2: float, pole: np.ndarray, bend_sign: float):
