@@ -68,6 +68,26 @@ def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     )
 
 
+def quat_conj(q: torch.Tensor) -> torch.Tensor:
+    return q * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+
+
+def quat_to_axis_angle(q: torch.Tensor) -> torch.Tensor:
+    """(..., 4) -> rotation vector (..., 3), angle in [0, pi] (the shorter way round)."""
+    q = q * torch.where(q[..., :1] < 0, -1.0, 1.0)
+    v = q[..., 1:]
+    s = v.norm(dim=-1, keepdim=True)
+    angle = 2 * torch.atan2(s, q[..., :1])
+    scale = torch.where(s > 1e-9, angle / s.clamp_min(1e-12), torch.full_like(s, 2.0))
+    return v * scale
+
+
+def matrix_angle(m: torch.Tensor) -> torch.Tensor:
+    """Rotation angle of (..., 3, 3) matrices, radians in [0, pi]."""
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    return torch.arccos(torch.clamp((tr - 1) / 2, -1.0, 1.0))
+
+
 def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """Rodrigues: axis (..., 3) unit, angle (...) -> (..., 3, 3)."""
     x, y, z = axis.unbind(-1)

@@ -1,0 +1,48 @@
+"""Checkpoints as safetensors (tensors only: loading never runs pickled code) plus a JSON
+metadata file beside them (config, data version, steps, measured quality)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, corrupt, or made for something else."""
+
+
+def save(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Write `path` (.safetensors) and `path` with .json, each atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, path)
+    meta_path = path.with_suffix(".json")
+    tmp = meta_path.with_name(meta_path.name + ".tmp")
+    tmp.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, meta_path)
+
+
+def load(path: str | Path, kind: str, hint: str = "") -> tuple[dict[str, torch.Tensor], dict]:
+    """Read a checkpoint written by `save` whose metadata says `kind`; errors name the file and
+    say how to make one (`hint`)."""
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}" + (f"; make it with `{hint}`" if hint else ""))
+    if not meta_path.is_file():
+        raise CheckpointError(f"checkpoint {path} has no metadata file {meta_path.name}")
+    try:
+        meta = json.loads(meta_path.read_text())
+        tensors = load_file(str(path))
+    except (json.JSONDecodeError, SafetensorError, OSError) as err:
+        raise CheckpointError(f"checkpoint {path} is corrupt ({err})") from err
+    if meta.get("kind") != kind:
+        raise CheckpointError(f"checkpoint {path} holds a {meta.get('kind')!r}, not a {kind!r}")
+    return tensors, meta

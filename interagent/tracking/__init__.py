@@ -1,0 +1,1 @@
+"""Interaction tracking: batched environments, the interaction-graph reward, PPO, data collection."""

@@ -1,0 +1,210 @@
+"""Batched two-humanoid tracking environments on MuJoCo's threaded `mujoco.batch.Batch`.
+
+Each of `num_envs` simulations holds a pair tracking one reference clip. Both agents are
+driven by one shared policy, so the policy sees 2 * num_envs samples per step.
+
+* Reset: reference-state initialisation at a random frame of a clip drawn by the curriculum
+  (PHC-style: clips that keep failing are drawn more often).
+* Action: a residual around the next reference pose, PD target = ref dof + action_scale * a,
+  clipped to the joint ranges. A residual keeps the untrained policy near the reference and
+  leaves it the job of balance.
+* Observation of agent k (all in its heading frame): its proprioception (223), its FIG to the
+  other agent (675), and the next reference: body position, orientation (6D) and velocity
+  offsets of its own bodies (45 + 90 + 45), the other agent's reference bodies relative to its
+  pelvis (45) and its reference pelvis height (1): 1124 numbers.
+* Termination: a pelvis below 0.45 m or a head below 0.7 m (a fall), or a mean body position
+  error above `max_drift` (lost track), or a non-finite state (a blow-up); reaching the clip's
+  last frame truncates the episode. Both agents end together, as they share one world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import mujoco.batch
+import numpy as np
+import torch
+
+from interagent import features as F
+from interagent import rotations as R
+from interagent.sim import constants as C
+from interagent.sim.kinematics import BodyState, skeleton
+from interagent.sim.scene import build_world
+from interagent.tracking.reference import ReferenceBank
+from interagent.tracking.rewards import RewardConfig, tracking_reward
+
+OBS_DIM = C.PROPRIO_DIM + C.FIG_EDGES * 3 + 45 + 90 + 45 + 45 + 1  # 1124
+HEAD = C.BODY_INDEX["head"]
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    num_envs: int = 64
+    """Simulated pairs stepped together."""
+    threads: int = 2
+    """MuJoCo stepping threads."""
+    action_scale: float = 0.25
+    """Radians of PD-target offset per unit of action."""
+    max_drift: float = 0.5
+    """m: mean body position error beyond which an episode ends."""
+    random_start: bool = True
+    """Start at a random frame (training) or at frame 0 (evaluation)."""
+    curriculum_floor: float = 0.1
+    """Every clip keeps at least this sampling weight next to its failure rate."""
+    reward: RewardConfig = RewardConfig()
+
+
+class TrackingEnv:
+    def __init__(self, bank: ReferenceBank, cfg: EnvConfig = EnvConfig(), seed: int = 0):
+        self.bank, self.cfg = bank, cfg
+        self.rng = np.random.default_rng(seed)
+        self.world = build_world()
+        m = self.world.model
+        self.batch = mujoco.batch.Batch(m, cfg.num_envs, nthread=cfg.threads, persistent=True)
+        self.qpos, self.qvel, self.ctrl = (self.batch.bind(n) for n in ("qpos", "qvel", "ctrl"))
+        # Outputs of every call: MuJoCo's own body frames and com-based velocities.
+        self.xpos, self.xmat, self.cvel, self.subtree_com = (self.batch.bind(n) for n in ("xpos", "xmat", "cvel", "subtree_com"))
+        self.body_idx = np.stack([a.body_ids for a in self.world.agents])  # (2, 15)
+        self.root_of = m.body_rootid[self.body_idx]  # (2, 15)
+        self.qpos_idx = np.stack([np.r_[a.qpos] for a in self.world.agents])  # (2, 35)
+        self.qvel_idx = np.stack([np.r_[a.qvel] for a in self.world.agents])
+        self.ctrl_idx = np.stack([np.r_[a.ctrl] for a in self.world.agents])
+        rng_ = skeleton().dof_range
+        self.dof_lo, self.dof_hi = rng_[:, 0], rng_[:, 1]
+        n = cfg.num_envs
+        self.clip = np.zeros(n, dtype=np.int64)
+        self.t = np.zeros(n, dtype=np.int64)
+        self.t0 = np.zeros(n, dtype=np.int64)
+        self.fail_rate = np.full(bank.n_clips, 0.5)
+        self.ep_return = np.zeros(n)
+        self.ep_err = np.zeros(n)
+        self.ep_len = np.zeros(n, dtype=np.int64)
+        self.finished: list[dict] = []  # episodes that ended since the last `pop_finished`
+        self.reset_envs(np.arange(n))
+
+    # ---- state ---------------------------------------------------------------------------
+    def sim_state(self) -> BodyState:
+        """Body states of both agents in every env, (N, 2, 15, ·), float64, from MuJoCo's own
+        outputs (stepping ends with the velocity stage, so they describe the current state).
+        cvel is a (angular, linear) velocity at the subtree centre of mass; moved to the body
+        origin: v(x) = v(c) + w x (x - c)."""
+        pos = self.xpos[:, self.body_idx]
+        rot = self.xmat[:, self.body_idx].reshape(pos.shape[:3] + (3, 3))
+        cvel = self.cvel[:, self.body_idx]
+        com = self.subtree_com[:, self.root_of]
+        ang = cvel[..., :3]
+        lin = cvel[..., 3:] + np.cross(ang, pos - com)
+        return BodyState(*(torch.from_numpy(np.ascontiguousarray(x)) for x in (pos, rot, lin, ang)))
+
+    def ref_state(self, offset: int = 0) -> BodyState:
+        f = self.bank.frame(self.clip, self.t + offset)
+        b = self.bank
+        return BodyState(*(torch.from_numpy(x[f]) for x in (b.body_pos, b.body_rot, b.body_linvel, b.body_angvel)))
+
+    def sample_clips(self, k: int) -> np.ndarray:
+        w = self.fail_rate + self.cfg.curriculum_floor
+        return self.rng.choice(self.bank.n_clips, size=k, p=w / w.sum())
+
+    def reset_envs(self, ids: np.ndarray, clips: np.ndarray | None = None) -> None:
+        if len(ids) == 0:
+            return
+        clips = self.sample_clips(len(ids)) if clips is None else clips
+        length = self.bank.length[clips]
+        start = (self.rng.integers(0, np.maximum(length - 10, 1)) if self.cfg.random_start else np.zeros(len(ids), dtype=np.int64))
+        self.clip[ids], self.t[ids], self.t0[ids] = clips, start, start
+        f = self.bank.frame(clips, start)
+        qpos = self.qpos[ids]
+        qvel = self.qvel[ids]
+        qpos[:, self.qpos_idx] = self.bank.qpos[f]
+        qvel[:, self.qvel_idx] = self.bank.qvel[f]
+        self.qpos[ids], self.qvel[ids] = qpos, qvel
+        ctrl = self.ctrl[ids]
+        ctrl[:, self.ctrl_idx] = self.bank.qpos[f][..., 7:]
+        self.ctrl[ids] = ctrl
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.ep_return[ids] = 0.0
+        self.ep_err[ids] = 0.0
+        self.ep_len[ids] = 0
+
+    # ---- observation ---------------------------------------------------------------------
+    def observe(self, sim: BodyState | None = None) -> torch.Tensor:
+        """(N, 2, 1124) float32 observations of both agents."""
+        sim = self.sim_state() if sim is None else sim
+        ref = self.ref_state(1)
+        me = sim
+        h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
+        rot = lambda v: torch.einsum("...ab,...nb->...na", h_inv, v)  # noqa: E731
+        n = me.pos.shape[0]
+        proprio = F.proprioception(me)
+        other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
+        fig, _ = F.interaction_graph(me, other)
+        d_pos = rot(ref.pos - me.pos)
+        d_rot = R.matrix_to_6d(me.rot.transpose(-1, -2) @ ref.rot)
+        d_vel = rot(ref.linvel - me.linvel)
+        other_ref = rot(ref.pos.flip(1) - me.pos[:, :, :1])
+        obs = torch.cat(
+            [proprio, fig.reshape(n, 2, -1), d_pos.reshape(n, 2, -1), d_rot.reshape(n, 2, -1),
+             d_vel.reshape(n, 2, -1), other_ref.reshape(n, 2, -1), ref.pos[:, :, 0, 2:3]],
+            dim=-1,
+        )  # fmt: skip
+        return obs.float()
+
+    # ---- stepping ------------------------------------------------------------------------
+    def targets(self, action: np.ndarray) -> np.ndarray:
+        """PD targets (N, 2, 28) for actions (N, 2, 28)."""
+        f = self.bank.frame(self.clip, self.t + 1)
+        target = self.bank.qpos[f][..., 7:] + self.cfg.action_scale * action
+        return np.clip(target, self.dof_lo, self.dof_hi)
+
+    def step(self, action) -> tuple[torch.Tensor, torch.Tensor, np.ndarray, np.ndarray, dict]:
+        """Advance one control step. Returns (obs, reward (N, 2), terminated (N,), truncated (N,),
+        info). Ended envs are reset, and `obs` is already theirs after the reset; info holds
+        the observation before the reset ('final_obs') for bootstrapping truncated episodes."""
+        action = np.asarray(action, dtype=np.float64).reshape(self.cfg.num_envs, 2, C.N_DOF)
+        ctrl = self.ctrl.copy()
+        ctrl[:, self.ctrl_idx] = self.targets(action)
+        self.ctrl[:] = ctrl
+        self.batch.step(nstep=C.SUBSTEPS, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.t += 1
+        finite = np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1)
+        if not finite.all():  # a blown-up simulation: park it at its reference before reading it
+            bad = np.flatnonzero(~finite)
+            self.qpos[bad], self.qvel[bad] = 0.0, 0.0
+            self.qpos[bad, 3] = self.qpos[bad, 38] = 1.0
+        sim = self.sim_state()
+        ref = self.ref_state(0)
+        terms = tracking_reward(sim, ref, self.cfg.reward)
+        err = (sim.pos - ref.pos).norm(dim=-1).mean(-1).numpy()  # (N, 2) mean body error, m
+        fell = (sim.pos[:, :, 0, 2] < 0.45).any(1) | (sim.pos[:, :, HEAD, 2] < 0.7).any(1)
+        terminated = fell.numpy() | (err.max(1) > self.cfg.max_drift) | ~finite
+        truncated = ~terminated & (self.t >= self.bank.length[self.clip] - 1)
+        reward = terms["reward"].float() * torch.from_numpy(finite[:, None]).float()
+        self.ep_return += reward.numpy().mean(1)
+        self.ep_err += err.mean(1)
+        self.ep_len += 1
+        obs = self.observe(sim)
+        info = {f"reward/{k}": float(v.mean()) for k, v in terms.items()}
+        info["mpjpe_m"] = float(err.mean())
+        done = terminated | truncated
+        if done.any():
+            ids = np.flatnonzero(done)
+            info["final_obs"] = obs[ids].clone()
+            info["done_ids"] = ids
+            self._record(ids, terminated[ids])
+            self.reset_envs(ids)
+            obs[ids] = self.observe()[ids]
+        return obs, reward, terminated, truncated, info
+
+    def _record(self, ids: np.ndarray, failed: np.ndarray) -> None:
+        for i, f in zip(ids, failed):
+            c = self.clip[i]
+            self.fail_rate[c] = 0.9 * self.fail_rate[c] + 0.1 * float(f)
+            self.finished.append({
+                "clip": int(c), "failed": bool(f), "start": int(self.t0[i]), "length": int(self.ep_len[i]),
+                "return": float(self.ep_return[i]), "mpjpe_m": float(self.ep_err[i] / max(self.ep_len[i], 1)),
+            })  # fmt: skip
+
+    def pop_finished(self) -> list[dict]:
+        out, self.finished = self.finished, []
+        return out

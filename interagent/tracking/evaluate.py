@@ -1,0 +1,57 @@
+"""Tracking evaluation: every clip from its first frame to its last, deterministic policy.
+
+A clip succeeds when the pair reaches its last frame without a fall or loss of track and the
+mean per-joint position error (both agents, all 15 bodies, all frames) stays under 0.15 m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from interagent.tracking.env import EnvConfig, TrackingEnv
+from interagent.tracking.reference import ReferenceBank
+
+SUCCESS_MPJPE_M = 0.15
+
+
+def evaluate(model, bank: ReferenceBank, env_cfg: EnvConfig, clips: list[int] | None = None, deterministic: bool = True, seed: int = 0) -> dict:
+    """Run each clip once; returns per-clip results and aggregates."""
+    clips = list(range(bank.n_clips)) if clips is None else list(clips)
+    cfg = replace(env_cfg, random_start=False, num_envs=min(env_cfg.num_envs, len(clips)))
+    env = TrackingEnv(bank, cfg, seed=seed)
+    results: dict[int, dict] = {}
+    for chunk in range(0, len(clips), cfg.num_envs):
+        todo = clips[chunk : chunk + cfg.num_envs]
+        ids = np.arange(len(todo))
+        pad = [todo[i % len(todo)] for i in range(cfg.num_envs)]  # idle envs repeat clips
+        env.reset_envs(np.arange(cfg.num_envs), clips=np.array(pad))
+        env.pop_finished()
+        pending = set(ids.tolist())
+        obs = env.observe()
+        while pending:
+            action = model.act(obs, deterministic=deterministic)
+            obs, _, _, _, info = env.step(action.numpy())
+            for ep, i in zip(env.pop_finished(), info.get("done_ids", [])):
+                if i in pending:
+                    pending.discard(i)
+                    ep["success"] = (not ep["failed"]) and ep["mpjpe_m"] < SUCCESS_MPJPE_M
+                    results[todo[i]] = ep
+    per_clip = [results[c] for c in clips]
+    ok = [r for r in per_clip if r["success"]]
+    return {
+        "clips": len(per_clip),
+        "success_rate": float(np.mean([r["success"] for r in per_clip])),
+        "mpjpe_mm": float(1000 * np.mean([r["mpjpe_m"] for r in ok])) if ok else float("nan"),
+        "per_clip": {bank.clip_ids[c]: r for c, r in zip(clips, per_clip)},
+    }
+
+
+@torch.no_grad()
+def success_by_kind(bank: ReferenceBank, result: dict) -> dict[str, float]:
+    kinds: dict[str, list[bool]] = {}
+    for cid, r in result["per_clip"].items():
+        kinds.setdefault(bank.kinds[bank.clip_ids.index(cid)], []).append(r["success"])
+    return {k: float(np.mean(v)) for k, v in sorted(kinds.items())}

@@ -1,0 +1,296 @@
+"""PPO for the interaction tracking policy, written to be read top to bottom (after CleanRL's
+ppo_continuous_action, but importable and resumable).
+
+One Gaussian policy and one value function serve both agents: every env step gives two
+samples. Observations are normalised with running statistics, advantages per minibatch.
+GAE bootstraps through time-limit truncations (the value of the last observation) but not
+through terminations (falls).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from interagent import checkpoint
+from interagent.sim import constants as C
+from interagent.tracking.env import OBS_DIM, EnvConfig, TrackingEnv
+
+KIND = "tracker"
+
+
+@dataclass
+class PPOConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    horizon: int = 32
+    """Env steps per rollout (each env gives 2 samples per step)."""
+    epochs: int = 3
+    """Passes over each rollout."""
+    minibatches: int = 2
+    lr: float = 2e-4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    vf_coef: float = 1.0
+    ent_coef: float = 0.0
+    max_grad_norm: float = 1.0
+    init_log_std: float = -1.8
+    """Initial log standard deviation of the actions (units of action_scale)."""
+    hidden: tuple[int, ...] = (512, 256)
+    total_env_steps: int = 20_000_000
+    save_every: int = 25
+    """Iterations between checkpoints."""
+    seed: int = 0
+
+
+class RunningNorm(nn.Module):
+    """Running mean and variance of the observations (Chan et al. parallel update)."""
+
+    def __init__(self, dim: int, clip: float = 10.0):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("var", torch.ones(dim))
+        self.register_buffer("count", torch.tensor(1e-4))
+        self.clip = clip
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, x.shape[-1])
+        b_mean, b_var, b_count = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta, total = b_mean - self.mean, self.count + b_count
+        self.mean += delta * b_count / total
+        self.var = (self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total) / total
+        self.count = total
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean) / torch.sqrt(self.var + 1e-8)).clamp(-self.clip, self.clip)
+
+
+def _mlp(sizes: list[int], out_gain: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        lin = nn.Linear(sizes[i], sizes[i + 1])
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(lin.weight, out_gain if last else np.sqrt(2))
+        nn.init.zeros_(lin.bias)
+        layers += [lin] if last else [lin, nn.ELU()]
+    return nn.Sequential(*layers)
+
+
+class ActorCritic(nn.Module):
+    """a = pi(s_t, s_ref_{t+1}): the observation holds both (see env.py)."""
+
+    def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = C.N_DOF, hidden=(512, 256), init_log_std: float = -1.8):
+        super().__init__()
+        self.norm = RunningNorm(obs_dim)
+        self.actor = _mlp([obs_dim, *hidden, act_dim], 0.01)
+        self.critic = _mlp([obs_dim, *hidden, 1], 1.0)
+        self.log_std = nn.Parameter(torch.full((act_dim,), init_log_std))
+
+    def dist(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        mean = self.actor(self.norm(obs))
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(self.norm(obs)).squeeze(-1)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        d = self.dist(obs)
+        return d.mean if deterministic else d.sample()
+
+
+def gae(rewards, values, next_values, terminated, done, gamma: float, lam: float) -> torch.Tensor:
+    """Generalised advantage estimation over a rollout, all (T, ...).
+
+    next_values[t] is V(s_{t+1}) for the transition at t, taken before any reset (so a
+    truncated episode bootstraps from its last state); `terminated` zeroes it; `done` (either
+    end) cuts the recursion between episodes."""
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(rewards.shape[0])):
+        delta = rewards[t] + gamma * next_values[t] * (1 - terminated[t]) - values[t]
+        last = delta + gamma * lam * (1 - done[t]) * last
+        adv[t] = last
+    return adv
+
+
+def ppo_loss(model: ActorCritic, obs, actions, old_logp, advantages, returns, cfg: PPOConfig) -> tuple[torch.Tensor, dict]:
+    """Clipped surrogate + value loss - entropy bonus, with normalised advantages."""
+    d = model.dist(obs)
+    logp = d.log_prob(actions).sum(-1)
+    ratio = (logp - old_logp).exp()
+    adv = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    policy = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+    value = 0.5 * (model.value(obs) - returns).pow(2).mean()
+    entropy = d.entropy().sum(-1).mean()
+    loss = policy + cfg.vf_coef * value - cfg.ent_coef * entropy
+    stats = {"losses/policy": policy.item(), "losses/value": value.item(), "losses/entropy": entropy.item(),
+             "losses/clip_frac": ((ratio - 1).abs() > cfg.clip).float().mean().item()}  # fmt: skip
+    return loss, stats
+
+
+class Trainer:
+    """Owns the env, the model and the optimiser; `run` trains until the step budget, saving
+    `run_dir/last.safetensors` every `save_every` iterations; a new Trainer on the same
+    run_dir resumes from it."""
+
+    def __init__(self, bank, cfg: PPOConfig, run_dir: str | Path, data_version: str = ""):
+        self.cfg, self.run_dir, self.data_version = cfg, Path(run_dir), data_version
+        torch.manual_seed(cfg.seed)
+        self.env = TrackingEnv(bank, cfg.env, seed=cfg.seed)
+        self.model = ActorCritic(hidden=cfg.hidden, init_log_std=cfg.init_log_std)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
+        self.iteration, self.env_steps = 0, 0
+        self.history: list[dict] = []
+        if (self.run_dir / "last.safetensors").is_file():
+            self._resume()
+
+    # ---- checkpoints ---------------------------------------------------------------------
+    def state(self) -> tuple[dict, dict]:
+        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        for i, s in self.opt.state_dict()["state"].items():
+            for k, v in s.items():
+                tensors[f"opt.{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+        tensors["env.fail_rate"] = torch.from_numpy(self.env.fail_rate)
+        meta = {
+            "kind": KIND, "config": _jsonable(asdict(self.cfg)), "data_version": self.data_version,
+            "iteration": self.iteration, "env_steps": self.env_steps, "clip_ids": self.env.bank.clip_ids,
+            "rng": _jsonable(self.env.rng.bit_generator.state), "history_tail": self.history[-20:],
+        }  # fmt: skip
+        return tensors, meta
+
+    def save(self, path: Path | None = None) -> Path:
+        path = path or self.run_dir / "last.safetensors"
+        tensors, meta = self.state()
+        checkpoint.save(path, tensors, meta)
+        return path
+
+    def _resume(self) -> None:
+        tensors, meta = checkpoint.load(self.run_dir / "last.safetensors", KIND)
+        if meta["clip_ids"] != self.env.bank.clip_ids:
+            raise checkpoint.CheckpointError(f"checkpoint in {self.run_dir} was trained on other clips (data version {meta.get('data_version')!r}); use a new --run folder")
+        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        opt_state = self.opt.state_dict()
+        for i in opt_state["param_groups"][0]["params"]:
+            keys = [k for k in tensors if k.startswith(f"opt.{i}.")]
+            if keys:
+                opt_state["state"][i] = {k.split(".", 2)[2]: tensors[k] for k in keys}
+        self.opt.load_state_dict(opt_state)
+        self.env.fail_rate[:] = tensors["env.fail_rate"].numpy()
+        self.env.rng.bit_generator.state = meta["rng"]
+        self.iteration, self.env_steps = meta["iteration"], meta["env_steps"]
+        self.history = list(meta.get("history_tail", []))
+
+    # ---- training ------------------------------------------------------------------------
+    def collect(self) -> dict[str, torch.Tensor]:
+        env, model, T = self.env, self.model, self.cfg.horizon
+        n = env.cfg.num_envs
+        obs = env.observe() if not hasattr(self, "_obs") else self._obs
+        buf = {k: [] for k in ("obs", "actions", "logp", "values", "rewards", "next_values", "terminated", "done")}
+        infos = []
+        for _ in range(T):
+            with torch.no_grad():
+                d = model.dist(obs)
+                action = d.sample()
+                logp = d.log_prob(action).sum(-1)
+                value = model.value(obs)
+            next_obs, reward, terminated, truncated, info = env.step(action.numpy())
+            with torch.no_grad():
+                boot = next_obs.clone()
+                if "final_obs" in info:
+                    boot[info["done_ids"]] = info["final_obs"]
+                next_value = model.value(boot)
+            done = terminated | truncated
+            for k, v in (("obs", obs), ("actions", action), ("logp", logp), ("values", value), ("rewards", reward),
+                         ("next_values", next_value)):  # fmt: skip
+                buf[k].append(v)
+            buf["terminated"].append(torch.from_numpy(np.repeat(terminated[:, None], 2, 1)).float())
+            buf["done"].append(torch.from_numpy(np.repeat(done[:, None], 2, 1)).float())
+            infos.append(info)
+            obs = next_obs
+        self._obs = obs
+        self.env_steps += T * n
+        out = {k: torch.stack(v) for k, v in buf.items()}
+        out["infos"] = infos
+        return out
+
+    def update(self, roll: dict) -> dict:
+        cfg, model = self.cfg, self.model
+        adv = gae(roll["rewards"], roll["values"], roll["next_values"], roll["terminated"], roll["done"], cfg.gamma, cfg.gae_lambda)
+        returns = adv + roll["values"]
+        flat = lambda x: x.reshape(-1, *x.shape[3:])  # noqa: E731  (T, N, 2, ...) -> (T*N*2, ...)
+        obs, actions, logp, adv, returns = map(flat, (roll["obs"], roll["actions"], roll["logp"], adv, returns))
+        model.norm.update(obs)
+        stats: dict[str, float] = {}
+        size = obs.shape[0] // cfg.minibatches
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(obs.shape[0])
+            for k in range(cfg.minibatches):
+                idx = perm[k * size : (k + 1) * size]
+                loss, s = ppo_loss(model, obs[idx], actions[idx], logp[idx], adv[idx], returns[idx], cfg)
+                self.opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                self.opt.step()
+                for key, v in s.items():
+                    stats[key] = stats.get(key, 0.0) + v / (cfg.epochs * cfg.minibatches)
+        return stats
+
+    def run(self, log=print, stop_after_s: float | None = None) -> dict:
+        cfg = self.cfg
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        log_path = self.run_dir / "log.jsonl"
+        start = time.time()
+        episodes: list[dict] = []
+        while self.env_steps < cfg.total_env_steps:
+            t0 = time.time()
+            roll = self.collect()
+            t1 = time.time()
+            stats = self.update(roll)
+            self.iteration += 1
+            episodes += self.env.pop_finished()
+            rec = {"iteration": self.iteration, "env_steps": self.env_steps, **stats,
+                   "charts/reward": float(roll["rewards"].mean()),
+                   "charts/mpjpe_mm": 1000 * float(np.mean([i["mpjpe_m"] for i in roll["infos"]])),
+                   "charts/sps": round(cfg.horizon * cfg.env.num_envs / (time.time() - t0)),
+                   "charts/collect_s": round(t1 - t0, 2), "charts/update_s": round(time.time() - t1, 2),
+                   "charts/action_std": float(self.model.log_std.detach().exp().mean())}  # fmt: skip
+            for k in ("r_ig", "r_root", "d_pos", "d_vel"):
+                rec[f"reward/{k}"] = float(np.mean([i[f"reward/{k}"] for i in roll["infos"]]))
+            if episodes and self.iteration % 5 == 0:
+                rec["charts/episode_return"] = float(np.mean([e["return"] for e in episodes]))
+                rec["charts/episode_length"] = float(np.mean([e["length"] for e in episodes]))
+                rec["charts/fail_rate"] = float(np.mean([e["failed"] for e in episodes]))
+                rec["charts/clip_fail_rate_ema"] = float(self.env.fail_rate.mean())
+                episodes = []
+            self.history.append(rec)
+            with log_path.open("a") as f:
+                f.write(json.dumps(rec) + "\n")
+            if self.iteration % 5 == 0:
+                log(f"it {self.iteration} steps {self.env_steps} reward {rec['charts/reward']:.3f} mpjpe {rec['charts/mpjpe_mm']:.0f} mm "
+                    f"fail {rec.get('charts/fail_rate', float('nan')):.2f} sps {rec['charts/sps']} std {rec['charts/action_std']:.3f}")
+            if self.iteration % cfg.save_every == 0:
+                self.save()
+            if stop_after_s is not None and time.time() - start > stop_after_s:
+                break
+        self.save()
+        return self.history[-1] if self.history else {}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    return x
