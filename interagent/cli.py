@@ -135,6 +135,16 @@ def cmd_track_eval(args: argparse.Namespace) -> dict:
     return out
 
 
+def cmd_collect(args: argparse.Namespace) -> dict:
+    from interagent import paths
+    from interagent.tracking.collect import CollectConfig, collect
+
+    cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=args.noise, seed=args.seed)
+    out = args.out or str(paths.data_dir() / "rollouts" / "v1")
+    manifest = collect(args.checkpoint, out, cfg, motions=args.motions, workers=args.workers, limit=args.clips, progress=not args.json)
+    return dict(manifest, path=out)
+
+
 def cmd_bench_env(args: argparse.Namespace) -> dict:
     from interagent.bench import bench_env
 
@@ -175,6 +185,17 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")
     sp.add_argument("--threads", type=int, default=2)
+    sp.add_argument("--motions", default=None, help="motion library folder")
+
+    sp = add(sub, "collect", cmd_collect, "noisy tracker rollouts -> state-action dataset (resumable)")
+    sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
+    sp.add_argument("--out", default=None, help="output folder (default: data/rollouts/v1)")
+    sp.add_argument("--rollouts", type=int, default=8, help="successful rollouts kept per clip")
+    sp.add_argument("--max-tries", type=int, default=24, help="attempts per clip")
+    sp.add_argument("--noise", type=float, default=0.01, help="action noise std, policy units")
+    sp.add_argument("--clips", type=int, default=None, help="N clips per split (quick)")
+    sp.add_argument("--workers", type=int, default=2)
+    sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--motions", default=None, help="motion library folder")
 
     motions = sub.add_parser("motions", help="the two-person motion library").add_subparsers(dest="what", required=True)

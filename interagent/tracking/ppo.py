@@ -227,7 +227,6 @@ class Trainer:
         returns = adv + roll["values"]
         flat = lambda x: x.reshape(-1, *x.shape[3:])  # noqa: E731  (T, N, 2, ...) -> (T*N*2, ...)
         obs, actions, logp, adv, returns = map(flat, (roll["obs"], roll["actions"], roll["logp"], adv, returns))
-        model.norm.update(obs)
         stats: dict[str, float] = {}
         size = obs.shape[0] // cfg.minibatches
         for _ in range(cfg.epochs):
@@ -237,10 +236,15 @@ class Trainer:
                 loss, s = ppo_loss(model, obs[idx], actions[idx], logp[idx], adv[idx], returns[idx], cfg)
                 self.opt.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                # Clip the two networks apart: early value errors are large, and one joint
+                # norm would let them shrink the policy's gradient to nothing.
+                nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
                 self.opt.step()
                 for key, v in s.items():
                     stats[key] = stats.get(key, 0.0) + v / (cfg.epochs * cfg.minibatches)
+        # Only now: the rollout's log-probabilities were taken under the old statistics.
+        model.norm.update(obs)
         return stats
 
     def run(self, log=print, stop_after_s: float | None = None) -> dict:

@@ -1,0 +1,181 @@
+"""State-action dataset from noisy tracker rollouts (paper, "Data collection").
+
+For each clip the tracker runs from the first frame with Gaussian action noise
+(sigma = 0.01 in the policy's action units) and we record the *noisy* states with the
+*clean* actions pi(s_t, s_ref): the PD targets the noiseless policy asks for in the state it
+is actually in. A rollout is kept when it succeeds (no fall, mean joint error under 0.15 m);
+each clip gets `rollouts` kept rollouts out of at most `max_tries` attempts, and clips that
+never succeed are reported.
+
+Output folder: `shard_XXXX.npz` (qpos (F, 2, 35), qvel (F, 2, 34), target (F, 2, 28) clean PD
+targets in radians, offsets, meta per rollout: clip id, kind, split, texts, try) and
+`manifest.json` (config, seed, tracker checkpoint hash, counts per kind). Shards are written
+one by one; a rerun skips the shards that exist, so an interrupted collection resumes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from multiprocessing import Pool
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from interagent.tracking.evaluate import SUCCESS_MPJPE_M
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    rollouts: int = 8
+    """Successful rollouts kept per clip."""
+    max_tries: int = 24
+    """Attempts per clip before giving up on it."""
+    noise: float = 0.01
+    """Std of the Gaussian action noise, in the policy's action units."""
+    clips_per_shard: int = 16
+    envs: int = 64
+    seed: int = 0
+
+
+def file_hash(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple[list[dict], dict[str, int]]:
+    """Run the clips (MotionClip list) until each has `rollouts` successes or `max_tries` attempts."""
+    from interagent.tracking.env import TrackingEnv
+    from interagent.tracking.reference import ReferenceBank
+
+    bank = ReferenceBank.from_clips(clips)
+    n_envs = min(cfg.envs, cfg.max_tries * len(clips))
+    env = TrackingEnv(bank, replace(env_cfg, num_envs=n_envs, random_start=False), seed=seed)
+    rng = np.random.default_rng(seed)
+    kept: dict[int, list[dict]] = {c: [] for c in range(len(clips))}
+    tries = {c: 0 for c in range(len(clips))}
+
+    def next_clip() -> int:
+        open_ = [c for c in kept if len(kept[c]) < cfg.rollouts and tries[c] < cfg.max_tries]
+        return min(open_, key=lambda c: (len(kept[c]) + sum(1 for e in slot if e == c), tries[c])) if open_ else -1
+
+    slot = np.full(n_envs, -1)
+    rec = [None] * n_envs
+
+    def start(i: int) -> None:
+        c = next_clip()
+        slot[i] = c
+        if c >= 0:
+            tries[c] += 1
+            env.reset_envs(np.array([i]), clips=np.array([c]))
+            rec[i] = {"qpos": [], "qvel": [], "target": [], "try": tries[c]}
+
+    env.pop_finished()
+    for i in range(n_envs):
+        start(i)
+    obs = env.observe()
+    while (slot >= 0).any():
+        with torch.no_grad():
+            clean = model.act(obs, deterministic=True).numpy().astype(np.float64)
+        noisy = clean + cfg.noise * rng.standard_normal(clean.shape)
+        qpos, qvel, target = env.qpos[:, env.qpos_idx].copy(), env.qvel[:, env.qvel_idx].copy(), env.targets(clean)
+        for i in np.flatnonzero(slot >= 0):
+            rec[i]["qpos"].append(qpos[i])
+            rec[i]["qvel"].append(qvel[i])
+            rec[i]["target"].append(target[i])
+        obs, _, _, _, info = env.step(noisy)
+        for ep, i in zip(env.pop_finished(), info.get("done_ids", [])):
+            c = slot[i]
+            if c < 0:
+                continue
+            if not ep["failed"] and ep["mpjpe_m"] < SUCCESS_MPJPE_M and len(kept[c]) < cfg.rollouts:
+                kept[c].append({k: np.asarray(v, dtype=np.float32) for k, v in rec[i].items() if k != "try"} | {"try": rec[i]["try"]})
+            start(i)
+        obs = env.observe()
+    out = []
+    for c, eps in kept.items():
+        for k, ep in enumerate(eps):
+            out.append(dict(ep, clip_id=clips[c].clip_id, kind=clips[c].kind, texts=clips[c].texts, rollout=k))
+    return out, {clips[c].clip_id: tries[c] for c in kept}
+
+
+def _shard_job(job) -> dict:
+    shard, clip_ids, split_of, ckpt, motions, cfg, out_dir = job
+    from interagent.cli import load_tracker
+    from interagent.motion.dataset import MotionLibrary
+
+    torch.set_num_threads(1)
+    path = Path(out_dir) / f"shard_{shard:04d}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            return json.loads(bytes(z["summary"]).decode())
+    model, env_cfg, _ = load_tracker(ckpt)
+    env_cfg = replace(env_cfg, threads=1)
+    lib = MotionLibrary.open(motions) if motions else MotionLibrary.open_default()
+    clips = [lib.get(c) for c in clip_ids]
+    rollouts, tries = rollout_clips(model, env_cfg, clips, cfg, seed=cfg.seed * 100_003 + shard)
+    counts = {c: 0 for c in clip_ids}
+    for r in rollouts:
+        counts[r["clip_id"]] += 1
+    summary = {"shard": shard, "tries": tries, "kept": counts}
+    offsets = np.cumsum([0] + [len(r["qpos"]) for r in rollouts])
+    cat = lambda k, w: np.concatenate([r[k] for r in rollouts]) if rollouts else np.zeros((0, 2, w), np.float32)  # noqa: E731
+    meta = [{"clip_id": r["clip_id"], "kind": r["kind"], "split": split_of[r["clip_id"]], "texts": r["texts"],
+             "rollout": r["rollout"], "try": r["try"]} for r in rollouts]  # fmt: skip
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), offsets=offsets,
+             meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), summary=np.frombuffer(json.dumps(summary).encode(), np.uint8))  # fmt: skip
+    tmp.rename(path)
+    return summary
+
+
+def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = CollectConfig(), splits=("train", "val", "test"),
+            motions: str | None = None, workers: int = 2, limit: int | None = None, progress: bool = True) -> dict:
+    from interagent.motion.dataset import MotionLibrary
+
+    lib = MotionLibrary.open(motions) if motions else MotionLibrary.open_default()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ids, split_of = [], {}
+    for s in splits:
+        chosen = lib.clip_ids(s)
+        if limit:
+            chosen = chosen[:: max(1, len(chosen) // limit)][:limit]
+        ids += chosen
+        split_of.update({c: s for c in chosen})
+    digest = file_hash(checkpoint_path)
+    manifest_path = out_dir / "manifest.json"
+    if manifest_path.is_file():
+        old = json.loads(manifest_path.read_text())
+        if old.get("tracker_hash") != digest or old.get("config") != asdict(cfg):
+            raise ValueError(f"{out_dir} holds a collection from another tracker or config; choose a new --out")
+    header = {"tracker": str(checkpoint_path), "tracker_hash": digest, "config": asdict(cfg), "motions": lib.manifest["version"], "seed": cfg.seed}
+    manifest_path.write_text(json.dumps(dict(header, complete=False), indent=1))
+    jobs = [(k, ids[i : i + cfg.clips_per_shard], split_of, str(checkpoint_path), motions, cfg, str(out_dir))
+            for k, i in enumerate(range(0, len(ids), cfg.clips_per_shard))]  # fmt: skip
+    start, summaries = time.time(), []
+    with Pool(max(1, workers)) as pool:
+        for k, s in enumerate(pool.imap(_shard_job, jobs)):
+            summaries.append(s)
+            if progress:
+                print(f"\rshard {k + 1}/{len(jobs)} ({time.time() - start:.0f} s)", end="", file=sys.stderr)
+    if progress:
+        print(file=sys.stderr)
+    kept = {c: n for s in summaries for c, n in s["kept"].items()}
+    tries = {c: n for s in summaries for c, n in s["tries"].items()}
+    kinds: dict[str, dict] = {}
+    for c, n in kept.items():
+        k = kinds.setdefault(c.rsplit("_", 1)[0], {"clips": 0, "complete": 0, "rollouts": 0})
+        k["clips"] += 1
+        k["complete"] += int(n >= cfg.rollouts)
+        k["rollouts"] += n
+    manifest = dict(header, complete=True, clips=len(kept), rollouts=int(sum(kept.values())),
+                    frames=None, clips_never_succeeded=sorted(c for c, n in kept.items() if n == 0),
+                    clips_incomplete=sorted(c for c, n in kept.items() if 0 < n < cfg.rollouts),
+                    mean_tries=float(np.mean(list(tries.values()))), kinds=kinds, seconds=round(time.time() - start, 1))  # fmt: skip
+    manifest["frames"] = int(sum(int(np.load(p)["offsets"][-1]) for p in sorted(out_dir.glob("shard_*.npz")) if not p.name.endswith(".tmp.npz")))
+    manifest_path.write_text(json.dumps(manifest, indent=1))
+    return manifest

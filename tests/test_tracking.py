@@ -1,0 +1,192 @@
+"""Tracking: reward terms, GAE, the batched env, PPO learning, checkpoints and resuming."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from interagent import checkpoint
+from interagent.motion import library as L
+from interagent.motion.clip import MotionClip
+from interagent.sim.kinematics import BodyState
+from interagent.tracking.env import OBS_DIM, EnvConfig, TrackingEnv
+from interagent.tracking.ppo import PPOConfig, Trainer, gae
+from interagent.tracking.reference import ReferenceBank
+from interagent.tracking.rewards import RewardConfig, edge_weights, tracking_reward
+
+
+def _clips(kinds=("handshake", "wave", "bow"), seed=0) -> list[MotionClip]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in kinds:
+        p = L.sample_params(k, rng)
+        out.append(L.generate(k, p, f"{k}_0", ["t"])[0])
+    return out
+
+
+@pytest.fixture(scope="module")
+def bank():
+    return ReferenceBank.from_clips(_clips())
+
+
+def _state(bank, frames) -> BodyState:
+    return BodyState(*(torch.from_numpy(x[frames]) for x in (bank.body_pos, bank.body_rot, bank.body_linvel, bank.body_angvel)))
+
+
+def test_reward_is_one_when_simulation_equals_reference(bank):
+    ref = _state(bank, np.arange(0, 40, 7))
+    out = tracking_reward(ref, ref, RewardConfig())
+    torch.testing.assert_close(out["reward"], torch.ones_like(out["reward"]), rtol=0, atol=1e-6)
+    assert out["reward"].shape == (6, 2)
+
+
+def test_reward_falls_off_as_the_simulation_diverges(bank):
+    ref = _state(bank, np.arange(0, 40, 7))
+    rewards = []
+    for shift in (0.0, 0.02, 0.05, 0.1, 0.3):
+        sim = BodyState(ref.pos.clone(), ref.rot, ref.linvel, ref.angvel)
+        sim.pos[:, 0, 5] += shift  # move agent 0's right hand
+        rewards.append(tracking_reward(sim, ref, RewardConfig())["reward"][:, 0].mean().item())
+    assert rewards[0] == pytest.approx(1.0, abs=1e-6)
+    assert all(a > b for a, b in zip(rewards, rewards[1:]))
+    # Moving the whole of agent 0 costs its root reward, and both agents' graph reward (the
+    # cross edges change), but not agent 1's root reward.
+    pos = ref.pos.clone()
+    pos[:, 0] += torch.tensor([0.2, 0.0, 0.0], dtype=torch.float64)
+    out = tracking_reward(BodyState(pos, ref.rot, ref.linvel, ref.angvel), ref, RewardConfig())
+    assert (out["r_root"][:, 0] < 0.7).all() and (out["r_root"][:, 1] > 0.999).all()
+    assert (out["r_ig"] < 0.999).all()
+
+
+def test_edge_weights_favour_close_pairs_and_sum_to_one(bank):
+    ref = _state(bank, np.array([0]))
+    w_self, w_cross = edge_weights(ref.pos, 0.5)
+    torch.testing.assert_close(w_cross.sum(dim=(-1, -2)), torch.ones(1, 2, dtype=torch.float64))
+    d = (ref.pos.flip(-3)[..., None, :, :] - ref.pos[..., :, None, :]).norm(dim=-1)
+    flat_w, flat_d = w_cross.flatten(), d.flatten()
+    assert flat_w[flat_d.argmin()] > flat_w[flat_d.argmax()]
+
+
+def test_gae_matches_a_hand_computation():
+    r = torch.tensor([[1.0], [1.0], [1.0]])
+    v = torch.tensor([[0.5], [0.5], [0.5]])
+    nv = torch.tensor([[0.5], [0.5], [2.0]])
+    term = torch.tensor([[0.0], [1.0], [0.0]])  # the second step ends in a fall
+    done = term.clone()
+    adv = gae(r, v, nv, term, done, gamma=0.9, lam=0.8)
+    a2 = 1 + 0.9 * 2.0 - 0.5
+    a1 = 1 - 0.5
+    a0 = (1 + 0.9 * 0.5 - 0.5) + 0.9 * 0.8 * a1
+    torch.testing.assert_close(adv[:, 0], torch.tensor([a0, a1, a2]))
+    # A truncation (done, not terminated) bootstraps but does not carry the advantage back.
+    adv = gae(r, v, nv, torch.zeros_like(term), done, gamma=0.9, lam=0.8)
+    assert adv[1, 0] == pytest.approx(1 + 0.9 * 0.5 - 0.5)
+
+
+def test_env_resets_to_the_reference_and_reports_episodes(bank):
+    env = TrackingEnv(bank, EnvConfig(num_envs=4, random_start=False), seed=0)
+    obs = env.observe()
+    assert obs.shape == (4, 2, OBS_DIM) and torch.isfinite(obs).all()
+    sim, ref = env.sim_state(), env.ref_state(0)
+    torch.testing.assert_close(sim.pos, ref.pos, rtol=0, atol=1e-9)
+    for _ in range(15):
+        obs, reward, term, trunc, info = env.step(np.zeros((4, 2, 28)))
+    assert reward.shape == (4, 2) and (reward > 0.3).all()  # PD on the reference stays close at first
+    env.step(np.full((4, 2, 28), 30.0))  # absurd targets (clipped to the ranges) soon end episodes
+    for _ in range(60):
+        env.step(np.full((4, 2, 28), 30.0))
+    eps = env.pop_finished()
+    assert eps and any(e["failed"] for e in eps)
+
+
+def test_env_is_deterministic(bank):
+    outs = []
+    for _ in range(2):
+        env = TrackingEnv(bank, EnvConfig(num_envs=3), seed=5)
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            obs, *_ = env.step(rng.normal(size=(3, 2, 28)))
+        outs.append(obs)
+    torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=0)
+
+
+def _tiny_cfg(**kw) -> PPOConfig:
+    return PPOConfig(env=EnvConfig(num_envs=8, threads=1), horizon=16, hidden=(64, 64), save_every=5, seed=1, **kw)
+
+
+def test_short_ppo_run_improves_the_return(tmp_path):
+    """Start from a policy that offsets every PD target by 0.125 rad: PPO must learn to track."""
+    torch.manual_seed(0)
+    bank = ReferenceBank.from_clips(_clips(("wave",)))
+    cfg = PPOConfig(env=EnvConfig(num_envs=16, threads=1), horizon=32, hidden=(64, 64), epochs=4, minibatches=4,
+                    lr=1e-3, init_log_std=-1.5, total_env_steps=16 * 32 * 40, save_every=1000, seed=1)  # fmt: skip
+    trainer = Trainer(bank, cfg, tmp_path / "run")
+    trainer.model.actor[-1].bias.data.fill_(0.5)
+    trainer.run(log=lambda *_: None)
+    rewards = [h["charts/reward"] for h in trainer.history]
+    assert np.mean(rewards[-8:]) > np.mean(rewards[:8]) + 0.05, np.round(rewards, 3)
+
+
+def test_resume_continues_the_step_count_and_refuses_other_data(tmp_path):
+    bank = ReferenceBank.from_clips(_clips(("bow",)))
+    cfg = _tiny_cfg(total_env_steps=8 * 16 * 3)
+    first = Trainer(bank, cfg, tmp_path / "run")
+    first.run(log=lambda *_: None)
+    assert first.env_steps == 8 * 16 * 3
+    again = Trainer(bank, replace(cfg, total_env_steps=8 * 16 * 5), tmp_path / "run")
+    assert again.iteration == 3 and again.env_steps == first.env_steps
+    for a, b in zip(first.model.parameters(), again.model.parameters()):
+        torch.testing.assert_close(a, b)
+    again.run(log=lambda *_: None)
+    assert again.iteration == 5 and again.env_steps == 8 * 16 * 5
+    with pytest.raises(checkpoint.CheckpointError, match="other clips"):
+        Trainer(ReferenceBank.from_clips(_clips(("wave",))), cfg, tmp_path / "run")
+
+
+def test_missing_and_wrong_checkpoints_are_refused(tmp_path):
+    from interagent.cli import load_tracker
+
+    with pytest.raises(FileNotFoundError, match="interagent track train"):
+        load_tracker(str(tmp_path / "absent.safetensors"))
+    checkpoint.save(tmp_path / "other.safetensors", {"x": torch.zeros(1)}, {"kind": "inter_dit"})
+    with pytest.raises(checkpoint.CheckpointError, match="not a 'tracker'"):
+        load_tracker(str(tmp_path / "other.safetensors"))
+    (tmp_path / "junk.safetensors").write_bytes(b"not a checkpoint")
+    (tmp_path / "junk.json").write_text('{"kind": "tracker"}')
+    with pytest.raises(checkpoint.CheckpointError, match="corrupt"):
+        load_tracker(str(tmp_path / "junk.safetensors"))
+
+
+class _ZeroPolicy:
+    """Asks for exactly the reference pose: the clean PD target is the next reference frame."""
+
+    def act(self, obs, deterministic=True):
+        return torch.zeros(obs.shape[:-1] + (28,))
+
+
+def test_collection_records_noisy_states_with_clean_actions(bank):
+    from interagent.sim.kinematics import skeleton
+    from interagent.tracking.collect import CollectConfig, rollout_clips
+
+    # The first 0.6 s of two clips: short enough for PD on the reference alone to stay up.
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
+    cfg = CollectConfig(rollouts=2, max_tries=4, noise=0.5, envs=4)
+    env_cfg = EnvConfig(num_envs=4, threads=1)
+    noisy, tries = rollout_clips(_ZeroPolicy(), env_cfg, clips, cfg, seed=0)
+    assert noisy, "no successful rollout"
+    assert all(1 <= n <= 4 for n in tries.values())
+    lo, hi = skeleton().dof_range.T
+    ref = {c.clip_id: c for c in clips}
+    for r in noisy:
+        clip = ref[r["clip_id"]]
+        t = len(r["qpos"])
+        expected = np.clip(clip.dof[1 : t + 1].astype(np.float64), lo, hi)  # next reference frames
+        expected = np.concatenate([expected, np.repeat(expected[-1:], t - len(expected), 0)])
+        np.testing.assert_allclose(r["target"], expected, atol=1e-5)  # the clean action, not the noisy one
+    clean, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, CollectConfig(rollouts=2, max_tries=4, noise=0.0, envs=4), seed=0)
+    a = next(r for r in noisy if r["rollout"] == 0)
+    b = next(r for r in clean if r["clip_id"] == a["clip_id"] and r["rollout"] == 0)
+    n = min(len(a["qpos"]), len(b["qpos"]))
+    assert np.abs(a["qpos"][:n] - b["qpos"][:n]).max() > 1e-3  # the noise moved the recorded states
+    np.testing.assert_array_equal(a["target"][:n], b["target"][:n])  # ... but not the actions
