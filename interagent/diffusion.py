@@ -1,0 +1,78 @@
+"""Diffusion for Inter-DiT: cosine noise schedule, the clean-sample loss, a DDIM sampler with
+classifier-free guidance and an inpainting hook (reactive control).
+
+The model predicts the clean window X (paper: L = E ||X - Phi(X^(t), t, c, S)||, taken here as
+the mean squared error of each modality, averaged over the modalities). Windows are dicts of
+tensors keyed "p", "e", "a" with shape (B, 2, m, dim), in normalised units.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+
+class CosineSchedule:
+    """alpha_bar(t) = cos^2(((t / T) + s) / (1 + s) * pi / 2) (Nichol & Dhariwal), t = 0 .. T-1."""
+
+    def __init__(self, timesteps: int = 1000, s: float = 0.008):
+        self.timesteps = timesteps
+        steps = torch.arange(timesteps + 1, dtype=torch.float64) / timesteps
+        f = torch.cos((steps + s) / (1 + s) * torch.pi / 2) ** 2
+        alpha_bar = (f / f[0])[1:].clamp(1e-5, 1.0)
+        self.alpha_bar = alpha_bar.float()
+
+    def ab(self, t: torch.Tensor) -> torch.Tensor:
+        return self.alpha_bar[t]
+
+
+def _bcast(v: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    return v.view(-1, *([1] * (x.dim() - 1)))
+
+
+def q_sample(sched: CosineSchedule, x0: dict, t: torch.Tensor, noise: dict | None = None) -> dict:
+    """Noisy windows x_t = sqrt(ab) x0 + sqrt(1 - ab) eps."""
+    ab = sched.ab(t)
+    noise = noise or {k: torch.randn_like(v) for k, v in x0.items()}
+    return {k: _bcast(ab.sqrt(), v) * v + _bcast((1 - ab).sqrt(), v) * noise[k] for k, v in x0.items()}
+
+
+def diffusion_loss(model, sched: CosineSchedule, x0: dict, text: torch.Tensor, hist: dict, cfg_dropout: float = 0.1) -> tuple[torch.Tensor, dict]:
+    """Clean-sample loss with random timesteps; a `cfg_dropout` share of text embeddings is zeroed."""
+    b = text.shape[0]
+    t = torch.randint(0, sched.timesteps, (b,))
+    keep = (torch.rand(b) >= cfg_dropout).float()[:, None]
+    pred = model(q_sample(sched, x0, t), t, text * keep, hist)
+    per = {k: (pred[k] - x0[k]).pow(2).mean() for k in x0}
+    loss = sum(per.values()) / len(per)
+    return loss, {f"loss/{k}": v.item() for k, v in per.items()}
+
+
+@torch.no_grad()
+def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes: dict[str, tuple], steps: int = 5,
+           guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None) -> dict:
+    """DDIM (eta = 0) from pure noise in `steps` steps.
+
+    Classifier-free guidance: x0 = x0(empty text) + guidance * (x0(text) - x0(empty text));
+    guidance 1 is the conditional model alone (one forward pass). `inpaint(x0) -> x0` runs on
+    every predicted clean window before the next step (reactive mode overwrites the pinned
+    agent's proprioception there)."""
+    b = text.shape[0]
+    x = {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
+    ts = torch.linspace(sched.timesteps - 1, 0, steps).round().long()
+    for i, t in enumerate(ts):
+        tt = t.repeat(b)
+        if guidance == 1.0:
+            x0 = model(x, tt, text, hist)
+        else:
+            both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), torch.cat([text, torch.zeros_like(text)]),
+                         {k: torch.cat([v, v]) for k, v in hist.items()})  # fmt: skip
+            x0 = {k: v[b:] + guidance * (v[:b] - v[b:]) for k, v in both.items()}
+        if inpaint is not None:
+            x0 = inpaint(x0)
+        if i == len(ts) - 1:
+            return x0
+        ab, ab_next = sched.ab(t), sched.ab(ts[i + 1])
+        x = {k: ab_next.sqrt() * x0[k] + (1 - ab_next).sqrt() * (x[k] - ab.sqrt() * x0[k]) / (1 - ab).sqrt() for k in x}
+    return x0

@@ -1,0 +1,1 @@
+"""Inter-DiT model: configuration, network, text encoders."""

@@ -1,0 +1,95 @@
+"""Inter-DiT configurations: one dataclass, stored inside every checkpoint, and a registry of
+named sizes and ablation variants (every ablation of the paper is one name away)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from interagent.features import RS_DIM
+from interagent.sim import constants as C
+
+
+@dataclass(frozen=True)
+class InterDiTConfig:
+    extero: str = "sig"
+    """Exteroception: "rs" (relative state), "fig" (full interaction graph) or "sig" (sparse)."""
+    streams: int = 3
+    """1: all modalities in one stream; 2: state / action; 3: proprio / extero / action."""
+    sparsity: float = 0.5
+    """Fraction of IG edges SIG keeps per query (1, 3/4, 1/2, 1/4, 1/8)."""
+    sig_mode: str = "edge"
+    """SIG keeps single edges ("edge") or all edges of a joint together ("joint")."""
+    depth: int = 4
+    width: int = 768
+    heads: int = 8
+    sig_heads: int = 4
+    mlp_ratio: float = 4.0
+    horizon: int = 4
+    """m: frames predicted per sample."""
+    history: int = 364
+    """h: frames in the history buffer."""
+    history_keep: int = 4
+    """Most recent history frames kept as they are."""
+    history_samples: int = 12
+    """The older h - keep frames, uniformly downsampled to this many."""
+    text_encoder: str = "minilm"
+    text_dim: int = 384
+    cfg_dropout: float = 0.1
+    """Fraction of text embeddings zeroed in training (classifier-free guidance)."""
+    guidance: float = 3.5
+    train_timesteps: int = 1000
+    sample_steps: int = 5
+    """DDIM steps at sampling."""
+
+    def __post_init__(self):
+        if self.extero not in ("rs", "fig", "sig"):
+            raise ValueError(f"extero must be rs, fig or sig, not {self.extero!r}")
+        if self.streams not in (1, 2, 3):
+            raise ValueError(f"streams must be 1, 2 or 3, not {self.streams}")
+
+    @property
+    def extero_dim(self) -> int:
+        return RS_DIM if self.extero == "rs" else C.FIG_EDGES * 3
+
+    @property
+    def history_tokens(self) -> int:
+        return self.history_samples + self.history_keep
+
+    def history_offsets(self) -> list[int]:
+        """Frame offsets (<= 0) of the history tokens relative to the current frame."""
+        old = self.history - self.history_keep
+        stride = old / self.history_samples
+        first = [-(self.history - 1) + int(round(k * stride)) for k in range(self.history_samples)]
+        return first + list(range(-self.history_keep + 1, 1))
+
+
+_BASES = {
+    # The paper's size, for GPU users (4 blocks, width 768; batch 256, 80K iterations).
+    "paper": InterDiTConfig(),
+    # Sized for two CPU cores: trains to a useful model in a few hours, runs the studio live.
+    "cpu": InterDiTConfig(depth=2, width=128, heads=4, sig_heads=4, mlp_ratio=2.0),
+}
+_VARIANTS = {
+    "sig3": dict(extero="sig", streams=3),
+    "fig3": dict(extero="fig", streams=3),
+    "fig2": dict(extero="fig", streams=2),
+    "fig1": dict(extero="fig", streams=1),
+    "rs3": dict(extero="rs", streams=3),
+    **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},
+    **{f"sig3_joint_{name}": dict(extero="sig", streams=3, sparsity=r, sig_mode="joint")
+       for name, r in (("3of4", 0.75), ("1of2", 0.5), ("1of4", 0.25), ("1of8", 0.125))},  # fmt: skip
+}
+
+
+def named_config(name: str) -> InterDiTConfig:
+    """"cpu", "paper", or "<base>-<variant>" / "<variant>" (on the cpu base), e.g. "paper-fig2"."""
+    base, _, variant = name.partition("-") if "-" in name else (("cpu", "", name) if name in _VARIANTS else (name, "", ""))
+    if base not in _BASES:
+        raise KeyError(f"unknown Inter-DiT config {name!r}; bases: {', '.join(_BASES)}; variants: {', '.join(_VARIANTS)}")
+    if variant and variant not in _VARIANTS:
+        raise KeyError(f"unknown Inter-DiT variant {variant!r}; variants: {', '.join(_VARIANTS)}")
+    return replace(_BASES[base], **_VARIANTS.get(variant, {}))
+
+
+def config_names() -> list[str]:
+    return list(_BASES) + list(_VARIANTS)

@@ -1,0 +1,223 @@
+"""Inter-DiT: the multi-stream diffusion transformer (paper Method, Figs. overview and block).
+
+Order of this file (after DiT's models.py): embedders, block, final layer, model.
+
+Shapes (B samples, 2 agents, m = horizon, L = history tokens):
+    noisy window  x_t["p"] (B, 2, m, 223), x_t["e"] (B, 2, m, E), x_t["a"] (B, 2, m, 28)
+    history       hist["p"] (B, 2, L, 223), hist["e"] (B, 2, L, E)
+    text          (B, text_dim), timestep t (B,)
+    output        the predicted clean window, same keys and shapes as x_t
+with E = 226 (RS) or 675 (FIG / SIG: 15 x 15 edges x 3). Both agents run through the same
+weights as one batch of 2B; at every block each agent attends to the other's hidden features
+from the block's input, so swapping the agents swaps the outputs.
+
+Streams: 3 = proprio | extero | action, 2 = state (proprio + extero) | action, 1 = everything.
+A block = adaLN -> inter-stream fusion attention (per-stream projections into a shared space,
+joint self-attention, split, per-stream projections) -> adaLN -> context-aware conditioning
+attention (all streams as queries, one dedicated cross-attention layer per cue in turn:
+history proprioception, history exteroception, then the other agent's hidden features of each
+stream: 2 + streams layers) -> per-stream projections -> adaLN -> per-stream feed-forward.
+With SIG the exteroception edges enter through sparse IG attention (sig_attention.py) rather
+than a linear projection, for the noisy window and for the history alike.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from interagent.model.config import InterDiTConfig
+from interagent.model.sig_attention import SparseIGAttention
+from interagent.sim import constants as C
+
+MODALITIES = ("p", "e", "a")
+STREAM_GROUPS = {3: (("p",), ("e",), ("a",)), 2: (("p", "e"), ("a",)), 1: (("p", "e", "a"),)}
+
+
+# ---- embedders ---------------------------------------------------------------------------
+
+
+def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10_000.0) -> torch.Tensor:
+    half = dim // 2
+    freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32) / half)
+    args = t.float()[:, None] * freqs[None]
+    return torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
+
+
+class TimestepEmbedder(nn.Module):
+    def __init__(self, width: int):
+        super().__init__()
+        self.width = width
+        self.mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mlp(timestep_embedding(t, self.width))
+
+
+class ExteroEmbedder(nn.Module):
+    """Exteroception (B, L, E) -> tokens (B, L, d): linear for RS / FIG, sparse IG attention
+    with per-frame queries for SIG."""
+
+    def __init__(self, cfg: InterDiTConfig, length: int):
+        super().__init__()
+        d = cfg.width
+        self.sig = SparseIGAttention(d, cfg.sig_heads, cfg.sparsity, cfg.sig_mode) if cfg.extero == "sig" else None
+        self.proj = None if self.sig else nn.Linear(cfg.extero_dim, d)
+        self.queries = nn.Parameter(torch.randn(length, d) * 0.02) if self.sig else None
+
+    def forward(self, e: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
+        if self.sig is None:
+            return self.proj(e)
+        b, length, _ = e.shape
+        q = self.queries[None, :length].expand(b, -1, -1)
+        if cond is not None:
+            q = q + cond[:, None]
+        edges = e.reshape(b, length, C.N_BODIES, C.N_BODIES, 3)
+        # Each query frame reads the edges of its own frame when the heads tile the frames.
+        return self.sig(q, edges)
+
+
+def modulate(x, shift, scale):
+    return x * (1 + scale[:, None]) + shift[:, None]
+
+
+class Attention(nn.Module):
+    """Multi-head attention (scaled dot product) with separate query and key/value sources."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.q = nn.Linear(width, width)
+        self.kv = nn.Linear(width, 2 * width)
+        self.out = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor | None = None) -> torch.Tensor:
+        ctx = x if ctx is None else ctx
+        b, lq, d = x.shape
+        q = self.q(x).view(b, lq, self.heads, -1).transpose(1, 2)
+        k, v = self.kv(ctx).view(b, ctx.shape[1], 2, self.heads, -1).permute(2, 0, 3, 1, 4)
+        y = nn.functional.scaled_dot_product_attention(q, k, v)
+        return self.out(y.transpose(1, 2).reshape(b, lq, d))
+
+
+# ---- block --------------------------------------------------------------------------------
+
+
+class MultiStreamBlock(nn.Module):
+    """One multi-stream DiT block for one agent (the other agent's features come in as cues)."""
+
+    def __init__(self, cfg: InterDiTConfig, n_streams: int):
+        super().__init__()
+        d, s = cfg.width, n_streams
+        self.n = s
+        self.norm = nn.LayerNorm(d, elementwise_affine=False, eps=1e-6)
+        # adaLN: per stream, (shift, scale, gate) for fusion, context and feed-forward.
+        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, s * 9 * d))
+        self.fuse_in = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
+        self.fuse = Attention(d, cfg.heads)
+        self.fuse_out = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
+        self.cue_norm = nn.ModuleList(nn.LayerNorm(d) for _ in range(2 + s))
+        self.cues = nn.ModuleList(Attention(d, cfg.heads) for _ in range(2 + s))
+        self.ctx_out = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
+        hidden = int(d * cfg.mlp_ratio)
+        self.ffn = nn.ModuleList(nn.Sequential(nn.Linear(d, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, d)) for _ in range(s))
+
+    def forward(self, h: list[torch.Tensor], c: torch.Tensor, hist_p: torch.Tensor, hist_e: torch.Tensor, other: list[torch.Tensor]) -> list[torch.Tensor]:
+        """h: per stream (2B, m, d); c (2B, d); history tokens (2B, L, d); other: per stream (2B, m, d)."""
+        mods = self.modulation(c).chunk(self.n * 9, dim=-1)
+        mod = [mods[9 * i : 9 * (i + 1)] for i in range(self.n)]  # per stream: 9 x (2B, d)
+        m = h[0].shape[1]
+        # Inter-stream fusion attention.
+        x = torch.cat([self.fuse_in[i](modulate(self.norm(h[i]), mod[i][0], mod[i][1])) for i in range(self.n)], dim=1)
+        y = self.fuse(x).split(m, dim=1)
+        h = [h[i] + mod[i][2][:, None] * self.fuse_out[i](y[i]) for i in range(self.n)]
+        # Context-aware conditioning attention: the streams together as queries, each cue in turn.
+        q = torch.cat([modulate(self.norm(h[i]), mod[i][3], mod[i][4]) for i in range(self.n)], dim=1)
+        for k, cue in enumerate([hist_p, hist_e, *other]):
+            q = q + self.cues[k](q, self.cue_norm[k](cue))
+        y = q.split(m, dim=1)
+        h = [h[i] + mod[i][5][:, None] * self.ctx_out[i](y[i]) for i in range(self.n)]
+        # Per-stream feed-forward.
+        return [h[i] + mod[i][8][:, None] * self.ffn[i](modulate(self.norm(h[i]), mod[i][6], mod[i][7])) for i in range(self.n)]
+
+
+# ---- final layer ---------------------------------------------------------------------------
+
+
+class FinalLayer(nn.Module):
+    def __init__(self, width: int, out_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
+        self.linear = nn.Linear(width, out_dim)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        shift, scale = self.modulation(c).chunk(2, dim=-1)
+        return self.linear(modulate(self.norm(x), shift, scale))
+
+
+# ---- model --------------------------------------------------------------------------------
+
+
+class InterDiT(nn.Module):
+    def __init__(self, cfg: InterDiTConfig):
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.width
+        dims = {"p": C.PROPRIO_DIM, "e": cfg.extero_dim, "a": C.ACTION_DIM}
+        self.dims = dims
+        self.groups = STREAM_GROUPS[cfg.streams]
+        self.t_embed = TimestepEmbedder(d)
+        self.text_embed = nn.Linear(cfg.text_dim, d)
+        # Window embedders: every modality of a stream is projected and summed into its tokens.
+        self.window_proj = nn.ModuleDict({k: nn.Linear(dims[k], d) for k in ("p", "a")})
+        self.window_extero = ExteroEmbedder(cfg, cfg.horizon)
+        self.hist_proj = nn.Linear(dims["p"], d)
+        self.hist_extero = ExteroEmbedder(cfg, cfg.history_tokens)
+        self.window_pos = nn.Parameter(torch.zeros(len(self.groups), cfg.horizon, d))
+        self.hist_pos = nn.Parameter(torch.zeros(2, cfg.history_tokens, d))
+        self.blocks = nn.ModuleList(MultiStreamBlock(cfg, len(self.groups)) for _ in range(cfg.depth))
+        self.final = nn.ModuleList(FinalLayer(d, sum(dims[k] for k in g)) for g in self.groups)
+        self.initialize_weights()
+
+    def initialize_weights(self) -> None:
+        """Xavier linears, small positional embeddings, and zero-initialised adaLN outputs and
+        output layers: every block starts as the identity, the model predicts zeros (DiT)."""
+        for mod in self.modules():
+            if isinstance(mod, nn.Linear):
+                nn.init.xavier_uniform_(mod.weight)
+                nn.init.zeros_(mod.bias)
+        nn.init.normal_(self.window_pos, std=0.02)
+        nn.init.normal_(self.hist_pos, std=0.02)
+        for block in self.blocks:
+            nn.init.zeros_(block.modulation[-1].weight)
+            nn.init.zeros_(block.modulation[-1].bias)
+        for final in self.final:
+            for layer in (final.modulation[-1], final.linear):
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
+
+    def sig_modules(self) -> list[SparseIGAttention]:
+        return [e.sig for e in (self.window_extero, self.hist_extero) if e.sig is not None]
+
+    def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict) -> dict:
+        b = t.shape[0]
+        flat = lambda x: x.reshape(2 * b, *x.shape[2:])  # noqa: E731  (B, 2, ...) -> (2B, ...)
+        c = self.t_embed(t) + self.text_embed(text)  # (B, d)
+        c = c.repeat_interleave(2, dim=0)  # (2B, d), agent-major inside each sample
+        tokens = {"p": self.window_proj["p"](flat(x_t["p"])), "a": self.window_proj["a"](flat(x_t["a"])),
+                  "e": self.window_extero(flat(x_t["e"]), c)}  # fmt: skip
+        h = [sum(tokens[k] for k in g) + self.window_pos[i] for i, g in enumerate(self.groups)]
+        hist_p = self.hist_proj(flat(hist["p"])) + self.hist_pos[0]
+        hist_e = self.hist_extero(flat(hist["e"])) + self.hist_pos[1]
+        for block in self.blocks:
+            other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h]
+            h = block(h, c, hist_p, hist_e, other)
+        out = {}
+        for i, g in enumerate(self.groups):
+            y = self.final[i](h[i], c).view(b, 2, self.cfg.horizon, -1)
+            for k, part in zip(g, y.split([self.dims[k] for k in g], dim=-1)):
+                out[k] = part
+        return out

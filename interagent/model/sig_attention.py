@@ -1,0 +1,83 @@
+"""Sparse interaction-graph (SIG) attention: paper Eqs. (logits), (logits mask), (sparse attn).
+
+Queries come from a feature sequence f (B, Lq, d). Keys and values are projected from the 3-D
+edge vectors of an FIG sequence, l_e * J * J edges, flattened in (frame, own joint j, other
+joint i) order and split evenly, in that order, among the heads: head h attends over edges
+[h E/H, (h + 1) E/H) only (with l_e = heads every head sees one frame's graph). Per head:
+
+    A = Gumbel-Softmax(Q K^T / sqrt(d_h))       over the head's edges (noise while training)
+    M = 1 on the top-k entries of each row of A  (k = ratio * edges per head), else 0
+    f' = (M o A) V
+
+The kept weights are not renormalised (as in the paper), so the values of dropped edges get
+no gradient and do not reach the output. `mode="joint"` keeps or drops all edges of one own
+joint j together (within a head), ranked by their summed weight. `last_attention` holds the
+masked weights of the last call as (B, Lq, l_e, J, J) for the studio.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+class SparseIGAttention(nn.Module):
+    def __init__(self, dim: int, heads: int = 4, ratio: float = 0.5, mode: str = "edge", tau: float = 1.0):
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"SIG width {dim} is not divisible by {heads} heads")
+        if not 0 < ratio <= 1:
+            raise ValueError(f"sparsity ratio must be in (0, 1], got {ratio}")
+        if mode not in ("edge", "joint"):
+            raise ValueError(f"SIG mode must be 'edge' or 'joint', got {mode!r}")
+        self.dim, self.heads, self.ratio, self.mode, self.tau = dim, heads, ratio, mode, tau
+        self.q = nn.Linear(dim, dim)
+        self.k = nn.Linear(3, dim)
+        self.v = nn.Linear(3, dim)
+        self.out = nn.Linear(dim, dim)
+        self.record = False
+        self.last_attention: torch.Tensor | None = None
+
+    def forward(self, f: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+        """f (B, Lq, d) queries, edges (B, l_e, J, J, 3) -> (B, Lq, d)."""
+        b, lq, _ = f.shape
+        _, le, j, j2, _ = edges.shape
+        n_edges = le * j * j2
+        if n_edges % self.heads:
+            raise ValueError(f"{n_edges} edges cannot be split evenly among {self.heads} heads")
+        per = n_edges // self.heads
+        dh = self.dim // self.heads
+        x = edges.reshape(b, self.heads, per, 3)  # head h's chunk of edges
+        q = self.q(f).view(b, lq, self.heads, dh).transpose(1, 2)  # (B, H, Lq, dh)
+        # K = x_e W^K, each head with its own slice of W^K and its own edges: (B, H, per, dh)
+        k = torch.einsum("bhpc,chd->bhpd", x, self.k.weight.t().reshape(3, self.heads, dh)) + self.k.bias.view(self.heads, 1, dh)
+        v = torch.einsum("bhpc,chd->bhpd", x, self.v.weight.t().reshape(3, self.heads, dh)) + self.v.bias.view(self.heads, 1, dh)
+        logits = q @ k.transpose(-1, -2) / math.sqrt(dh)  # (B, H, Lq, per)
+        if self.training:
+            gumbel = -torch.log(-torch.log(torch.rand_like(logits).clamp(1e-9, 1 - 1e-9)))
+            logits = (logits + gumbel) / self.tau
+        attn = logits.softmax(-1)
+        mask = self._mask(attn, j2)
+        out = (mask * attn) @ v  # (B, H, Lq, dh)
+        if self.record:
+            self.last_attention = (mask * attn).detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
+        return self.out(out.transpose(1, 2).reshape(b, lq, self.dim))
+
+    def keep_count(self, per_head: int, group: int = 1) -> int:
+        return max(1, int(round(self.ratio * per_head / group)))
+
+    def _mask(self, attn: torch.Tensor, j_other: int) -> torch.Tensor:
+        """Binary top-k mask per query row (Eq. logits mask), without gradient."""
+        with torch.no_grad():
+            if self.ratio >= 1:
+                return torch.ones_like(attn)
+            if self.mode == "edge":
+                top = attn.topk(self.keep_count(attn.shape[-1]), dim=-1).indices
+                return torch.zeros_like(attn).scatter_(-1, top, 1.0)
+            grouped = attn.unflatten(-1, (-1, j_other))  # (B, H, Lq, joints in chunk, J)
+            score = grouped.sum(-1)
+            top = score.topk(self.keep_count(score.shape[-1]), dim=-1).indices
+            keep = torch.zeros_like(score).scatter_(-1, top, 1.0)
+            return keep[..., None].expand_as(grouped).flatten(-2)

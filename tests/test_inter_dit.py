@@ -1,0 +1,197 @@
+"""Inter-DiT: sparse IG attention, streams, weight sharing and symmetry, diffusion sampling."""
+
+import pytest
+import torch
+
+from interagent.diffusion import CosineSchedule, diffusion_loss, sample
+from interagent.model.config import config_names, named_config
+from interagent.model.inter_dit import InterDiT
+from interagent.model.sig_attention import SparseIGAttention
+
+torch.set_num_threads(1)
+TINY = dict(depth=1, width=32, heads=2, sig_heads=4, mlp_ratio=1.0)
+
+
+def _cfg(name="sig3", **kw):
+    from dataclasses import replace
+
+    return replace(named_config(name), **{**TINY, **kw})
+
+
+def _batch(cfg, b=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = {k: torch.randn(b, 2, cfg.horizon, d, generator=g) for k, d in (("p", 223), ("e", cfg.extero_dim), ("a", 28))}
+    hist = {k: torch.randn(b, 2, cfg.history_tokens, d, generator=g) for k, d in (("p", 223), ("e", cfg.extero_dim))}
+    return x, hist, torch.randn(b, cfg.text_dim, generator=g)
+
+
+def _perturb(model):
+    """Give the zero-initialised layers weights, so outputs depend on the inputs."""
+    torch.manual_seed(1)
+    for p in model.parameters():
+        if p.abs().sum() == 0 and p.dim() > 1:
+            torch.nn.init.normal_(p, std=0.05)
+
+
+@pytest.mark.parametrize("ratio", [1.0, 0.75, 0.5, 0.25, 0.125])
+def test_sig_keeps_exactly_k_edges_per_query_row(ratio):
+    attn = SparseIGAttention(32, heads=4, ratio=ratio).eval()
+    attn.record = True
+    attn(torch.randn(3, 4, 32), torch.randn(3, 4, 15, 15, 3))
+    kept = (attn.last_attention > 0).flatten(2).sum(-1)  # (B, Lq)
+    k = 225 if ratio == 1 else attn.keep_count(225)
+    assert torch.all(kept == 4 * k)  # four heads, one frame each
+    assert attn.last_attention.shape == (3, 4, 4, 15, 15)
+
+
+def test_sig_joint_mode_keeps_whole_joints():
+    attn = SparseIGAttention(32, heads=4, ratio=0.5, mode="joint").eval()
+    attn.record = True
+    attn(torch.randn(2, 4, 32), torch.randn(2, 4, 15, 15, 3))
+    kept = attn.last_attention > 0  # (B, Lq, frame, own joint, other joint)
+    per_joint = kept.sum(-1)
+    assert torch.all((per_joint == 0) | (per_joint == 15))
+    assert torch.all((per_joint == 15).sum(-1) == attn.keep_count(15))
+
+
+def test_sig_gradients_flow_through_kept_edges_only():
+    torch.manual_seed(0)
+    attn = SparseIGAttention(32, heads=4, ratio=0.25).eval()
+    attn.record = True
+    values = {}
+    attn.v.register_forward_hook(lambda mod, inp, out: values.setdefault("v", out))
+    f, e = torch.randn(1, 1, 32), torch.randn(1, 4, 15, 15, 3)
+    attn.v.weight.requires_grad_(True)
+    # One query row: each edge's value vector reaches the output only if the edge is kept.
+    edges = e.clone().requires_grad_(True)
+    out = attn(f, edges)
+    mask = (attn.last_attention[0, 0] > 0).flatten()  # (900,)
+    grad_v = torch.autograd.grad(out.sum(), attn.v.weight, retain_graph=True)[0]
+    assert grad_v.abs().sum() > 0
+    # Value path: zero the keys' influence and look at d out / d edge through V only.
+    with torch.no_grad():
+        attn.k.weight.zero_()
+        attn.k.bias.zero_()
+    edges = e.clone().requires_grad_(True)
+    out = attn(f, edges)
+    g = torch.autograd.grad(out.sum(), edges)[0].reshape(-1, 3).abs().sum(-1)
+    mask = (attn.last_attention[0, 0] > 0).flatten()
+    assert torch.all(g[~mask] == 0) and torch.all(g[mask] > 0)
+
+
+def test_sig_refuses_bad_settings():
+    with pytest.raises(ValueError, match="sparsity"):
+        SparseIGAttention(32, ratio=0.0)
+    with pytest.raises(ValueError, match="divisible"):
+        SparseIGAttention(30, heads=4)
+    with pytest.raises(ValueError, match="evenly"):
+        SparseIGAttention(32, heads=8)(torch.randn(1, 1, 32), torch.randn(1, 1, 15, 15, 3))  # 225 edges, 8 heads
+
+
+@pytest.mark.parametrize("name", ["sig3", "fig3", "fig2", "fig1", "rs3", "sig3_joint_1of4"])
+def test_every_variant_builds_runs_and_trains_a_step(name):
+    cfg = _cfg(name)
+    model = InterDiT(cfg)
+    x, hist, text = _batch(cfg)
+    out = model(x, torch.tensor([3, 700]), text, hist)
+    assert {k: v.shape for k, v in out.items()} == {k: v.shape for k, v in x.items()}
+    loss, _ = diffusion_loss(model, CosineSchedule(), x, text, hist)
+    loss.backward()
+    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+
+
+def test_stream_counts_and_context_layers():
+    for streams, n_ctx in ((3, 5), (2, 4), (1, 3)):
+        model = InterDiT(_cfg("fig3", streams=streams))
+        assert len(model.groups) == streams
+        assert len(model.blocks[0].cues) == n_ctx  # history proprio, history extero, other agent per stream
+
+
+def test_agents_share_weights_and_swapping_them_swaps_the_outputs():
+    cfg = _cfg("sig3")
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    names = [n for n, _ in model.named_parameters()]
+    assert not any("agent" in n for n in names)  # one set of parameters for both agents
+    x, hist, text = _batch(cfg)
+    t = torch.tensor([10, 500])
+    out = model(x, t, text, hist)
+    swapped = model({k: v.flip(1) for k, v in x.items()}, t, text, {k: v.flip(1) for k, v in hist.items()})
+    for k in out:
+        torch.testing.assert_close(swapped[k], out[k].flip(1), rtol=1e-5, atol=1e-5)
+    # The agents do interact: agent 0 attends to agent 1's hidden features, so changing agent
+    # 1's (noisy) window changes agent 0's prediction.
+    x2 = {k: v.clone() for k, v in x.items()}
+    x2["p"][:, 1] += 1.0
+    assert (model(x2, t, text, hist)["a"][:, 0] - out["a"][:, 0]).abs().max() > 1e-4
+
+
+def test_guidance_one_equals_the_conditional_model():
+    cfg = _cfg("fig3")
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    x, hist, text = _batch(cfg)
+    shapes = {k: v.shape[1:] for k, v in x.items()}
+    a = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=1.0, generator=torch.Generator().manual_seed(0))
+    # The same sampler written out with the conditional model only.
+    sched, g = CosineSchedule(), torch.Generator().manual_seed(0)
+    xt = {k: torch.randn((2, *s), generator=g) for k, s in shapes.items()}
+    ts = torch.linspace(999, 0, 3).round().long()
+    for i, t in enumerate(ts):
+        x0 = model(xt, t.repeat(2), text, hist)
+        if i < 2:
+            ab, abn = sched.ab(t), sched.ab(ts[i + 1])
+            xt = {k: abn.sqrt() * x0[k] + (1 - abn).sqrt() * (xt[k] - ab.sqrt() * x0[k]) / (1 - ab).sqrt() for k in xt}
+    for k in a:
+        torch.testing.assert_close(a[k], x0[k])
+    b = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=3.5, generator=torch.Generator().manual_seed(0))
+    assert (b["a"] - a["a"]).abs().max() > 1e-4
+
+
+def test_inpainting_overwrites_the_pinned_proprioception_at_every_step():
+    cfg = _cfg("fig3")
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    x, hist, text = _batch(cfg)
+    pinned = torch.randn(2, cfg.horizon, 223)
+    seen = []
+
+    def inpaint(x0):
+        seen.append(x0["a"].clone())
+        x0 = dict(x0)
+        x0["p"] = x0["p"].clone()
+        x0["p"][:, 0] = pinned  # agent 0 replays its clip
+        return x0
+
+    out = sample(model, CosineSchedule(), text, hist, {k: v.shape[1:] for k, v in x.items()}, steps=4, inpaint=inpaint)
+    assert len(seen) == 4
+    torch.testing.assert_close(out["p"][:, 0], pinned)
+    assert not torch.allclose(out["p"][:, 1], pinned)
+    torch.testing.assert_close(out["a"], seen[-1])  # actions are not overwritten
+
+
+def test_a_tiny_model_overfits_a_tiny_dataset():
+    torch.manual_seed(0)
+    cfg = _cfg("sig3", width=32, depth=1, cfg_dropout=0.0)
+    model = InterDiT(cfg)
+    sched = CosineSchedule()
+    x, hist, text = _batch(cfg, b=4, seed=3)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    losses = []
+    for step in range(150):
+        loss, _ = diffusion_loss(model, sched, x, text, hist, cfg_dropout=0.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert sum(losses[-10:]) / 10 < 0.5 * sum(losses[:10]) / 10, losses[::15]
+
+
+def test_named_configs():
+    assert {"paper", "cpu", "sig3", "fig1", "fig2", "fig3", "rs3"} <= set(config_names())
+    paper = named_config("paper")
+    assert (paper.depth, paper.width, paper.horizon, paper.history, paper.history_tokens) == (4, 768, 4, 364, 16)
+    assert named_config("paper-fig2").streams == 2 and named_config("fig2").width == named_config("cpu").width
+    with pytest.raises(KeyError, match="variants"):
+        named_config("nope")
+    assert paper.history_offsets()[:2] == [-363, -333] and paper.history_offsets()[-4:] == [-3, -2, -1, 0]
