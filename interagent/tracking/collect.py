@@ -121,15 +121,20 @@ def _shard_job(job) -> dict:
     for r in rollouts:
         counts[r["clip_id"]] += 1
     summary = {"shard": shard, "tries": tries, "kept": counts}
+    write_shard(path, rollouts, split_of, summary)
+    return summary
+
+
+def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summary: dict | None = None) -> None:
+    """One shard file (see the module docstring), written atomically."""
     offsets = np.cumsum([0] + [len(r["qpos"]) for r in rollouts])
     cat = lambda k, w: np.concatenate([r[k] for r in rollouts]) if rollouts else np.zeros((0, 2, w), np.float32)  # noqa: E731
     meta = [{"clip_id": r["clip_id"], "kind": r["kind"], "split": split_of[r["clip_id"]], "texts": r["texts"],
              "rollout": r["rollout"], "try": r["try"]} for r in rollouts]  # fmt: skip
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), offsets=offsets,
-             meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), summary=np.frombuffer(json.dumps(summary).encode(), np.uint8))  # fmt: skip
+             meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), summary=np.frombuffer(json.dumps(summary or {}).encode(), np.uint8))  # fmt: skip
     tmp.rename(path)
-    return summary
 
 
 def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = CollectConfig(), splits=("train", "val", "test"),

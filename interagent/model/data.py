@@ -1,0 +1,115 @@
+"""Training windows for Inter-DiT from the collected state-action rollouts.
+
+A sample is anchored at a frame n of one rollout (n = the current state, the newest frame of
+the history):
+    history  S = states at n + offsets (config.history_offsets(); frames before the rollout's
+             start repeat its first frame, as the controller's buffer does at the start)
+    window   X = states n+1 .. n+m and the clean actions (PD targets) a_n .. a_{n+m-1}
+Features (proprioception, RS or FIG) come from the raw qpos / qvel on the fly, through the
+same functions the controller uses; everything is normalised with statistics of the data.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from interagent.features import Normalizer, pair_features_from_qpos
+from interagent.model.config import InterDiTConfig
+
+
+def extero_of(feats, kind: str) -> torch.Tensor:
+    """The exteroception of PairFeatures in the layout the model takes: (..., 2, E)."""
+    if kind == "rs":
+        return feats.rs
+    return feats.fig.reshape(*feats.fig.shape[:-3], -1)
+
+
+def state_features(qpos, qvel, kind: str) -> dict[str, torch.Tensor]:
+    """Raw states (..., 2, 35) / (..., 2, 34) -> {"p": (..., 2, 223), "e": (..., 2, E)} float32."""
+    f = pair_features_from_qpos(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64))
+    return {"p": f.proprio.float(), "e": extero_of(f, kind).float()}
+
+
+@dataclass
+class Rollouts:
+    qpos: np.ndarray  # (F, 2, 35)
+    qvel: np.ndarray  # (F, 2, 34)
+    target: np.ndarray  # (F, 2, 28) clean PD targets, radians
+    offsets: np.ndarray  # (R + 1,)
+    meta: list[dict]  # per rollout: clip_id, kind, split, texts, ...
+
+    @classmethod
+    def load(cls, folder: str | Path, split: str | None = "train") -> Rollouts:
+        folder = Path(folder)
+        shards = sorted(p for p in folder.glob("shard_*.npz") if ".tmp" not in p.name)
+        if not shards:
+            raise FileNotFoundError(f"no rollout shards in {folder}; make them with `interagent collect`")
+        parts = {k: [] for k in ("qpos", "qvel", "target")}
+        lengths, meta = [], []
+        for p in shards:
+            with np.load(p, allow_pickle=False) as z:
+                m = json.loads(bytes(z["meta"]).decode())
+                off = z["offsets"]
+                for r, info in enumerate(m):
+                    if split is None or info["split"] == split:
+                        for k in parts:
+                            parts[k].append(z[k][off[r] : off[r + 1]])
+                        lengths.append(int(off[r + 1] - off[r]))
+                        meta.append(info)
+        if not meta:
+            raise ValueError(f"no {split} rollouts in {folder}")
+        cat = {k: np.concatenate(v) for k, v in parts.items()}
+        return cls(cat["qpos"], cat["qvel"], cat["target"], np.concatenate([[0], np.cumsum(lengths)]), meta)
+
+    @property
+    def texts(self) -> list[str]:
+        return sorted({t for m in self.meta for t in m["texts"]})
+
+
+class WindowSampler:
+    """Draws normalised training batches; `fit_normalizers` makes the statistics once."""
+
+    def __init__(self, data: Rollouts, cfg: InterDiTConfig, text_table: dict[str, torch.Tensor], normalizers: dict | None = None):
+        self.data, self.cfg, self.text_table = data, cfg, text_table
+        self.offsets = np.array(cfg.history_offsets())
+        lengths = np.diff(data.offsets)
+        valid = lengths > cfg.horizon
+        if not valid.any():
+            raise ValueError(f"every rollout is shorter than the horizon ({cfg.horizon} frames)")
+        self.rollouts = np.flatnonzero(valid)
+        self.weights = (lengths[valid] - cfg.horizon).astype(np.float64)
+        self.weights /= self.weights.sum()
+        self.norm = normalizers or self.fit_normalizers()
+
+    def fit_normalizers(self, frames: int = 4096, seed: int = 0) -> dict[str, Normalizer]:
+        rng = np.random.default_rng(seed)
+        idx = rng.choice(len(self.data.qpos), size=min(frames, len(self.data.qpos)), replace=False)
+        f = state_features(self.data.qpos[idx], self.data.qvel[idx], self.cfg.extero)
+        stats = {k: Normalizer.fit(v.reshape(-1, v.shape[-1]).numpy()) for k, v in f.items()}
+        stats["a"] = Normalizer.fit(self.data.target[idx].reshape(-1, 28))
+        return stats
+
+    def batch(self, size: int, rng: np.random.Generator) -> tuple[dict, dict, torch.Tensor, list[str]]:
+        """-> (window x0, history, text embeddings (B, text_dim), texts)."""
+        d, m = self.data, self.cfg.horizon
+        r = rng.choice(self.rollouts, size=size, p=self.weights)
+        start, length = d.offsets[r], np.diff(d.offsets)[r]
+        n = (rng.random(size) * (length - m)).astype(np.int64)  # current frame: 0 .. length - m - 1
+        hist_idx = start[:, None] + np.maximum(n[:, None] + self.offsets[None], 0)  # (B, L)
+        win_idx = start[:, None] + n[:, None] + 1 + np.arange(m)[None]  # (B, m)
+        act_idx = win_idx - 1
+        frames = np.concatenate([hist_idx, win_idx], 1)
+        f = state_features(d.qpos[frames], d.qvel[frames], self.cfg.extero)  # (B, L + m, 2, ·)
+        L = hist_idx.shape[1]
+        to_agents = lambda x: x.transpose(1, 2)  # noqa: E731  (B, T, 2, ·) -> (B, 2, T, ·)
+        hist = {k: to_agents(self.norm[k].normalize(v[:, :L])) for k, v in f.items()}
+        x0 = {k: to_agents(self.norm[k].normalize(v[:, L:])) for k, v in f.items()}
+        x0["a"] = to_agents(self.norm["a"].normalize(torch.from_numpy(d.target[act_idx]).float()))
+        texts = [d.meta[i]["texts"][rng.integers(len(d.meta[i]["texts"]))] for i in r]
+        text = torch.stack([self.text_table[t] for t in texts])
+        return x0, hist, text, texts

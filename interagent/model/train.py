@@ -1,0 +1,177 @@
+"""Inter-DiT training: AdamW (0.9, 0.999, weight decay 2e-5), cosine learning rate with
+warm-up, resumable checkpoints, and PyTorch DDP when launched by `torchrun` (gloo on CPU).
+
+Data parallelism splits each *global* batch by rank: the global batch, its timesteps, noise
+and text dropout are all drawn from one generator seeded by the iteration, and rank r trains
+on rows r, r + W, r + 2W, ... Gradients are averaged by DDP, so one process and W processes
+take the same step on the same global batch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from interagent import checkpoint
+from interagent.diffusion import CosineSchedule, q_sample
+from interagent.features import Normalizer
+from interagent.model.config import InterDiTConfig, named_config
+from interagent.model.inter_dit import InterDiT
+
+KIND = "inter_dit"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: str = "sig3"
+    """Named Inter-DiT config (see model/config.py)."""
+    batch: int = 64
+    """Global batch (split over DDP ranks)."""
+    iterations: int = 20_000
+    lr: float = 1e-4
+    warmup: int = 500
+    weight_decay: float = 2e-5
+    save_every: int = 250
+    seed: int = 0
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    progress = (step - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def _rank_world() -> tuple[int, int]:
+    return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
+
+
+def global_batch(sampler, cfg: TrainConfig, model_cfg: InterDiTConfig, step: int, sched: CosineSchedule):
+    """The iteration's whole batch with its diffusion draws, identical on every rank."""
+    rng = np.random.default_rng([cfg.seed, step])
+    x0, hist, text, _ = sampler.batch(cfg.batch, rng)
+    g = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    t = torch.randint(0, sched.timesteps, (cfg.batch,), generator=g)
+    noise = {k: torch.randn(v.shape, generator=g) for k, v in x0.items()}
+    keep = (torch.rand(cfg.batch, generator=g) >= model_cfg.cfg_dropout).float()[:, None]
+    return x0, hist, text * keep, t, noise
+
+
+def batch_loss(model, sched, x0, hist, text, t, noise) -> tuple[torch.Tensor, dict]:
+    pred = model(q_sample(sched, x0, t, noise), t, text, hist)
+    per = {k: (pred[k] - x0[k]).pow(2).mean() for k in x0}
+    return sum(per.values()) / len(per), per
+
+
+class InterDiTTrainer:
+    def __init__(self, sampler, cfg: TrainConfig, run_dir: str | Path, data_info: dict | None = None, model_cfg: InterDiTConfig | None = None):
+        self.cfg, self.run_dir, self.sampler = cfg, Path(run_dir), sampler
+        self.model_cfg = model_cfg or replace(named_config(cfg.model), text_dim=next(iter(sampler.text_table.values())).shape[-1])
+        torch.manual_seed(cfg.seed)
+        self.model = InterDiT(self.model_cfg)
+        self.rank, self.world = _rank_world()
+        self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.world > 1 else None
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
+        self.sched = CosineSchedule(self.model_cfg.train_timesteps)
+        self.step, self.data_info, self.history = 0, data_info or {}, []
+        if (self.run_dir / "last.safetensors").is_file():
+            self._resume()
+
+    def train_step(self) -> dict:
+        x0, hist, text, t, noise = global_batch(self.sampler, self.cfg, self.model_cfg, self.step, self.sched)
+        if self.world > 1:  # this rank's rows of the global batch
+            rows = slice(self.rank, None, self.world)
+            x0, hist, noise = ({k: v[rows] for k, v in d.items()} for d in (x0, hist, noise))
+            text, t = text[rows], t[rows]
+        for group in self.opt.param_groups:
+            group["lr"] = lr_at(self.step, self.cfg)
+        loss, per = batch_loss(self.ddp or self.model, self.sched, x0, hist, text, t, noise)
+        self.opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+        self.opt.step()
+        self.step += 1
+        stats = torch.stack([loss.detach(), *[v.detach() for v in per.values()]])
+        if self.world > 1:
+            dist.all_reduce(stats)
+            stats /= self.world
+        return {"step": self.step, "loss": stats[0].item(), **{f"loss/{k}": v.item() for k, v in zip(per, stats[1:])}, "lr": lr_at(self.step - 1, self.cfg)}
+
+    def run(self, log=print, stop_after_s: float | None = None) -> dict:
+        start, rec = time.time(), {}
+        while self.step < self.cfg.iterations:
+            t0 = time.time()
+            rec = self.train_step()
+            rec["s_per_step"] = round(time.time() - t0, 3)
+            self.history.append(rec)
+            if self.rank == 0:
+                self.run_dir.mkdir(parents=True, exist_ok=True)
+                with (self.run_dir / "log.jsonl").open("a") as f:
+                    f.write(json.dumps(rec) + "\n")
+                if self.step % 50 == 0:
+                    log(f"step {self.step}/{self.cfg.iterations} loss {rec['loss']:.4f} lr {rec['lr']:.2e} {rec['s_per_step']:.2f} s/step")
+                if self.step % self.cfg.save_every == 0:
+                    self.save()
+            if stop_after_s is not None and time.time() - start > stop_after_s:
+                break
+        if self.rank == 0:
+            self.save()
+        return rec
+
+    # ---- checkpoints ---------------------------------------------------------------------
+    def tensors(self, with_optimizer: bool = True) -> dict[str, torch.Tensor]:
+        out = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        for k, n in self.sampler.norm.items():
+            out[f"norm.{k}.mean"], out[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
+        if with_optimizer:
+            for i, s in self.opt.state_dict()["state"].items():
+                for k, v in s.items():
+                    out[f"opt.{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+        return out
+
+    def meta(self) -> dict:
+        return {"kind": KIND, "model_config": asdict(self.model_cfg), "train_config": asdict(self.cfg),
+                "data": self.data_info, "step": self.step, "history_tail": self.history[-10:]}  # fmt: skip
+
+    def save(self, path: Path | None = None, with_optimizer: bool = True) -> Path:
+        path = path or self.run_dir / "last.safetensors"
+        checkpoint.save(path, self.tensors(with_optimizer), self.meta())
+        return path
+
+    def _resume(self) -> None:
+        tensors, meta = checkpoint.load(self.run_dir / "last.safetensors", KIND)
+        if meta["model_config"] != asdict(self.model_cfg):
+            raise checkpoint.CheckpointError(f"{self.run_dir} holds a different model config; use a new --run folder")
+        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        state = self.opt.state_dict()
+        for i in state["param_groups"][0]["params"]:
+            keys = [k for k in tensors if k.startswith(f"opt.{i}.")]
+            if keys:
+                state["state"][i] = {k.split(".", 2)[2]: tensors[k] for k in keys}
+        self.opt.load_state_dict(state)
+        self.step = meta["step"]
+        self.history = list(meta.get("history_tail", []))
+
+
+def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], dict]:
+    """A trained Inter-DiT, its normalisers and metadata (for the controller and the studio)."""
+    tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
+    cfg = InterDiTConfig(**meta["model_config"])
+    model = InterDiT(cfg)
+    model.load_state_dict({k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")})
+    norms = {k: Normalizer(tensors[f"norm.{k}.mean"].float().numpy(), tensors[f"norm.{k}.std"].float().numpy()) for k in ("p", "e", "a")}
+    return model.eval(), norms, meta
+
+
+def init_distributed() -> None:
+    """Join the process group torchrun describes (gloo on CPU); a no-op for one process."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")

@@ -1,0 +1,113 @@
+"""Inter-DiT training data and trainer: windows, DDP equivalence, resuming."""
+
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from interagent.model.config import named_config
+from interagent.model.data import Rollouts, WindowSampler, state_features
+from interagent.model.train import InterDiTTrainer, TrainConfig, load_inter_dit
+from interagent.tracking.collect import write_shard
+
+torch.set_num_threads(1)
+TINY = dict(depth=1, width=32, heads=2, sig_heads=4, mlp_ratio=1.0, text_dim=8, history=24, history_samples=4)
+
+
+def _rollouts(folder, n=3, frames=30, seed=0):
+    """Synthetic rollouts in the collection format: a standing pair with drifting joints."""
+    from interagent.sim.scene import build_world
+
+    rng = np.random.default_rng(seed)
+    base = build_world().get_qpos()
+    rolls = []
+    for r in range(n):
+        qpos = np.repeat(base[None], frames, 0).astype(np.float32)
+        qpos[:, :, 7:] += np.cumsum(rng.normal(0, 0.01, size=(frames, 2, 28)), 0)
+        qvel = rng.normal(0, 0.1, size=(frames, 2, 34)).astype(np.float32)
+        target = qpos[:, :, 7:] + 0.01
+        rolls.append({"qpos": qpos, "qvel": qvel, "target": target, "clip_id": f"clip_{r}", "kind": "test",
+                      "texts": [f"text {r} a", f"text {r} b"], "rollout": 0, "try": 1})  # fmt: skip
+    folder.mkdir(parents=True, exist_ok=True)
+    write_shard(folder / "shard_0000.npz", rolls, {f"clip_{r}": "train" for r in range(n)})
+    return folder
+
+
+def _sampler(folder, cfg):
+    data = Rollouts.load(folder)
+    g = torch.Generator().manual_seed(0)
+    table = {t: torch.randn(cfg.text_dim, generator=g) for t in data.texts}
+    return WindowSampler(data, cfg, table)
+
+
+def test_windows_align_history_states_and_actions(tmp_path):
+    cfg = replace(named_config("fig3"), **TINY)
+    folder = _rollouts(tmp_path / "roll")
+    sampler = _sampler(folder, cfg)
+    x0, hist, text, texts = sampler.batch(5, np.random.default_rng(1))
+    assert x0["p"].shape == (5, 2, 4, 223) and x0["e"].shape == (5, 2, 4, 675) and x0["a"].shape == (5, 2, 4, 28)
+    assert hist["p"].shape == (5, 2, cfg.history_tokens, 223) and text.shape == (5, 8)
+    # Rebuild one sample by hand: the same draws, raw frames, then normalise.
+    rng = np.random.default_rng(1)
+    d = sampler.data
+    r = rng.choice(sampler.rollouts, size=5, p=sampler.weights)[0]
+    length = np.diff(d.offsets)[r]
+    n = int(rng.random(5)[0] * (length - 4))
+    start = d.offsets[r]
+    f = state_features(d.qpos[start + n + 1 : start + n + 5], d.qvel[start + n + 1 : start + n + 5], "fig")
+    torch.testing.assert_close(x0["p"][0], sampler.norm["p"].normalize(f["p"]).transpose(0, 1))
+    a = torch.from_numpy(d.target[start + n : start + n + 4])  # actions a_n .. a_{n+3}
+    torch.testing.assert_close(x0["a"][0], sampler.norm["a"].normalize(a).transpose(0, 1))
+    hidx = start + np.maximum(n + np.array(cfg.history_offsets()), 0)  # before the start: first frame
+    fh = state_features(d.qpos[hidx], d.qvel[hidx], "fig")
+    torch.testing.assert_close(hist["e"][0], sampler.norm["e"].normalize(fh["e"]).transpose(0, 1))
+    assert texts[0] in d.meta[r]["texts"]
+
+
+def _ddp_worker(rank, world, folder, init_file, out):
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world))
+    torch.distributed.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    torch.set_num_threads(1)
+    cfg = replace(named_config("fig3"), **TINY)  # no Gumbel noise: that, like dropout, is drawn per rank
+    trainer = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=8, iterations=2, warmup=1), out / f"rank{rank}", model_cfg=cfg)
+    losses = [trainer.train_step()["loss"]]
+    grads = [p.grad.detach().clone() for p in trainer.model.parameters()]  # the first step's averaged gradient
+    losses.append(trainer.train_step()["loss"])
+    if rank == 0:
+        torch.save({"losses": losses, "grads": grads}, out / "ddp.pt")
+    torch.distributed.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_ddp_with_two_gloo_processes_matches_one_process(tmp_path):
+    folder = _rollouts(tmp_path / "roll")
+    cfg = replace(named_config("fig3"), **TINY)
+    single = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=8, iterations=2, warmup=1), tmp_path / "single", model_cfg=cfg)
+    losses = [single.train_step()["loss"]]
+    grads = [p.grad.detach().clone() for p in single.model.parameters()]
+    losses.append(single.train_step()["loss"])
+    mp.start_processes(_ddp_worker, args=(2, folder, tmp_path / "init", tmp_path), nprocs=2, join=True, start_method="spawn")
+    ddp = torch.load(tmp_path / "ddp.pt")
+    np.testing.assert_allclose(ddp["losses"], losses, rtol=1e-4)  # float summation order differs
+    for a, b in zip(ddp["grads"], grads):  # (Adam would amplify float noise in near-zero gradients)
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-7)
+
+
+def test_training_lowers_the_loss_and_resumes(tmp_path):
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("fig3"), **TINY)
+    tcfg = TrainConfig(batch=8, iterations=60, warmup=5, lr=3e-3, save_every=30)
+    trainer = InterDiTTrainer(_sampler(folder, cfg), replace(tcfg, iterations=30), tmp_path / "run", model_cfg=cfg)
+    trainer.run(log=lambda *_: None)
+    again = InterDiTTrainer(_sampler(folder, cfg), tcfg, tmp_path / "run", model_cfg=cfg)
+    assert again.step == 30
+    again.run(log=lambda *_: None)
+    assert again.step == 60
+    losses = [h["loss"] for h in again.history]
+    first = [h["loss"] for h in trainer.history[:10]]
+    assert np.mean(losses[-10:]) < np.mean(first)
+    model, norms, meta = load_inter_dit(tmp_path / "run" / "last.safetensors")
+    assert meta["step"] == 60 and set(norms) == {"p", "e", "a"}
