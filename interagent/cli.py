@@ -145,10 +145,118 @@ def cmd_collect(args: argparse.Namespace) -> dict:
     return dict(manifest, path=out)
 
 
+def _dit_checkpoint(args) -> str:
+    from interagent import paths
+
+    return args.checkpoint or str(paths.checkpoint_dir() / f"inter_dit_{args.variant}.safetensors")
+
+
+def cmd_dit_train(args: argparse.Namespace) -> dict:
+    import torch
+
+    from interagent import paths
+    from interagent.model.config import named_config
+    from interagent.model.data import Rollouts, WindowSampler
+    from interagent.model.text import make_text_encoder
+    from interagent.model.train import InterDiTTrainer, TrainConfig, init_distributed
+
+    init_distributed()
+    torch.set_num_threads(args.threads)
+    folder = args.rollouts or str(paths.data_dir() / "rollouts" / "v1")
+    data = Rollouts.load(folder, split="train")
+    model_cfg = named_config(args.variant if "-" in args.variant or args.base == "cpu" else f"{args.base}-{args.variant}")
+    encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
+    texts = data.texts
+    table = dict(zip(texts, encoder.encode(texts)))
+    from dataclasses import replace
+
+    model_cfg = replace(model_cfg, text_dim=encoder.dim)
+    sampler = WindowSampler(data, model_cfg, table)
+    cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed)
+    trainer = InterDiTTrainer(sampler, cfg, args.run or f"runs/dit_{args.variant}", data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
+    last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None)
+    return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
+
+
+def _controller(args):
+    from interagent.control import Controller
+    from interagent.model.text import make_text_encoder
+    from interagent.model.train import load_inter_dit
+
+    try:
+        model, norms, meta = load_inter_dit(_dit_checkpoint(args))
+    except FileNotFoundError as err:
+        raise FileNotFoundError(f"{err} --variant {args.variant}") from err
+    encoder = make_text_encoder(model.cfg.text_encoder)
+    return Controller(model, norms, encoder, steps=args.steps, guidance=args.guidance, execute=args.execute, seed=args.seed), meta
+
+
+def cmd_generate(args: argparse.Namespace) -> dict:
+    import torch
+
+    from interagent.control import run_episode
+
+    torch.set_num_threads(args.threads)
+    if not isinstance(args.prompt, str) or not args.prompt.strip():
+        raise CliError("--prompt must be a non-empty text")
+    controller, meta = _controller(args)
+    if args.pin is not None:
+        if not args.clip:
+            raise CliError("--pin needs --clip ID (a motion library clip)")
+        from interagent.motion.dataset import MotionLibrary
+
+        controller.pin(args.pin, MotionLibrary.open_default().get(args.clip))
+    result = run_episode(controller, args.prompt, args.seconds)
+    controller.episode.meta.update(prompt=args.prompt, variant=args.variant, checkpoint=_dit_checkpoint(args), pin=args.pin, clip=args.clip)
+    if args.out:
+        controller.episode.save(args.out)
+    return dict(result, out=args.out, variant=args.variant)
+
+
+def cmd_bench_control(args: argparse.Namespace) -> dict:
+    """Closed-loop real-time factor; with no shipped checkpoint, an untrained model of the same size."""
+    import torch
+
+    from interagent.control import Controller, run_episode
+    from interagent.features import Normalizer
+    from interagent.model.config import named_config
+    from interagent.model.inter_dit import InterDiT
+    from interagent.model.text import make_text_encoder
+    from interagent.sim import constants as C
+
+    torch.set_num_threads(args.threads)
+    try:
+        controller, _ = _controller(args)
+        trained = True
+    except FileNotFoundError:
+        cfg = named_config(args.variant)
+        dims = {"p": C.PROPRIO_DIM, "e": cfg.extero_dim, "a": C.ACTION_DIM}
+        norms = {k: Normalizer(torch.zeros(d).numpy(), torch.ones(d).numpy()) for k, d in dims.items()}
+        controller = Controller(InterDiT(cfg).eval(), norms, make_text_encoder(cfg.text_encoder), steps=args.steps,
+                                guidance=args.guidance, execute=args.execute, seed=args.seed)  # fmt: skip
+        trained = False
+    res = run_episode(controller, "two people shake hands.", args.seconds)
+    samplings = -(-res["steps"] // controller.execute)
+    res["ms_per_denoise_step"] = round(1000 * res["sampling_s"] / (samplings * controller.steps), 2)
+    res["trained_checkpoint"] = trained
+    res["execute"], res["denoise_steps"] = controller.execute, controller.steps
+    return res
+
+
 def cmd_bench_env(args: argparse.Namespace) -> dict:
     from interagent.bench import bench_env
 
     return bench_env(num_envs=args.envs, seconds=args.seconds)
+
+
+def _control_args(sp) -> None:
+    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>)")
+    sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
+    sp.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
+    sp.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default 3.5)")
+    sp.add_argument("--execute", type=int, default=2, help="predicted actions executed per sampling (1..m)")
+    sp.add_argument("--threads", type=int, default=2)
+    sp.add_argument("--seed", type=int, default=0)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -186,6 +294,30 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--motions", default=None, help="motion library folder")
+
+    sp = add(bench, "control", cmd_bench_control, "closed-loop real-time factor and where the time goes")
+    _control_args(sp)
+    sp.add_argument("--seconds", type=float, default=10.0)
+
+    dit = sub.add_parser("dit", help="the Inter-DiT diffusion policy").add_subparsers(dest="what", required=True)
+    sp = add(dit, "train", cmd_dit_train, "train (or resume) an Inter-DiT variant on the collected rollouts")
+    sp.add_argument("--variant", default="sig3", help="sig3, fig3, fig2, fig1, rs3, ... (see model/config.py)")
+    sp.add_argument("--base", default="cpu", help="cpu or paper (GPU) size")
+    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v1)")
+    sp.add_argument("--run", default=None, help="run folder (default: runs/dit_<variant>); an existing one is resumed")
+    sp.add_argument("--iterations", type=int, default=20_000)
+    sp.add_argument("--batch", type=int, default=64)
+    sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
+    sp.add_argument("--threads", type=int, default=2)
+    sp.add_argument("--seed", type=int, default=0)
+
+    sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")
+    sp.add_argument("--prompt", required=True)
+    sp.add_argument("--seconds", type=float, default=10.0)
+    _control_args(sp)
+    sp.add_argument("--pin", type=int, choices=(0, 1), default=None, help="replay this agent (reactive mode)")
+    sp.add_argument("--clip", default=None, help="library clip the pinned agent replays")
+    sp.add_argument("--out", default=None, help="episode file (.npz)")
 
     sp = add(sub, "collect", cmd_collect, "noisy tracker rollouts -> state-action dataset (resumable)")
     sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")

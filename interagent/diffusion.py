@@ -61,13 +61,17 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
     b = text.shape[0]
     x = {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
     ts = torch.linspace(sched.timesteps - 1, 0, steps).round().long()
+    if hasattr(model, "history_tokens"):  # the same history for every step: encode it once
+        hist = model.history_tokens(hist)
+        hist2 = tuple(torch.cat([v, v]) for v in hist)
+    else:
+        hist2 = {k: torch.cat([v, v]) for k, v in hist.items()}
     for i, t in enumerate(ts):
         tt = t.repeat(b)
         if guidance == 1.0:
             x0 = model(x, tt, text, hist)
         else:
-            both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), torch.cat([text, torch.zeros_like(text)]),
-                         {k: torch.cat([v, v]) for k, v in hist.items()})  # fmt: skip
+            both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), torch.cat([text, torch.zeros_like(text)]), hist2)
             x0 = {k: v[b:] + guidance * (v[:b] - v[b:]) for k, v in both.items()}
         if inpaint is not None:
             x0 = inpaint(x0)

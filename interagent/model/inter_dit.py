@@ -17,8 +17,8 @@ joint self-attention, split, per-stream projections) -> adaLN -> context-aware c
 attention (all streams as queries, one dedicated cross-attention layer per cue in turn:
 history proprioception, history exteroception, then the other agent's hidden features of each
 stream: 2 + streams layers) -> per-stream projections -> adaLN -> per-stream feed-forward.
-With SIG the exteroception edges enter through sparse IG attention (sig_attention.py) rather
-than a linear projection, for the noisy window and for the history alike.
+With FIG / SIG the exteroception edges enter through IG attention (sig_attention.py), dense
+for FIG and sparse for SIG, for the noisy window and for the history alike; RS is projected.
 """
 
 from __future__ import annotations
@@ -57,15 +57,18 @@ class TimestepEmbedder(nn.Module):
 
 
 class ExteroEmbedder(nn.Module):
-    """Exteroception (B, L, E) -> tokens (B, L, d): linear for RS / FIG, sparse IG attention
-    with per-frame queries for SIG."""
+    """Exteroception (B, L, E) -> tokens (B, L, d). RS: a linear projection. FIG and SIG: IG
+    attention from per-frame queries over the edges, dense for FIG (ratio 1, plain softmax: the
+    paper's "non-sparse" row, which matches its FIG result) and sparse for SIG."""
 
     def __init__(self, cfg: InterDiTConfig, length: int):
         super().__init__()
         d = cfg.width
-        self.sig = SparseIGAttention(d, cfg.sig_heads, cfg.sparsity, cfg.sig_mode) if cfg.extero == "sig" else None
-        self.proj = None if self.sig else nn.Linear(cfg.extero_dim, d)
-        self.queries = nn.Parameter(torch.randn(length, d) * 0.02) if self.sig else None
+        graph = cfg.extero in ("fig", "sig")
+        ratio = cfg.sparsity if cfg.extero == "sig" else 1.0
+        self.sig = SparseIGAttention(d, cfg.sig_heads, ratio, cfg.sig_mode) if graph else None
+        self.proj = None if graph else nn.Linear(cfg.extero_dim, d)
+        self.queries = nn.Parameter(torch.randn(length, d) * 0.02) if graph else None
 
     def forward(self, e: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
         if self.sig is None:
@@ -75,7 +78,6 @@ class ExteroEmbedder(nn.Module):
         if cond is not None:
             q = q + cond[:, None]
         edges = e.reshape(b, length, C.N_BODIES, C.N_BODIES, 3)
-        # Each query frame reads the edges of its own frame when the heads tile the frames.
         return self.sig(q, edges)
 
 
@@ -202,7 +204,14 @@ class InterDiT(nn.Module):
     def sig_modules(self) -> list[SparseIGAttention]:
         return [e.sig for e in (self.window_extero, self.hist_extero) if e.sig is not None]
 
-    def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict) -> dict:
+    def history_tokens(self, hist: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """The history cues (2B, L, d) each: they depend on neither the noisy window nor the
+        timestep, so a sampler computes them once for all its denoising steps."""
+        flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
+        return self.hist_proj(flat(hist["p"])) + self.hist_pos[0], self.hist_extero(flat(hist["e"])) + self.hist_pos[1]
+
+    def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict | tuple) -> dict:
+        """`hist` is the history dict, or its `history_tokens` (a tuple)."""
         b = t.shape[0]
         flat = lambda x: x.reshape(2 * b, *x.shape[2:])  # noqa: E731  (B, 2, ...) -> (2B, ...)
         c = self.t_embed(t) + self.text_embed(text)  # (B, d)
@@ -210,8 +219,7 @@ class InterDiT(nn.Module):
         tokens = {"p": self.window_proj["p"](flat(x_t["p"])), "a": self.window_proj["a"](flat(x_t["a"])),
                   "e": self.window_extero(flat(x_t["e"]), c)}  # fmt: skip
         h = [sum(tokens[k] for k in g) + self.window_pos[i] for i, g in enumerate(self.groups)]
-        hist_p = self.hist_proj(flat(hist["p"])) + self.hist_pos[0]
-        hist_e = self.hist_extero(flat(hist["e"])) + self.hist_pos[1]
+        hist_p, hist_e = hist if isinstance(hist, tuple) else self.history_tokens(hist)
         for block in self.blocks:
             other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h]
             h = block(h, c, hist_p, hist_e, other)

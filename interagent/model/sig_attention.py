@@ -5,7 +5,8 @@ edge vectors of an FIG sequence, l_e * J * J edges, flattened in (frame, own joi
 joint i) order and split evenly, in that order, among the heads: head h attends over edges
 [h E/H, (h + 1) E/H) only (with l_e = heads every head sees one frame's graph). Per head:
 
-    A = Gumbel-Softmax(Q K^T / sqrt(d_h))       over the head's edges (noise while training)
+    A = Gumbel-Softmax(Q K^T / sqrt(d_h))       over the head's edges (noise while training;
+                                                 with ratio 1, dense FIG attention, a plain softmax)
     M = 1 on the top-k entries of each row of A  (k = ratio * edges per head), else 0
     f' = (M o A) V
 
@@ -55,7 +56,7 @@ class SparseIGAttention(nn.Module):
         k = torch.einsum("bhpc,chd->bhpd", x, self.k.weight.t().reshape(3, self.heads, dh)) + self.k.bias.view(self.heads, 1, dh)
         v = torch.einsum("bhpc,chd->bhpd", x, self.v.weight.t().reshape(3, self.heads, dh)) + self.v.bias.view(self.heads, 1, dh)
         logits = q @ k.transpose(-1, -2) / math.sqrt(dh)  # (B, H, Lq, per)
-        if self.training:
+        if self.training and self.ratio < 1:  # dense IG attention is a plain softmax
             gumbel = -torch.log(-torch.log(torch.rand_like(logits).clamp(1e-9, 1 - 1e-9)))
             logits = (logits + gumbel) / self.tau
         attn = logits.softmax(-1)

@@ -1,0 +1,118 @@
+"""Closed-loop control: the generate command end to end on a tiny checkpoint, reactive mode,
+prompt switching, episodes on disk and clear errors."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from interagent.cli import main
+from interagent.control import Controller, Episode, run_episode
+from interagent.features import Normalizer
+from interagent.model.config import named_config
+from interagent.model.inter_dit import InterDiT
+from interagent.motion import library as L
+
+torch.set_num_threads(1)
+TINY = dict(depth=1, width=32, heads=2, sig_heads=4, mlp_ratio=1.0, text_dim=384)
+
+
+class _Text:
+    dim = 384
+
+    def encode(self, texts):
+        g = torch.Generator().manual_seed(sum(map(ord, texts[0])))
+        return torch.randn(len(texts), 384, generator=g)
+
+
+def _controller(seed=0, name="sig3"):
+    cfg = replace(named_config(name), **TINY)
+    torch.manual_seed(3)
+    model = InterDiT(cfg).eval()
+    for p in model.parameters():
+        if p.abs().sum() == 0 and p.dim() > 1:
+            torch.nn.init.normal_(p, std=0.02)
+    dims = {"p": 223, "e": cfg.extero_dim, "a": 28}
+    norms = {k: Normalizer(np.zeros(d, np.float32), np.full(d, 0.05 if k == "a" else 1.0, np.float32)) for k, d in dims.items()}
+    return Controller(model, norms, _Text(), execute=2, seed=seed)
+
+
+def test_closed_loop_runs_records_and_is_deterministic():
+    results, eps = [], []
+    for _ in range(2):
+        c = _controller(seed=4)
+        results.append(run_episode(c, "two people shake hands.", 1.0))
+        eps.append(c.episode)
+    assert results[0]["steps"] == 30 and not results[0]["unstable"]
+    np.testing.assert_array_equal(np.asarray(eps[0].qpos), np.asarray(eps[1].qpos))
+    att = np.asarray(eps[0].attention)
+    assert att.shape == (30, 2, 15, 15) and (att > 0).any()  # SIG's kept edges, every step
+
+
+def test_a_new_prompt_switches_the_behaviour():
+    a, b = _controller(), _controller()
+    run_episode(a, "two people hug.", 0.5)
+    run_episode(b, "two people hug.", 0.5)
+    a.set_prompt("one person kicks the other.")
+    for _ in range(6):
+        a.step()
+        b.step()
+    assert np.abs(np.asarray(a.episode.actions[-1]) - np.asarray(b.episode.actions[-1])).max() > 1e-4
+    assert [p[1] for p in a.episode.prompts] == ["two people hug.", "one person kicks the other."]
+
+
+def test_reactive_mode_replays_the_pinned_agent():
+    clip, _ = L.generate("wave", L.sample_params("wave", np.random.default_rng(0)), "w", [])
+    c = _controller()
+    c.pin(1, clip)
+    c.reset(clip.qpos()[0])
+    run_episode(c, "one person waves back.", 0.5)
+    qpos = np.asarray(c.episode.qpos)
+    np.testing.assert_allclose(qpos[:, 1], clip.qpos()[1 : len(qpos) + 1, 1], atol=1e-6)  # agent 1 follows the clip
+
+
+def test_prompt_errors_are_named():
+    c = _controller()
+    with pytest.raises(ValueError, match="empty"):
+        c.set_prompt("   ")
+    with pytest.raises(TypeError, match="str"):
+        c.set_prompt(42)
+
+
+def test_episode_round_trip_and_corrupt_file(tmp_path):
+    c = _controller()
+    run_episode(c, "two people bow.", 0.3)
+    c.episode.save(tmp_path / "ep.npz")
+    back = Episode.load(tmp_path / "ep.npz")
+    np.testing.assert_allclose(np.asarray(back.qpos), np.asarray(c.episode.qpos), atol=1e-6)
+    assert back.prompts == [(0, "two people bow.")]
+    (tmp_path / "bad.npz").write_bytes(b"nope")
+    with pytest.raises(ValueError, match="bad.npz"):
+        Episode.load(tmp_path / "bad.npz")
+
+
+def test_generate_command_without_a_checkpoint_names_the_command(tmp_path, capsys):
+    code = main(["generate", "--prompt", "hi", "--seconds", "0.1", "--checkpoint", str(tmp_path / "none.safetensors"), "--json"])
+    assert code == 2
+    assert "interagent dit train" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_generate_command_end_to_end(tmp_path, capsys):
+    from interagent import checkpoint
+
+    c = _controller()
+    tensors = {f"model.{k}": v for k, v in c.model.state_dict().items()}
+    for k, n in c.norms.items():
+        tensors[f"norm.{k}.mean"], tensors[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
+    from dataclasses import asdict
+
+    checkpoint.save(tmp_path / "tiny.safetensors", tensors, {"kind": "inter_dit", "model_config": asdict(c.cfg), "step": 0})
+    out = tmp_path / "ep.npz"
+    assert main(["generate", "--prompt", "two people shake hands.", "--seconds", "0.5", "--checkpoint", str(tmp_path / "tiny.safetensors"),
+                 "--out", str(out), "--threads", "1", "--json"]) == 0  # fmt: skip
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["steps"] == 15 and "fell" in res and res["rtf"] > 0
+    assert len(Episode.load(out).qpos) == 15
