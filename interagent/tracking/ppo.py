@@ -30,10 +30,14 @@ class PPOConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     horizon: int = 32
     """Env steps per rollout (each env gives 2 samples per step)."""
-    epochs: int = 3
+    epochs: int = 5
     """Passes over each rollout."""
-    minibatches: int = 2
-    lr: float = 2e-4
+    minibatches: int = 4
+    lr: float = 1e-4
+    """Initial learning rate; adapted to keep the policy's KL step near `target_kl`."""
+    target_kl: float = 0.01
+    """Per-minibatch KL between old and new policy (rl_games-style adaptive learning rate):
+    the rate shrinks by 1.5 when the KL exceeds twice this, grows by 1.5 below half of it."""
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
@@ -131,8 +135,10 @@ def ppo_loss(model: ActorCritic, obs, actions, old_logp, advantages, returns, cf
     value = 0.5 * (model.value(obs) - returns).pow(2).mean()
     entropy = d.entropy().sum(-1).mean()
     loss = policy + cfg.vf_coef * value - cfg.ent_coef * entropy
+    with torch.no_grad():
+        kl = ((ratio - 1) - (logp - old_logp)).mean().item()
     stats = {"losses/policy": policy.item(), "losses/value": value.item(), "losses/entropy": entropy.item(),
-             "losses/clip_frac": ((ratio - 1).abs() > cfg.clip).float().mean().item()}  # fmt: skip
+             "losses/clip_frac": ((ratio - 1).abs() > cfg.clip).float().mean().item(), "losses/approx_kl": kl}  # fmt: skip
     return loss, stats
 
 
@@ -148,6 +154,7 @@ class Trainer:
         self.model = ActorCritic(hidden=cfg.hidden, init_log_std=cfg.init_log_std)
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, eps=1e-5)
         self.iteration, self.env_steps = 0, 0
+        self.lr = cfg.lr
         self.history: list[dict] = []
         if (self.run_dir / "last.safetensors").is_file():
             self._resume()
@@ -161,7 +168,7 @@ class Trainer:
         tensors["env.fail_rate"] = torch.from_numpy(self.env.fail_rate)
         meta = {
             "kind": KIND, "config": _jsonable(asdict(self.cfg)), "data_version": self.data_version,
-            "iteration": self.iteration, "env_steps": self.env_steps, "clip_ids": self.env.bank.clip_ids,
+            "iteration": self.iteration, "env_steps": self.env_steps, "lr": self.lr, "clip_ids": self.env.bank.clip_ids,
             "rng": _jsonable(self.env.rng.bit_generator.state), "history_tail": self.history[-20:],
         }  # fmt: skip
         return tensors, meta
@@ -186,6 +193,9 @@ class Trainer:
         self.env.fail_rate[:] = tensors["env.fail_rate"].numpy()
         self.env.rng.bit_generator.state = meta["rng"]
         self.iteration, self.env_steps = meta["iteration"], meta["env_steps"]
+        self.lr = meta.get("lr", self.cfg.lr)
+        for group in self.opt.param_groups:
+            group["lr"] = self.lr
         self.history = list(meta.get("history_tail", []))
 
     # ---- training ------------------------------------------------------------------------
@@ -241,6 +251,12 @@ class Trainer:
                 nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
                 nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
                 self.opt.step()
+                if s["losses/approx_kl"] > 2 * cfg.target_kl:
+                    self.lr = max(self.lr / 1.5, 1e-6)
+                elif s["losses/approx_kl"] < cfg.target_kl / 2:
+                    self.lr = min(self.lr * 1.5, 1e-3)
+                for group in self.opt.param_groups:
+                    group["lr"] = self.lr
                 for key, v in s.items():
                     stats[key] = stats.get(key, 0.0) + v / (cfg.epochs * cfg.minibatches)
         # Only now: the rollout's log-probabilities were taken under the old statistics.
@@ -265,7 +281,7 @@ class Trainer:
                    "charts/mpjpe_mm": 1000 * float(np.mean([i["mpjpe_m"] for i in roll["infos"]])),
                    "charts/sps": round(cfg.horizon * cfg.env.num_envs / (time.time() - t0)),
                    "charts/collect_s": round(t1 - t0, 2), "charts/update_s": round(time.time() - t1, 2),
-                   "charts/action_std": float(self.model.log_std.detach().exp().mean())}  # fmt: skip
+                   "charts/action_std": float(self.model.log_std.detach().exp().mean()), "charts/lr": self.lr}  # fmt: skip
             for k in ("r_ig", "r_root", "d_pos", "d_vel"):
                 rec[f"reward/{k}"] = float(np.mean([i[f"reward/{k}"] for i in roll["infos"]]))
             if episodes and self.iteration % 5 == 0:
