@@ -33,11 +33,12 @@ class PPOConfig:
     epochs: int = 5
     """Passes over each rollout."""
     minibatches: int = 4
-    lr: float = 1e-4
-    """Initial learning rate; adapted to keep the policy's KL step near `target_kl`."""
-    target_kl: float = 0.01
-    """Per-minibatch KL between old and new policy (rl_games-style adaptive learning rate):
-    the rate shrinks by 1.5 when the KL exceeds twice this, grows by 1.5 below half of it."""
+    lr: float = 3e-5
+    """Learning rate (PHC uses 2e-5): with a narrow action distribution, Adam steps move the
+    policy's KL a lot; larger rates clipped most samples here without learning faster."""
+    target_kl: float | None = None
+    """If set, an rl_games-style adaptive learning rate: divided by 1.5 when a minibatch's KL
+    to the old policy exceeds twice this, multiplied by 1.5 below half of it (1e-5 .. 1e-3)."""
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
@@ -251,9 +252,9 @@ class Trainer:
                 nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
                 nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
                 self.opt.step()
-                if s["losses/approx_kl"] > 2 * cfg.target_kl:
-                    self.lr = max(self.lr / 1.5, 1e-6)
-                elif s["losses/approx_kl"] < cfg.target_kl / 2:
+                if cfg.target_kl is not None and s["losses/approx_kl"] > 2 * cfg.target_kl:
+                    self.lr = max(self.lr / 1.5, 1e-5)
+                elif cfg.target_kl is not None and s["losses/approx_kl"] < cfg.target_kl / 2:
                     self.lr = min(self.lr * 1.5, 1e-3)
                 for group in self.opt.param_groups:
                     group["lr"] = self.lr
