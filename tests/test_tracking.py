@@ -62,7 +62,7 @@ def test_reward_falls_off_as_the_simulation_diverges(bank):
 def test_edge_weights_favour_close_pairs_and_sum_to_one(bank):
     ref = _state(bank, np.array([0]))
     w_self, w_cross = edge_weights(ref.pos, 0.5)
-    torch.testing.assert_close(w_cross.sum(dim=(-1, -2)), torch.ones(1, 2, dtype=torch.float64))
+    torch.testing.assert_close(w_cross.sum(dim=(-1, -2)), torch.ones(1, 2))
     d = (ref.pos.flip(-3)[..., None, :, :] - ref.pos[..., :, None, :]).norm(dim=-1)
     flat_w, flat_d = w_cross.flatten(), d.flatten()
     assert flat_w[flat_d.argmin()] > flat_w[flat_d.argmax()]
@@ -89,7 +89,7 @@ def test_env_resets_to_the_reference_and_reports_episodes(bank):
     obs = env.observe()
     assert obs.shape == (4, 2, OBS_DIM) and torch.isfinite(obs).all()
     sim, ref = env.sim_state(), env.ref_state(0)
-    torch.testing.assert_close(sim.pos, ref.pos, rtol=0, atol=1e-9)
+    torch.testing.assert_close(sim.pos, ref.pos, rtol=0, atol=1e-6)  # float32
     for _ in range(15):
         obs, reward, term, trunc, info = env.step(np.zeros((4, 2, 28)))
     assert reward.shape == (4, 2) and (reward > 0.3).all()  # PD on the reference stays close at first

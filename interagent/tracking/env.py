@@ -85,7 +85,7 @@ class TrackingEnv:
 
     # ---- state ---------------------------------------------------------------------------
     def sim_state(self) -> BodyState:
-        """Body states of both agents in every env, (N, 2, 15, ·), float64, from MuJoCo's own
+        """Body states of both agents in every env, (N, 2, 15, ·), float32, from MuJoCo's own
         outputs (stepping ends with the velocity stage, so they describe the current state).
         cvel is a (angular, linear) velocity at the subtree centre of mass; moved to the body
         origin: v(x) = v(c) + w x (x - c)."""
@@ -95,12 +95,12 @@ class TrackingEnv:
         com = self.subtree_com[:, self.root_of]
         ang = cvel[..., :3]
         lin = cvel[..., 3:] + np.cross(ang, pos - com)
-        return BodyState(*(torch.from_numpy(np.ascontiguousarray(x)) for x in (pos, rot, lin, ang)))
+        return BodyState(*(torch.from_numpy(x.astype(np.float32)) for x in (pos, rot, lin, ang)))
 
     def ref_state(self, offset: int = 0) -> BodyState:
         f = self.bank.frame(self.clip, self.t + offset)
         b = self.bank
-        return BodyState(*(torch.from_numpy(x[f]) for x in (b.body_pos, b.body_rot, b.body_linvel, b.body_angvel)))
+        return BodyState(*(torch.from_numpy(x[f]) for x in (b.body_pos, b.body_rot, b.body_linvel, b.body_angvel)))  # float32
 
     def sample_clips(self, k: int) -> np.ndarray:
         w = self.fail_rate + self.cfg.curriculum_floor

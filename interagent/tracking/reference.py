@@ -61,10 +61,10 @@ class ReferenceBank:
             length=lengths,
             qpos=qpos,
             qvel=qvel,
-            body_pos=bs.pos.numpy(),
-            body_rot=bs.rot.numpy(),
-            body_linvel=bs.linvel.numpy(),
-            body_angvel=bs.angvel.numpy(),
+            body_pos=bs.pos.float().numpy(),  # float32: what the rewards and observations use
+            body_rot=bs.rot.float().numpy(),
+            body_linvel=bs.linvel.float().numpy(),
+            body_angvel=bs.angvel.float().numpy(),
         )
 
     @property
