@@ -46,3 +46,22 @@ def load(path: str | Path, kind: str, hint: str = "") -> tuple[dict[str, torch.T
     if meta.get("kind") != kind:
         raise CheckpointError(f"checkpoint {path} holds a {meta.get('kind')!r}, not a {kind!r}")
     return tensors, meta
+
+
+def optimizer_tensors(opt: torch.optim.Optimizer, prefix: str = "opt.") -> dict[str, torch.Tensor]:
+    """An optimiser's per-parameter state as flat tensors (steps become 0-d tensors)."""
+    out = {}
+    for i, state in opt.state_dict()["state"].items():
+        for k, v in state.items():
+            out[f"{prefix}{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return out
+
+
+def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], prefix: str = "opt.") -> None:
+    """Inverse of `optimizer_tensors`."""
+    state = opt.state_dict()
+    for i in state["param_groups"][0]["params"]:
+        keys = [k for k in tensors if k.startswith(f"{prefix}{i}.")]
+        if keys:
+            state["state"][i] = {k[len(f"{prefix}{i}.") :]: tensors[k] for k in keys}
+    opt.load_state_dict(state)

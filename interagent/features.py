@@ -57,35 +57,26 @@ def _to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
     return torch.einsum("...ab,...nb->...na", h_inv, vecs)
 
 
+def _in_frame(me: BodyState, s: BodyState, first: int) -> torch.Tensor:
+    """Bodies `first`.. of `s` seen from `me`'s heading frame: height of s's pelvis, positions
+    relative to me's pelvis, orientations (6D), linear and angular velocities, flattened."""
+    h_inv = heading_inverse(me)
+    p = _to_frame(h_inv, s.pos[..., first:, :] - me.pos[..., :1, :])
+    r = R.matrix_to_6d(h_inv[..., None, :, :] @ s.rot)
+    v = _to_frame(h_inv, s.linvel)
+    w = _to_frame(h_inv, s.angvel)
+    lead = me.pos.shape[:-2]
+    return torch.cat([s.pos[..., 0, 2:3], *(x.reshape(lead + (-1,)) for x in (p, r, v, w))], dim=-1)
+
+
 def proprioception(state: BodyState) -> torch.Tensor:
-    """(..., 15, ·) body state of one agent -> (..., 223)."""
-    h_inv = heading_inverse(state)
-    root = state.pos[..., :1, :]
-    p = _to_frame(h_inv, state.pos[..., 1:, :] - root)
-    r = R.matrix_to_6d(h_inv[..., None, :, :] @ state.rot)
-    v = _to_frame(h_inv, state.linvel)
-    w = _to_frame(h_inv, state.angvel)
-    lead = state.pos.shape[:-2]
-    return torch.cat(
-        [state.pos[..., 0, 2:3], p.reshape(lead + (-1,)), r.reshape(lead + (-1,)),
-         v.reshape(lead + (-1,)), w.reshape(lead + (-1,))],
-        dim=-1,
-    )  # fmt: skip
+    """(..., 15, ·) body state of one agent -> (..., 223) (the pelvis's own position is omitted)."""
+    return _in_frame(state, state, first=1)
 
 
 def relative_state(me: BodyState, other: BodyState) -> torch.Tensor:
     """RS exteroception: `other` in `me`'s heading frame, (..., 226)."""
-    h_inv = heading_inverse(me)
-    p = _to_frame(h_inv, other.pos - me.pos[..., :1, :])
-    r = R.matrix_to_6d(h_inv[..., None, :, :] @ other.rot)
-    v = _to_frame(h_inv, other.linvel)
-    w = _to_frame(h_inv, other.angvel)
-    lead = me.pos.shape[:-2]
-    return torch.cat(
-        [other.pos[..., 0, 2:3], p.reshape(lead + (-1,)), r.reshape(lead + (-1,)),
-         v.reshape(lead + (-1,)), w.reshape(lead + (-1,))],
-        dim=-1,
-    )  # fmt: skip
+    return _in_frame(me, other, first=0)
 
 
 def interaction_graph(me: BodyState, other: BodyState) -> tuple[torch.Tensor, torch.Tensor]:

@@ -131,11 +131,7 @@ class InterDiTTrainer:
         out = {f"model.{k}": v for k, v in self.model.state_dict().items()}
         for k, n in self.sampler.norm.items():
             out[f"norm.{k}.mean"], out[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
-        if with_optimizer:
-            for i, s in self.opt.state_dict()["state"].items():
-                for k, v in s.items():
-                    out[f"opt.{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
-        return out
+        return out | (checkpoint.optimizer_tensors(self.opt) if with_optimizer else {})
 
     def meta(self) -> dict:
         return {"kind": KIND, "model_config": asdict(self.model_cfg), "train_config": asdict(self.cfg),
@@ -151,12 +147,7 @@ class InterDiTTrainer:
         if meta["model_config"] != asdict(self.model_cfg):
             raise checkpoint.CheckpointError(f"{self.run_dir} holds a different model config; use a new --run folder")
         self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        state = self.opt.state_dict()
-        for i in state["param_groups"][0]["params"]:
-            keys = [k for k in tensors if k.startswith(f"opt.{i}.")]
-            if keys:
-                state["state"][i] = {k.split(".", 2)[2]: tensors[k] for k in keys}
-        self.opt.load_state_dict(state)
+        checkpoint.load_optimizer(self.opt, tensors)
         self.step = meta["step"]
         self.history = list(meta.get("history_tail", []))
 

@@ -162,10 +162,7 @@ class Trainer:
 
     # ---- checkpoints ---------------------------------------------------------------------
     def state(self) -> tuple[dict, dict]:
-        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
-        for i, s in self.opt.state_dict()["state"].items():
-            for k, v in s.items():
-                tensors[f"opt.{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()} | checkpoint.optimizer_tensors(self.opt)
         tensors["env.fail_rate"] = torch.from_numpy(self.env.fail_rate)
         meta = {
             "kind": KIND, "config": _jsonable(asdict(self.cfg)), "data_version": self.data_version,
@@ -185,12 +182,7 @@ class Trainer:
         if meta["clip_ids"] != self.env.bank.clip_ids:
             raise checkpoint.CheckpointError(f"checkpoint in {self.run_dir} was trained on other clips (data version {meta.get('data_version')!r}); use a new --run folder")
         self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        opt_state = self.opt.state_dict()
-        for i in opt_state["param_groups"][0]["params"]:
-            keys = [k for k in tensors if k.startswith(f"opt.{i}.")]
-            if keys:
-                opt_state["state"][i] = {k.split(".", 2)[2]: tensors[k] for k in keys}
-        self.opt.load_state_dict(opt_state)
+        checkpoint.load_optimizer(self.opt, tensors)
         self.env.fail_rate[:] = tensors["env.fail_rate"].numpy()
         self.env.rng.bit_generator.state = meta["rng"]
         self.iteration, self.env_steps = meta["iteration"], meta["env_steps"]
