@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from collections.abc import Callable
 
 
@@ -114,6 +115,21 @@ def load_tracker(path: str):
         raise checkpoint.CheckpointError(f"checkpoint {path} lacks {missing[:3]}...")
     env_cfg = {f.name: cfg["env"][f.name] for f in fields(EnvConfig) if f.name in cfg["env"] and f.name != "reward"}
     return model.eval(), EnvConfig(**env_cfg), meta
+
+
+def cmd_track_export(args: argparse.Namespace) -> dict:
+    """Ship a run: the policy (actor, observation statistics, action spread) without the critic
+    and optimiser, with the metadata of the run and, if given, measured quality."""
+    from interagent import checkpoint
+    from interagent.tracking.ppo import KIND
+
+    tensors, meta = checkpoint.load(Path(args.run) / "last.safetensors", KIND, hint="interagent track train")
+    keep = {k: v for k, v in tensors.items() if k.startswith(("model.actor.", "model.norm.", "model.log_std"))}
+    quality = json.loads(Path(args.quality).read_text()) if args.quality else {}
+    out_meta = {k: meta[k] for k in ("kind", "config", "data_version", "iteration", "env_steps", "lr") if k in meta}
+    out_meta.update(clip_ids=meta["clip_ids"], quality=quality, source_run=str(args.run))
+    checkpoint.save(args.out, keep, out_meta)
+    return {"out": args.out, "bytes": Path(args.out).stat().st_size, "env_steps": meta["env_steps"], "iteration": meta["iteration"]}
 
 
 def cmd_track_eval(args: argparse.Namespace) -> dict:
@@ -289,6 +305,10 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--motions", default=None, help="motion library folder")
+    sp = add(track, "export", cmd_track_export, "write a run's policy (no critic, no optimiser) for shipping")
+    sp.add_argument("--run", default="runs/tracker")
+    sp.add_argument("--out", default="checkpoints/tracker.safetensors")
+    sp.add_argument("--quality", default=None, help="a JSON file of measured figures (track eval --json) to store")
     sp = add(track, "eval", cmd_track_eval, "success rates and MPJPE on train and test clips")
     sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")

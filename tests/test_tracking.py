@@ -190,3 +190,22 @@ def test_collection_records_noisy_states_with_clean_actions(bank):
     n = min(len(a["qpos"]), len(b["qpos"]))
     assert np.abs(a["qpos"][:n] - b["qpos"][:n]).max() > 1e-3  # the noise moved the recorded states
     np.testing.assert_array_equal(a["target"][:n], b["target"][:n])  # ... but not the actions
+
+
+def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
+    import json
+
+    from interagent.cli import load_tracker, main
+
+    bank = ReferenceBank.from_clips(_clips(("bow",)))
+    trainer = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16), tmp_path / "run")
+    trainer.run(log=lambda *_: None)
+    (tmp_path / "q.json").write_text(json.dumps({"success_rate_test": 0.5}))
+    out = tmp_path / "tracker.safetensors"
+    assert main(["track", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--quality", str(tmp_path / "q.json"), "--json"]) == 0
+    capsys.readouterr()
+    model, env_cfg, meta = load_tracker(str(out))
+    assert meta["quality"]["success_rate_test"] == 0.5 and meta["env_steps"] == 8 * 16
+    obs = torch.randn(3, 2, OBS_DIM)
+    torch.testing.assert_close(model.act(obs, deterministic=True), trainer.model.act(obs, deterministic=True))
+    assert out.stat().st_size < (tmp_path / "run" / "last.safetensors").stat().st_size / 2
