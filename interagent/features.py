@@ -79,13 +79,15 @@ def relative_state(me: BodyState, other: BodyState) -> torch.Tensor:
     return _in_frame(me, other, first=0)
 
 
-def interaction_graph(me: BodyState, other: BodyState) -> tuple[torch.Tensor, torch.Tensor]:
-    """FIG edges and edge velocities in `me`'s heading frame, each (..., 15, 15, 3) as [j_me, i_other]."""
+def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """FIG edges and edge velocities (None with velocities=False) in `me`'s heading frame, each
+    (..., 15, 15, 3) as [j_me, i_other]. Rotating the bodies first, then differencing, is the
+    same as differencing then rotating, and 15x cheaper."""
     h_inv = heading_inverse(me)
-    edges = other.pos[..., None, :, :] - me.pos[..., :, None, :]
-    edge_vel = other.linvel[..., None, :, :] - me.linvel[..., :, None, :]
-    rot = lambda x: torch.einsum("...ab,...jib->...jia", h_inv, x)  # noqa: E731
-    return rot(edges), rot(edge_vel)
+    rot = lambda x: torch.einsum("...ab,...nb->...na", h_inv, x)  # noqa: E731
+    edges = lambda o, m: o[..., None, :, :] - m[..., :, None, :]  # noqa: E731
+    fig = edges(rot(other.pos), rot(me.pos))
+    return fig, (edges(rot(other.linvel), rot(me.linvel)) if velocities else None)
 
 
 def _agent(state: BodyState, k: int) -> BodyState:

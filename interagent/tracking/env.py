@@ -138,7 +138,7 @@ class TrackingEnv:
         n = me.pos.shape[0]
         proprio = F.proprioception(me)
         other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
-        fig, _ = F.interaction_graph(me, other)
+        fig, _ = F.interaction_graph(me, other, velocities=False)
         d_pos = rot(ref.pos - me.pos)
         d_rot = R.matrix_to_6d(me.rot.transpose(-1, -2) @ ref.rot)
         d_vel = rot(ref.linvel - me.linvel)

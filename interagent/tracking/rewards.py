@@ -46,10 +46,11 @@ def edge_weights(ref_pos: torch.Tensor, sigma: float) -> tuple[torch.Tensor, tor
     return norm(w_self), norm(w_cross)
 
 
-def _edges(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Self and cross edge vectors for both agents: x (..., 2, 15, 3) -> (..., 2, 15, 15, 3) each."""
-    own, other = x, x.flip(-3)
-    return own[..., None, :, :] - own[..., :, None, :], other[..., None, :, :] - own[..., :, None, :]
+def _edge_errors(delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """|e_ij^ref - e_ij^sim| for self and cross edges from delta = ref - sim per body, (..., 2, 15, 3).
+    Edges are differences, so their errors are differences of the per-body errors."""
+    own, other = delta, delta.flip(-3)
+    return (own[..., None, :, :] - own[..., :, None, :]).norm(dim=-1), (other[..., None, :, :] - own[..., :, None, :]).norm(dim=-1)
 
 
 def interaction_graph_reward(sim_pos, sim_vel, ref_pos, ref_vel, cfg: RewardConfig) -> dict[str, torch.Tensor]:
@@ -57,10 +58,8 @@ def interaction_graph_reward(sim_pos, sim_vel, ref_pos, ref_vel, cfg: RewardConf
     w_self, w_cross = edge_weights(ref_pos, cfg.sigma)
     terms = {}
     for name, sim, ref in (("pos", sim_pos, ref_pos), ("vel", sim_vel, ref_vel)):
-        (s_self, s_cross), (r_self, r_cross) = _edges(sim), _edges(ref)
-        d_self = (w_self * (r_self - s_self).norm(dim=-1)).sum(dim=(-1, -2))
-        d_cross = (w_cross * (r_cross - s_cross).norm(dim=-1)).sum(dim=(-1, -2))
-        terms[f"d_{name}"] = 0.5 * (d_self + d_cross)
+        e_self, e_cross = _edge_errors(ref - sim)
+        terms[f"d_{name}"] = 0.5 * ((w_self * e_self).sum(dim=(-1, -2)) + (w_cross * e_cross).sum(dim=(-1, -2)))
     terms["r_ig"] = torch.exp(-cfg.lambda_pos * terms["d_pos"] - cfg.lambda_vel * terms["d_vel"])
     return terms
 
