@@ -5,19 +5,23 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
+from interagent.control import Episode
 from interagent.motion.clip import MotionClip
 from interagent.motion.dataset import MotionLibrary, PreviewLibrary
 from ui.studio import ClipSource, create_studio
 
 
 class NpzClips:
-    """Clips saved with MotionClip.save: one .npz file, or a folder of them."""
+    """Clips saved with MotionClip.save, or episodes written by `interagent generate` (played
+    back with their SIG attention): one .npz file, or a folder of them."""
 
     def __init__(self, path: Path) -> None:
         files = [path] if path.is_file() else sorted(path.glob("*.npz"))
         if not files:
             raise SystemExit(f"--motions {path}: no .npz clip files there")
-        self._clips = {c.clip_id: c for c in map(MotionClip.load, files)}
+        self._clips = {c.clip_id: c for c in map(_load_npz, files)}
 
     def clip_ids(self) -> list[str]:
         return list(self._clips)
@@ -26,6 +30,20 @@ class NpzClips:
         return self._clips[clip_id]
 
 
+
+
+def _load_npz(path: Path) -> MotionClip:
+    """A clip file, or an episode file turned into a clip that carries its attention."""
+    with np.load(path, allow_pickle=False) as z:
+        is_episode = "info" in z.files
+    if not is_episode:
+        return MotionClip.load(path)
+    ep = Episode.load(path)
+    qpos = np.asarray(ep.qpos)
+    texts = [p[1] for p in ep.prompts] or ["(no prompt)"]
+    clip = MotionClip(f"episode:{path.stem}", "episode", texts, qpos[:, :, :3], qpos[:, :, 3:7], qpos[:, :, 7:], params=ep.meta)
+    clip.attention = np.asarray(ep.attention, dtype=np.float32)  # (T, 2, 15, 15)
+    return clip
 
 
 def open_clips(motions: str | None) -> ClipSource:

@@ -240,3 +240,44 @@ def test_studio_page_in_chromium():
                 browser.close()
     finally:
         app.close()
+
+
+def test_top_edges_pick_the_heaviest_kept_edges():
+    from ui.edges import top_edges
+
+    rng = np.random.default_rng(0)
+    bodies = rng.normal(size=(2, 15, 3))
+    att = np.zeros((2, 15, 15))
+    att[0, 5, 5], att[0, 2, 8], att[1, 14, 0] = 0.5, 0.2, 0.9  # own j -> other i
+    segs, w = top_edges(bodies, att, top_k=2)
+    np.testing.assert_allclose(w, [1.0, 0.5 / 0.9])
+    np.testing.assert_allclose(segs[0], [bodies[1, 14], bodies[0, 0]])  # agent 1's body 14 to agent 0's body 0
+    np.testing.assert_allclose(segs[1], [bodies[0, 5], bodies[1, 5]])
+    segs, w = top_edges(bodies, att, top_k=10, agents=(0,))
+    assert len(w) == 2
+
+
+def test_episode_playback_draws_the_sig_edges(tmp_path):
+    """An episode written by the controller plays in the studio with its kept edges."""
+    spec = importlib.util.spec_from_file_location("studio_app_main", ROOT / "app.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    from interagent.control import Episode
+
+    clip = hand_clip("e", "x", True, frames=20)
+    att = np.zeros((20, 2, 15, 15), np.float32)
+    att[:, 0, 5, 5] = np.linspace(0.1, 1.0, 20)
+    att[:, 1, 8, 2] = 0.3
+    ep = Episode(list(clip.qpos()), list(np.zeros((20, 2, 34))), list(np.zeros((20, 2, 28))), list(att), [(0, "two people wave.")], {})
+    ep.save(tmp_path / "ep.npz")
+    source = module.open_clips(str(tmp_path / "ep.npz"))
+    app = create_studio(source, port=free_port(), verbose=False)
+    try:
+        app.seek(10)
+        assert app.edges_drawn == 2
+        app.gui.edges_agent.value = "agent 1"
+        assert app.edges_drawn == 1
+        app.gui.edges_shown.value = False
+        assert app.edges_drawn == 0
+    finally:
+        app.close()

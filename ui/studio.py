@@ -13,6 +13,7 @@ import viser
 
 from interagent.motion.clip import MotionClip
 from interagent.sim.scene import World, WorldConfig, build_world
+from ui.edges import EdgeDraw
 from ui.scene_draw import DrawMode, SceneDraw
 
 CAMERA_OFFSET = (0.45, 1.0, 0.38)  # camera direction: along the pair axis, to its side, up
@@ -35,6 +36,9 @@ class StudioGui:
     speed: viser.GuiSliderHandle
     info: viser.GuiMarkdownHandle
     texts: viser.GuiMarkdownHandle
+    edges_shown: viser.GuiCheckboxHandle
+    edges_top_k: viser.GuiSliderHandle
+    edges_agent: viser.GuiDropdownHandle
 
 
 def frame_camera(clip: MotionClip) -> tuple[np.ndarray, np.ndarray]:
@@ -84,6 +88,8 @@ class StudioApp:
         )  # fmt: skip
         agent_geoms = np.concatenate([a.geom_ids for a in world.agents])
         self.draw = SceneDraw(server.scene, world.model, world.data, geom_ids=agent_geoms, mode=draw_mode)
+        self.edges = EdgeDraw(server.scene)
+        self.edges_drawn = 0
         self.gui = self._build_gui(ids)
         server.on_client_connect(self._on_connect)
         self.select_clip(ids[0])
@@ -100,7 +106,12 @@ class StudioApp:
             speed=g.add_slider("Speed", min=0.1, max=3.0, step=0.05, initial_value=1.0),
             info=g.add_markdown(""),
             texts=g.add_markdown(""),
+            edges_shown=g.add_checkbox("SIG edges", initial_value=True, hint="kept interaction-graph edges of episodes"),
+            edges_top_k=g.add_slider("Edges (top-k)", min=1, max=200, step=1, initial_value=40),
+            edges_agent=g.add_dropdown("Edges of", ("both", "agent 0", "agent 1"), initial_value="both"),
         )
+        for handle in (gui.edges_shown, gui.edges_top_k, gui.edges_agent):
+            handle.on_update(lambda _: self.redraw())
         # viser also fires on_update for values the server itself assigns; the state is
         # updated before the widget, so comparing with it skips our own writes.
         def on_clip(event: viser.GuiEvent) -> None:
@@ -192,12 +203,23 @@ class StudioApp:
             self.frame = frame
             self._show()
 
+    def redraw(self) -> None:
+        with self._lock:
+            self._show()
+
     def _show(self) -> None:
         """Pose the world at the current frame and send all poses in one atomic batch."""
         self.world.set_qpos(self._qpos[self.frame])
         mujoco.mj_kinematics(self.world.model, self.world.data)
+        attention = getattr(self.clip, "attention", None)
         with self.server.atomic():
             self.draw.update(self.world.data)
+            bodies = np.stack([self.world.data.xpos[a.body_ids] for a in self.world.agents])
+            agents = {"both": (0, 1), "agent 0": (0,), "agent 1": (1,)}[self.gui.edges_agent.value]
+            self.edges_drawn = self.edges.update(
+                bodies, None if attention is None else attention[min(self.frame, len(attention) - 1)],
+                top_k=int(self.gui.edges_top_k.value), agents=agents, visible=bool(self.gui.edges_shown.value),
+            )  # fmt: skip
             self.gui.frame.value = self.frame
 
     # -- lifecycle -----------------------------------------------------------------------
