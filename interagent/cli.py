@@ -85,17 +85,25 @@ def _bank(split: str, limit: int | None = None, path: str | None = None):
 def cmd_track_train(args: argparse.Namespace) -> dict:
     import torch
 
+    from dataclasses import replace
+
+    from interagent import checkpoint
     from interagent.tracking.env import EnvConfig
-    from interagent.tracking.ppo import PPOConfig, Trainer
+    from interagent.tracking.ppo import KIND, PPOConfig, Trainer, config_from_dict
 
     torch.set_num_threads(args.threads)
     bank, version = _bank("train", args.clips, args.motions)
-    cfg = PPOConfig(env=EnvConfig(num_envs=args.envs, threads=args.threads), total_env_steps=args.steps, seed=args.seed)
+    last = Path(args.run) / "last.safetensors"
+    if last.is_file():  # resuming keeps the run's own settings; only the step budget is new
+        _, meta = checkpoint.load(last, KIND)
+        cfg = replace(config_from_dict(meta["config"]), total_env_steps=args.steps)
+    else:
+        cfg = PPOConfig(env=EnvConfig(num_envs=args.envs, threads=args.threads), total_env_steps=args.steps, seed=args.seed)
     trainer = Trainer(bank, cfg, args.run, data_version=version)
     if trainer.iteration:
         print(f"resuming {args.run} at iteration {trainer.iteration} ({trainer.env_steps} env steps)")
-    last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None)
-    return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in last.items() if k.startswith("charts/")}}
+    result = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None)
+    return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in result.items() if k.startswith("charts/")}}
 
 
 def load_tracker(path: str):

@@ -209,3 +209,13 @@ def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
     obs = torch.randn(3, 2, OBS_DIM)
     torch.testing.assert_close(model.act(obs, deterministic=True), trainer.model.act(obs, deterministic=True))
     assert out.stat().st_size < (tmp_path / "run" / "last.safetensors").stat().st_size / 2
+
+
+def test_a_stored_config_rebuilds_exactly():
+    import json
+    from dataclasses import asdict
+
+    from interagent.tracking.ppo import _jsonable, config_from_dict
+
+    cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3), lr=1e-4, hidden=(32, 16))
+    assert config_from_dict(json.loads(json.dumps(_jsonable(asdict(cfg))))) == cfg

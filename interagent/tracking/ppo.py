@@ -30,12 +30,13 @@ class PPOConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     horizon: int = 32
     """Env steps per rollout (each env gives 2 samples per step)."""
-    epochs: int = 5
+    epochs: int = 3
     """Passes over each rollout."""
-    minibatches: int = 4
-    lr: float = 3e-5
-    """Learning rate (PHC uses 2e-5): with a narrow action distribution, Adam steps move the
-    policy's KL a lot; larger rates clipped most samples here without learning faster."""
+    minibatches: int = 2
+    lr: float = 2e-4
+    """Learning rate. Measured on 34 train clips from their first frame (zero-residual policy:
+    38% tracked): 2e-4 with 3 x 2 minibatches reached 65% after 1.5M env steps, 3e-5 with
+    5 x 4 minibatches 50% after 0.9M."""
     target_kl: float | None = None
     """If set, an rl_games-style adaptive learning rate: divided by 1.5 when a minibatch's KL
     to the old policy exceeds twice this, multiplied by 1.5 below half of it (1e-5 .. 1e-3)."""
@@ -295,6 +296,18 @@ class Trainer:
                 break
         self.save()
         return self.history[-1] if self.history else {}
+
+
+def config_from_dict(d: dict) -> PPOConfig:
+    """Rebuild a PPOConfig stored in a checkpoint's metadata (resuming keeps a run's settings)."""
+    from interagent.tracking.rewards import RewardConfig
+
+    env = dict(d["env"])
+    env["reward"] = RewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env["reward"].items()})
+    known = {f for f in PPOConfig.__dataclass_fields__}
+    out = {k: v for k, v in d.items() if k in known and k != "env"}
+    out["hidden"] = tuple(out.get("hidden", (512, 256)))
+    return PPOConfig(env=EnvConfig(**env), **out)
 
 
 def _jsonable(x):
