@@ -281,3 +281,20 @@ def test_episode_playback_draws_the_sig_edges(tmp_path):
         assert app.edges_drawn == 0
     finally:
         app.close()
+
+
+def test_kind_filter_narrows_the_clip_picker():
+    class Lib(HandClips):
+        def __init__(self):
+            clips = [hand_clip(f"{k}_{i:04d}", k, k == "wave") for k in ("hug", "wave") for i in range(2)]
+            self._clips = {c.clip_id: c for c in clips}
+
+    app = create_studio(Lib(), port=free_port(), verbose=False)
+    try:
+        assert list(app.gui.kind.options) == ["all", "hug", "wave"]
+        app.gui.kind.value = "wave"
+        assert list(app.gui.clip.options) == ["wave_0000", "wave_0001"] and app.clip_id == "wave_0000"
+        app.gui.kind.value = "all"
+        assert len(app.gui.clip.options) == 4 and app.clip_id == "wave_0000"
+    finally:
+        app.close()

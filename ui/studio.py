@@ -30,6 +30,7 @@ class ClipSource(Protocol):
 
 @dataclass
 class StudioGui:
+    kind: viser.GuiDropdownHandle
     clip: viser.GuiDropdownHandle
     play: viser.GuiButtonHandle
     frame: viser.GuiSliderHandle
@@ -99,7 +100,9 @@ class StudioApp:
         g = self.server.gui
         g.configure_theme(control_width="large", dark_mode=False)
         g.add_markdown("**Library clip playback** in the MuJoCo world")
+        kinds = ["all"] + sorted({self._kind_of(i) for i in ids})
         gui = StudioGui(
+            kind=g.add_dropdown("Kind", kinds, initial_value="all"),
             clip=g.add_dropdown("Clip", ids, initial_value=ids[0]),
             play=g.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE),
             frame=g.add_slider("Frame", min=0, max=self.clip.num_frames - 1, step=1, initial_value=0),
@@ -122,12 +125,25 @@ class StudioApp:
             if int(event.target.value) != self.frame:
                 self.seek(int(event.target.value))
 
+        def on_kind(event: viser.GuiEvent) -> None:
+            chosen = [i for i in ids if event.target.value == "all" or self._kind_of(i) == event.target.value]
+            gui.clip.options = chosen
+            if self.clip_id not in chosen:
+                self.select_clip(chosen[0])
+
+        gui.kind.on_update(on_kind)
         gui.clip.on_update(on_clip)
         gui.frame.on_update(on_frame)
         gui.play.on_click(lambda _: self.set_playing(not self.playing))
         gui.speed.on_update(lambda e: self.set_speed(e.target.value))
         g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED).on_click(lambda _: self.frame_all_cameras())
         return gui
+
+    @staticmethod
+    def _kind_of(clip_id: str) -> str:
+        """Library ids are <kind>_<index>; anything else is its own kind."""
+        head, _, tail = clip_id.rpartition("_")
+        return head if head and tail.isdigit() else clip_id
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         """Per-client set-up: point this browser's camera at the pair."""
