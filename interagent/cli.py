@@ -202,6 +202,21 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
 
 
+def cmd_dit_export(args: argparse.Namespace) -> dict:
+    """Ship a run: model weights (half precision with --half) and normalisers, no optimiser."""
+    import torch
+
+    from interagent import checkpoint
+    from interagent.model.train import KIND
+
+    tensors, meta = checkpoint.load(Path(args.run) / "last.safetensors", KIND, hint="interagent dit train")
+    keep = {k: (v.half() if args.half and k.startswith("model.") and v.is_floating_point() else v)
+            for k, v in tensors.items() if k.startswith(("model.", "norm."))}  # fmt: skip
+    quality = json.loads(Path(args.quality).read_text()) if args.quality else {}
+    checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run)))
+    return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
+
+
 def _controller(args):
     from interagent.control import Controller
     from interagent.model.text import make_text_encoder
@@ -338,6 +353,12 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
+
+    sp = add(dit, "export", cmd_dit_export, "write a run's model for shipping (checkpoints/inter_dit_<variant>)")
+    sp.add_argument("--run", required=True)
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--half", action="store_true", help="store the weights in float16")
+    sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
 
     sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")
     sp.add_argument("--prompt", required=True)

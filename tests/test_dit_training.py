@@ -111,3 +111,19 @@ def test_training_lowers_the_loss_and_resumes(tmp_path):
     assert np.mean(losses[-10:]) < np.mean(first)
     model, norms, meta = load_inter_dit(tmp_path / "run" / "last.safetensors")
     assert meta["step"] == 60 and set(norms) == {"p", "e", "a"}
+
+
+def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, capsys):
+    from interagent.cli import main
+
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("sig3"), **TINY)
+    trainer = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=4, iterations=2, warmup=1), tmp_path / "run", model_cfg=cfg)
+    trainer.run(log=lambda *_: None)
+    out = tmp_path / "ship.safetensors"
+    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--half", "--json"]) == 0
+    capsys.readouterr()
+    model, norms, meta = load_inter_dit(out)
+    assert meta["step"] == 2 and out.stat().st_size < (tmp_path / "run" / "last.safetensors").stat().st_size / 4
+    for (name, a), b in zip(model.named_parameters(), trainer.model.parameters()):
+        torch.testing.assert_close(a, b.detach(), atol=2e-3, rtol=2e-3, msg=name)
