@@ -221,7 +221,7 @@ def _limits():
 def run_episode(controller: Controller, prompt: str, seconds: float) -> dict:
     """Run one prompt for `seconds` of simulated time; returns the figures `generate` prints."""
     controller.set_prompt(prompt)
-    steps = int(round(seconds * C.CONTROL_HZ))
+    steps = max(1, int(round(seconds * C.CONTROL_HZ)))
     fell_at = [None, None]
     unstable = False
     timing = {"physics_s": 0.0, "features_s": 0.0, "sampling_s": 0.0}
