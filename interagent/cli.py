@@ -77,8 +77,10 @@ def _bank(split: str, limit: int | None = None, path: str | None = None):
 
     lib = MotionLibrary.open(path) if path else MotionLibrary.open_default()
     ids = lib.clip_ids(split)
-    if limit:
-        ids = ids[:: max(1, len(ids) // limit)][:limit]
+    if limit and limit < len(ids):  # spread evenly over the split (and so over the kinds)
+        import numpy as np
+
+        ids = [ids[i] for i in np.unique(np.linspace(0, len(ids) - 1, limit).round().astype(int))]
     return ReferenceBank.from_clips([lib.get(c) for c in ids]), lib.manifest["version"]
 
 

@@ -147,8 +147,8 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     ids, split_of = [], {}
     for s in splits:
         chosen = lib.clip_ids(s)
-        if limit:
-            chosen = chosen[:: max(1, len(chosen) // limit)][:limit]
+        if limit and limit < len(chosen):  # spread evenly over the split (and so over the kinds)
+            chosen = [chosen[i] for i in np.unique(np.linspace(0, len(chosen) - 1, limit).round().astype(int))]
         ids += chosen
         split_of.update({c: s for c in chosen})
     digest = file_hash(checkpoint_path)
