@@ -102,6 +102,9 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
     else:
         cfg = PPOConfig(env=EnvConfig(num_envs=args.envs, threads=args.threads), total_env_steps=args.steps, seed=args.seed)
     trainer = Trainer(bank, cfg, args.run, data_version=version)
+    if args.init and not trainer.iteration:
+        trainer.warm_start(args.init)
+        print(f"warm start from {args.init} ({trainer.env_steps} env steps of experience)")
     if trainer.iteration:
         print(f"resuming {args.run} at iteration {trainer.iteration} ({trainer.env_steps} env steps)")
     result = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None)
@@ -323,6 +326,7 @@ def _parser() -> argparse.ArgumentParser:
     track = sub.add_parser("track", help="the interaction tracking policy").add_subparsers(dest="what", required=True)
     sp = add(track, "train", cmd_track_train, "train (or resume) the tracker with PPO")
     sp.add_argument("--run", default="runs/tracker", help="run folder; an existing one is resumed")
+    sp.add_argument("--init", default=None, help="start a new run from a shipped policy, e.g. checkpoints/tracker.safetensors")
     sp.add_argument("--steps", type=int, default=40_000_000, help="total env steps")
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--envs", type=int, default=128, help="simulated pairs")

@@ -219,3 +219,18 @@ def test_a_stored_config_rebuilds_exactly():
 
     cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3), lr=1e-4, hidden=(32, 16))
     assert config_from_dict(json.loads(json.dumps(_jsonable(asdict(cfg))))) == cfg
+
+
+def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
+    from interagent.cli import main
+
+    bank = ReferenceBank.from_clips(_clips(("bow",)))
+    first = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16), tmp_path / "run")
+    first.run(log=lambda *_: None)
+    assert main(["track", "export", "--run", str(tmp_path / "run"), "--out", str(tmp_path / "p.safetensors"), "--json"]) == 0
+    capsys.readouterr()
+    fresh = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16), tmp_path / "run2")
+    fresh.warm_start(tmp_path / "p.safetensors")
+    obs = torch.randn(2, 2, OBS_DIM)
+    torch.testing.assert_close(fresh.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
+    assert fresh.env_steps == first.env_steps and fresh.iteration == 0

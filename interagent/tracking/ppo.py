@@ -172,6 +172,16 @@ class Trainer:
         }  # fmt: skip
         return tensors, meta
 
+    def warm_start(self, path: str | Path) -> None:
+        """Start a new run from a shipped policy (actor, observation statistics, action spread;
+        the critic learns afresh). Refuses a policy trained on other clips."""
+        tensors, meta = checkpoint.load(path, KIND, hint="interagent track train")
+        if meta.get("clip_ids") != self.env.bank.clip_ids:
+            raise checkpoint.CheckpointError(f"{path} was trained on other clips (data version {meta.get('data_version')!r})")
+        state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
+        self.model.load_state_dict(state, strict=False)
+        self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
+
     def save(self, path: Path | None = None) -> Path:
         path = path or self.run_dir / "last.safetensors"
         tensors, meta = self.state()
