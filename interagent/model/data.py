@@ -55,10 +55,11 @@ class Rollouts:
             with np.load(p, allow_pickle=False) as z:
                 m = json.loads(bytes(z["meta"]).decode())
                 off = z["offsets"]
+                arrays = {k: z[k] for k in parts}  # each read from the file once
                 for r, info in enumerate(m):
                     if split is None or info["split"] == split:
                         for k in parts:
-                            parts[k].append(z[k][off[r] : off[r + 1]])
+                            parts[k].append(arrays[k][off[r] : off[r + 1]])
                         lengths.append(int(off[r + 1] - off[r]))
                         meta.append(info)
         if not meta:

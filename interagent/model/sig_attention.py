@@ -52,18 +52,22 @@ class SparseIGAttention(nn.Module):
         dh = self.dim // self.heads
         x = edges.reshape(b, self.heads, per, 3)  # head h's chunk of edges
         q = self.q(f).view(b, lq, self.heads, dh).transpose(1, 2)  # (B, H, Lq, dh)
-        # K = x_e W^K, each head with its own slice of W^K and its own edges: (B, H, per, dh)
-        k = torch.einsum("bhpc,chd->bhpd", x, self.k.weight.t().reshape(3, self.heads, dh)) + self.k.bias.view(self.heads, 1, dh)
-        v = torch.einsum("bhpc,chd->bhpd", x, self.v.weight.t().reshape(3, self.heads, dh)) + self.v.bias.view(self.heads, 1, dh)
-        logits = q @ k.transpose(-1, -2) / math.sqrt(dh)  # (B, H, Lq, per)
+        # K = x W^K + b^K and V = x W^V + b^V per head. Both are linear in the 3-D edges, so
+        # Q K^T = (Q W^K^T) x^T + Q b^K and (M o A) V = ((M o A) x) W^V + rowsum(M o A) b^V:
+        # exact, and never materialises the (B, H, edges, dh) keys and values.
+        wk = self.k.weight.view(self.heads, dh, 3)
+        wv = self.v.weight.view(self.heads, dh, 3)
+        q_edge = torch.einsum("bhld,hdc->bhlc", q, wk)  # (B, H, Lq, 3)
+        q_bias = torch.einsum("bhld,hd->bhl", q, self.k.bias.view(self.heads, dh))[..., None]
+        logits = (q_edge @ x.transpose(-1, -2) + q_bias) / math.sqrt(dh)  # (B, H, Lq, per)
         if self.training and self.ratio < 1:  # dense IG attention is a plain softmax
             gumbel = -torch.log(-torch.log(torch.rand_like(logits).clamp(1e-9, 1 - 1e-9)))
             logits = (logits + gumbel) / self.tau
         attn = logits.softmax(-1)
-        mask = self._mask(attn, j2)
-        out = (mask * attn) @ v  # (B, H, Lq, dh)
+        kept = attn if self.ratio >= 1 else self._mask(attn, j2) * attn
+        out = torch.einsum("bhlc,hdc->bhld", kept @ x, wv) + kept.sum(-1, keepdim=True) * self.v.bias.view(self.heads, 1, dh)
         if self.record:
-            self.last_attention = (mask * attn).detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
+            self.last_attention = kept.detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
         return self.out(out.transpose(1, 2).reshape(b, lq, self.dim))
 
     def keep_count(self, per_head: int, group: int = 1) -> int:
@@ -75,10 +79,10 @@ class SparseIGAttention(nn.Module):
             if self.ratio >= 1:
                 return torch.ones_like(attn)
             if self.mode == "edge":
-                top = attn.topk(self.keep_count(attn.shape[-1]), dim=-1).indices
+                top = attn.topk(self.keep_count(attn.shape[-1]), dim=-1, sorted=False).indices
                 return torch.zeros_like(attn).scatter_(-1, top, 1.0)
             grouped = attn.unflatten(-1, (-1, j_other))  # (B, H, Lq, joints in chunk, J)
             score = grouped.sum(-1)
-            top = score.topk(self.keep_count(score.shape[-1]), dim=-1).indices
+            top = score.topk(self.keep_count(score.shape[-1]), dim=-1, sorted=False).indices
             keep = torch.zeros_like(score).scatter_(-1, top, 1.0)
             return keep[..., None].expand_as(grouped).flatten(-2)

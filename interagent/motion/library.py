@@ -13,7 +13,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import torch
 
+from interagent import rotations as R
 from interagent.motion import rig
 from interagent.motion.clip import MotionClip
 from interagent.motion.performer import Performer
@@ -406,19 +408,10 @@ def generate(kind: str, params: dict, clip_id: str, texts: list[str]) -> tuple[M
     rz = rig.rot_z(np.array(yaw))
     root_pos = root_pos @ rz.T
     qz = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-    root_quat = _quat_mul(qz, root_quat)
+    root_quat = R.quat_mul(torch.from_numpy(qz).expand(root_quat.shape), torch.from_numpy(root_quat)).numpy()
     clip = MotionClip(clip_id, kind, texts, root_pos, root_quat, dof, float(FPS), dict(params, kind=kind))
     diag = {
         "planted": np.stack([s["planted"] for s in solved], 1),
         "reach_error_m": float(max(s["reach_error"].max() for s in solved)),
     }
     return clip, diag
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-         aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1,
-    )  # fmt: skip
