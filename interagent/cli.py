@@ -203,7 +203,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     sampler = WindowSampler(data, model_cfg, table)
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed)
     trainer = InterDiTTrainer(sampler, cfg, args.run or f"runs/dit_{args.variant}", data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
-    last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None)
+    last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
 
 
@@ -357,6 +357,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--iterations", type=int, default=20_000)
     sp.add_argument("--batch", type=int, default=64)
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
+    sp.add_argument("--until", type=int, default=None, help="stop at this step of the schedule (resumable)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
 

@@ -105,9 +105,11 @@ class InterDiTTrainer:
             stats /= self.world
         return {"step": self.step, "loss": stats[0].item(), **{f"loss/{k}": v.item() for k, v in zip(per, stats[1:])}, "lr": lr_at(self.step - 1, self.cfg)}
 
-    def run(self, log=print, stop_after_s: float | None = None) -> dict:
+    def run(self, log=print, stop_after_s: float | None = None, until: int | None = None) -> dict:
+        """Train to the end of the schedule, or to step `until` (the schedule stays the same,
+        so a later run resumes it), or for `stop_after_s` seconds."""
         start, rec = time.time(), {}
-        while self.step < self.cfg.iterations:
+        while self.step < min(self.cfg.iterations, until or self.cfg.iterations):
             t0 = time.time()
             rec = self.train_step()
             rec["s_per_step"] = round(time.time() - t0, 3)
