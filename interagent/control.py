@@ -44,7 +44,9 @@ class StepInfo:
 @dataclass
 class Episode:
     """What one run recorded: per control step qpos (2, 35), qvel (2, 34), PD targets (2, 28),
-    SIG attention of the kept edges (2, 15, 15; zeros without SIG) and the prompts."""
+    the IG attention of the kept edges (layers, 2, heads, 15, 15) as [layer, agent, head, own
+    body j, other body i] (layer 0: the predicted window, 1: the history; zeros with RS), the
+    prompts as (step, text), and events such as pushes as (step, text)."""
 
     qpos: list = field(default_factory=list)
     qvel: list = field(default_factory=list)
@@ -52,11 +54,12 @@ class Episode:
     attention: list = field(default_factory=list)
     prompts: list = field(default_factory=list)  # (step, text)
     meta: dict = field(default_factory=dict)
+    events: list = field(default_factory=list)  # (step, text)
 
     def save(self, path: str | Path) -> None:
         arrays = {k: np.asarray(getattr(self, k), dtype=np.float32) for k in ("qpos", "qvel", "actions")}
         arrays["attention"] = np.asarray(self.attention, dtype=np.float16)
-        info = {"prompts": self.prompts, "meta": self.meta}
+        info = {"prompts": self.prompts, "meta": self.meta, "events": self.events}
         np.savez_compressed(path, **arrays, info=np.frombuffer(json.dumps(info).encode(), np.uint8))
 
     @classmethod
@@ -67,10 +70,19 @@ class Episode:
         try:
             with np.load(path, allow_pickle=False) as z:
                 info = json.loads(bytes(z["info"]).decode())
-                ep = cls(list(z["qpos"]), list(z["qvel"]), list(z["actions"]), list(z["attention"]), [tuple(p) for p in info["prompts"]], info["meta"])
-        except (OSError, ValueError, KeyError) as err:
+                ep = cls(list(z["qpos"]), list(z["qvel"]), list(z["actions"]), list(z["attention"]), [tuple(p) for p in info["prompts"]],
+                         info["meta"], [tuple(e) for e in info.get("events", [])])  # fmt: skip
+        except (OSError, ValueError, KeyError, EOFError) as err:
             raise ValueError(f"{path} is not an episode file ({err})") from err
+        if not ep.qpos or np.asarray(ep.qpos).shape[1:] != (2, C.QPOS_PER_AGENT):
+            raise ValueError(f"{path} is not an episode file (no states of two agents)")
         return ep
+
+    def to_clip(self, clip_id: str = "episode") -> MotionClip:
+        """The recorded states as a MotionClip (to replay it, or to pin an agent to it)."""
+        qpos = np.asarray(self.qpos, dtype=np.float64)
+        texts = [p[1] for p in self.prompts] or ["(no prompt)"]
+        return MotionClip(clip_id, "episode", texts, qpos[:, :, :3], qpos[:, :, 3:7], qpos[:, :, 7:], float(C.CONTROL_HZ), dict(self.meta))
 
 
 class Controller:
@@ -82,6 +94,7 @@ class Controller:
         self.guidance = cfg.guidance if guidance is None else guidance
         self.execute = max(1, min(execute, cfg.horizon))
         self.sched = CosineSchedule(cfg.train_timesteps)
+        self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
         self.world = build_world(world_config)
         self.offsets = np.array(cfg.history_offsets())
@@ -93,7 +106,9 @@ class Controller:
 
     # ---- set-up --------------------------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None) -> None:
+        """Start a new episode (same seed: the same prompt gives the same episode again)."""
         self.world.reset(qpos)
+        self.generator.manual_seed(self.seed)
         self.history: deque = deque(maxlen=self.cfg.history)
         self.plan: list[np.ndarray] = []
         self.episode = Episode(meta={"config": self.cfg.__dict__.copy()})
@@ -175,13 +190,32 @@ class Controller:
         self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
 
+    def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
+        """A short impulse: add `velocity` (m/s, world frame) to the agent's pelvis."""
+        if agent not in (0, 1):
+            raise ValueError(f"push needs agent 0 or 1, not {agent!r}")
+        a = self.world.agents[agent]
+        start = a.qvel.start if isinstance(a.qvel, slice) else int(np.asarray(a.qvel)[0])
+        self.world.data.qvel[start : start + 3] += np.asarray(velocity, dtype=np.float64)
+        self.episode.events.append((self.step_count, f"push agent {agent} {tuple(round(float(v), 2) for v in velocity)} m/s"))
+
     def attention(self) -> np.ndarray:
-        """Kept-edge weights of the window's SIG for the first predicted frame, (2, 15, 15)."""
-        sigs = self.model.sig_modules()
-        if not sigs or sigs[0].last_attention is None:
-            return np.zeros((2, C.N_BODIES, C.N_BODIES), np.float32)
-        att = sigs[0].last_attention  # (2B, Lq, l_e, J, J); guided sampling runs 2 copies
-        return att[:2, 0, 0].float().numpy()
+        """Kept-edge weights of the last sampling, (layers 2, agents 2, heads, 15, 15): per IG
+        layer (window, history) the mean over its queries; head h holds the edges of its chunk
+        of frames, summed over those frames (sig_attention.py). Zeros with RS."""
+        heads = self.cfg.sig_heads
+        out = np.zeros((2, 2, heads, C.N_BODIES, C.N_BODIES), np.float32)
+        for k, sig in enumerate(self.model.sig_modules()):
+            att = sig.last_attention  # (2B, Lq, l_e, J, J); guided sampling runs 2 copies, conditional first
+            if att is None:
+                continue
+            a = att[:2].mean(1)  # (2, l_e, J, J)
+            frames = a.shape[1]
+            if frames % heads == 0:
+                out[k] = a.reshape(2, heads, frames // heads, *a.shape[2:]).sum(2).float().numpy()
+            else:  # a head's edges do not line up with whole frames: all heads together
+                out[k] = (a.sum(1, keepdim=True) / heads).expand(2, heads, *a.shape[2:]).float().numpy()
+        return out
 
     def step(self) -> StepInfo:
         timings, sampled = {}, False
@@ -207,7 +241,7 @@ class Controller:
         ep.qpos.append(qpos)
         ep.qvel.append(qvel)
         ep.actions.append(target)
-        ep.attention.append(self.attention())
+        ep.attention.append(self.attention().astype(np.float16))
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
 
 

@@ -10,6 +10,21 @@ WIDTHS = (0.004, 0.009, 0.016)  # metres, for the lower, middle and upper third 
 LOW, HIGH = np.array([70, 130, 230], float), np.array([235, 60, 40], float)  # weak blue -> strong red
 
 
+def select_attention(attention: np.ndarray | None, layer: int = 0, head: int | None = None) -> np.ndarray | None:
+    """One frame's kept-edge weights as (2, 15, 15) [agent, own j, other i]: from an episode's
+    (layers, 2, heads, 15, 15) pick the layer and the head (None: the mean over heads); a
+    (2, 15, 15) array is already that."""
+    if attention is None:
+        return None
+    att = np.asarray(attention, dtype=np.float32)
+    if att.ndim == 3:
+        return att
+    if att.ndim != 5:
+        raise ValueError(f"attention must be (2, 15, 15) or (layers, 2, heads, 15, 15), got {att.shape}")
+    per_layer = att[min(layer, att.shape[0] - 1)]
+    return per_layer.mean(1) if head is None else per_layer[:, min(head, per_layer.shape[1] - 1)]
+
+
 def top_edges(body_pos: np.ndarray, attention: np.ndarray, top_k: int, agents=(0, 1)) -> tuple[np.ndarray, np.ndarray]:
     """The `top_k` heaviest edges. body_pos (2, 15, 3), attention (2, 15, 15) as [agent, own j, other i].
     Returns segments (n, 2, 3) from own body j to the other's body i, and weights (n,) in (0, 1]."""

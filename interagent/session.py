@@ -1,0 +1,217 @@
+"""Live sessions: one or more simulated pairs driven by Inter-DiT, stepped in a worker thread a
+few frames ahead of a display cursor (what the studio shows; usable without a browser).
+
+Every run has its own world and controller; side by side, all runs get the same prompt, pin
+and seed and are stepped frame by frame together, so frame k of every run is simulated
+before any run gets frame k + 1 (in sync). The worker simulates while the newest frame of the
+slowest run is less than `lead` frames ahead of the cursor, so the display plays in real time
+whenever the model keeps up and waits at the newest frame when it does not; the page keeps
+drawing meanwhile. Scrubbing the cursor back replays recorded frames; playing on from the
+newest frame simulates again. Commands (prompt, pin, push, reset) are applied between steps.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from interagent.control import Controller
+from interagent.metrics import PhysicalMetrics
+from interagent.motion.clip import MotionClip
+from interagent.sim import constants as C
+
+MAX_PROMPT_CHARS = 300
+MAX_SECONDS = 180.0
+"""An episode holds at most this much simulated time (the attention of every step is kept);
+then the run stops and asks to be saved or reset."""
+
+
+def check_prompt(text) -> str:
+    """The prompt, stripped; a clear ValueError / TypeError for anything else."""
+    if not isinstance(text, str):
+        raise TypeError(f"a prompt must be text, got {type(text).__name__}")
+    text = text.strip()
+    if not text:
+        raise ValueError("the prompt is empty: type what the two people should do")
+    if len(text) > MAX_PROMPT_CHARS:
+        raise ValueError(f"the prompt has {len(text)} characters; at most {MAX_PROMPT_CHARS} are allowed")
+    return text
+
+
+@dataclass
+class LiveRun:
+    """One pair and its controller; `figures()` are its live numbers."""
+
+    name: str
+    controller: Controller
+    metrics: PhysicalMetrics = field(default_factory=PhysicalMetrics)
+    fell_at: list = field(default_factory=lambda: [None, None])
+    unstable_at: int | None = None
+    compute_s: float = 0.0
+    timings: dict = field(default_factory=lambda: {"physics_s": 0.0, "features_s": 0.0, "sampling_s": 0.0})
+
+    @property
+    def frames(self) -> int:
+        ep = self.controller.episode
+        return min(len(ep.qpos), len(ep.attention))
+
+    def step(self) -> None:
+        t0 = time.perf_counter()
+        info = self.controller.step()
+        self.compute_s += time.perf_counter() - t0
+        for k, v in info.timings.items():
+            self.timings[k] = self.timings.get(k, 0.0) + v
+        k = self.frames - 1
+        for a in (0, 1):
+            if info.fell[a] and self.fell_at[a] is None:
+                self.fell_at[a] = k
+        if info.unstable and self.unstable_at is None:
+            self.unstable_at = k
+        d = self.controller.world.data
+        self.metrics.add(np.stack([d.xpos[a.body_ids] for a in self.controller.world.agents]))
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.metrics.reset()
+        self.fell_at, self.unstable_at, self.compute_s = [None, None], None, 0.0
+        self.timings = {"physics_s": 0.0, "features_s": 0.0, "sampling_s": 0.0}
+
+    def figures(self) -> dict:
+        sim_s = self.frames / C.CONTROL_HZ
+        return {
+            "variant": self.name, "frames": self.frames, "seconds": round(sim_s, 2),
+            "fell": [f is not None for f in self.fell_at],
+            "fell_at_s": [None if f is None else round(f / C.CONTROL_HZ, 2) for f in self.fell_at],
+            "unstable": self.unstable_at is not None,
+            "rtf": round(sim_s / self.compute_s, 2) if self.compute_s > 0 else None,
+            **{k: round(v, 2) for k, v in self.metrics.summary().items() if k != "frames"},
+        }  # fmt: skip
+
+
+class LiveSession:
+    """The live runs, a worker thread that steps them, and the display cursor it serves."""
+
+    def __init__(self, runs: list[LiveRun], lead: int = 6, max_seconds: float = MAX_SECONDS):
+        if not runs:
+            raise ValueError("a live session needs at least one run")
+        self.runs, self.lead = runs, lead
+        self.max_frames = int(max_seconds * C.CONTROL_HZ)
+        self.lock = threading.RLock()
+        self.cursor = 0
+        self.running = False
+        self.prompt: str | None = None
+        self.message = ""
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._work, name="live-session", daemon=True)
+        self._thread.start()
+
+    # ---- what the display reads ------------------------------------------------------
+    @property
+    def head(self) -> int:
+        """Frames every run has (the newest frame shown in sync is head - 1)."""
+        return min(r.frames for r in self.runs)
+
+    @property
+    def stopped(self) -> bool:
+        return any(r.unstable_at is not None for r in self.runs) or self.head >= self.max_frames
+
+    def frame(self, run: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """qpos (2, 35) and attention (layers, 2, heads, 15, 15) of frame k of run `run`."""
+        c = self.runs[run].controller
+        ep = c.episode
+        n = min(len(ep.qpos), len(ep.attention))  # the worker may be half-way through appending a step
+        if n == 0:  # a fresh episode: the world's start state
+            return c.world.get_qpos(), np.zeros((2, 2, c.cfg.sig_heads, C.N_BODIES, C.N_BODIES), np.float16)
+        k = int(np.clip(k, 0, n - 1))
+        return ep.qpos[k], ep.attention[k]
+
+    # The display thread moves the cursor without the lock (a worker step can take a while).
+    def advance_cursor(self, frames: int) -> int:
+        """Move the cursor on by up to `frames`, never past the newest synced frame."""
+        self.cursor = max(0, min(self.cursor + frames, self.head - 1))
+        self._wake.set()
+        return self.cursor
+
+    def seek(self, k: int) -> int:
+        self.cursor = int(np.clip(k, 0, max(self.head - 1, 0)))
+        return self.cursor
+
+    # ---- commands ------------------------------------------------------------------------
+    def set_prompt(self, text) -> str:
+        text = check_prompt(text)
+        with self.lock:
+            for r in self.runs:
+                r.controller.set_prompt(text)
+            self.prompt = text
+            self.running = True
+            self._wake.set()
+        return text
+
+    def set_running(self, running: bool) -> None:
+        with self.lock:
+            self.running = bool(running) and self.prompt is not None
+            self._wake.set()
+
+    def step_once(self) -> None:
+        """One control step (paused): simulate it if needed and show it."""
+        with self.lock:
+            if self.cursor >= self.head - 1 and not self.stopped and self.prompt is not None:
+                for r in self.runs:
+                    r.step()
+            self.cursor = max(0, min(self.cursor + 1, self.head - 1))
+
+    def reset(self) -> None:
+        with self.lock:
+            for r in self.runs:
+                r.reset()
+                if self.prompt is not None:
+                    r.controller.set_prompt(self.prompt)
+            self.cursor, self.message = 0, ""
+
+    def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
+        """Pin `agent` to `clip` in every run (reactive mode) and start over; None releases."""
+        with self.lock:
+            for r in self.runs:
+                r.controller.pin(agent, clip)
+            self.reset()
+
+    def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
+        with self.lock:
+            for r in self.runs:
+                r.controller.push(agent, velocity)
+            self.running = self.prompt is not None
+            self._wake.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5.0)
+
+    # ---- the worker ----------------------------------------------------------------------
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            with self.lock:
+                due = self.running and not self.stopped and self.head < self.cursor + 1 + self.lead
+                if due:
+                    try:
+                        for r in self.runs:
+                            r.step()
+                    except Exception as err:  # keep the session (and the studio) alive, and say why it stopped
+                        self.running, self.message = False, f"the simulation stopped: {type(err).__name__}: {err}"
+                        continue
+                    if self.stopped:
+                        self.running = False
+                        self.message = self._stop_reason()
+            if not due:
+                self._wake.wait(0.05)
+                self._wake.clear()
+
+    def _stop_reason(self) -> str:
+        for r in self.runs:
+            if r.unstable_at is not None:
+                return f"{r.name}: the simulation became unstable at {r.unstable_at / C.CONTROL_HZ:.1f} s; reset to go on"
+        return f"the episode is full ({self.max_frames / C.CONTROL_HZ:.0f} s): save it or reset"

@@ -1,0 +1,62 @@
+"""The Inter-DiT variants the studio can run: shipped checkpoints, loaded once and kept."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+from interagent import paths
+
+PREFIX = "inter_dit_"
+
+
+def make_hint(variant: str) -> str:
+    return (f"make it with `interagent dit train --variant {variant}` and then "
+            f"`interagent dit export --run runs/dit_{variant} --out checkpoints/{PREFIX}{variant}.safetensors --half`")  # fmt: skip
+
+
+class VariantStore:
+    """Lists `checkpoints/inter_dit_<variant>.safetensors` and builds controllers from them
+    (model weights loaded once per variant, the text encoder once for all)."""
+
+    def __init__(self, folder: str | Path | None = None, threads: int | None = None):
+        self.folder = Path(folder) if folder else paths.checkpoint_dir()
+        self.threads = threads
+        self._models: dict[str, tuple] = {}
+        self._encoders: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def names(self) -> list[str]:
+        found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
+        main = [n for n in found if n == "sig3"]
+        return main + [n for n in found if n != "sig3"]
+
+    def path(self, variant: str) -> Path:
+        return self.folder / f"{PREFIX}{variant}.safetensors"
+
+    def describe(self, variant: str) -> dict:
+        """The checkpoint's metadata (config, steps, measured quality), without the weights."""
+        meta = self.path(variant).with_suffix(".json")
+        return json.loads(meta.read_text()) if meta.is_file() else {}
+
+    def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None):
+        """A fresh Controller for `variant`; FileNotFoundError names the command that makes it."""
+        from interagent.control import Controller
+        from interagent.model.text import make_text_encoder
+        from interagent.model.train import load_inter_dit
+
+        path = self.path(variant)
+        if not path.is_file():
+            raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({path}); {make_hint(variant)}")
+        with self._lock:
+            if variant not in self._models:
+                progress(0.2, f"loading {variant} weights")
+                self._models[variant] = load_inter_dit(path)
+            model, norms, _ = self._models[variant]
+            name = model.cfg.text_encoder
+            if name not in self._encoders:
+                progress(0.6, f"loading the {name} text encoder")
+                self._encoders[name] = make_text_encoder(name)
+        progress(0.9, f"building the {variant} world")
+        return Controller(model, norms, self._encoders[name], seed=seed, execute=model.cfg.horizon)
