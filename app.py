@@ -1,4 +1,5 @@
-"""InterAgent Studio in the browser: python app.py [--host H] [--port P] [--motions PATH]."""
+"""InterAgent Studio in the browser: python app.py [--host H] [--port P] [--motions PATH]
+[--checkpoints DIR] [--threads N]. Runs the shipped Inter-DiT checkpoints live from a prompt."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import numpy as np
 from interagent.control import Episode
 from interagent.motion.clip import MotionClip
 from interagent.motion.dataset import MotionLibrary, PreviewLibrary
+from interagent.motion.texts import HELD_OUT, TRAIN, fill
 from ui.studio import ClipSource, create_studio
+from ui.variants import VariantStore
 
 
 class NpzClips:
@@ -39,11 +42,16 @@ def _load_npz(path: Path) -> MotionClip:
     if not is_episode:
         return MotionClip.load(path)
     ep = Episode.load(path)
-    qpos = np.asarray(ep.qpos)
-    texts = [p[1] for p in ep.prompts] or ["(no prompt)"]
-    clip = MotionClip(f"episode:{path.stem}", "episode", texts, qpos[:, :, :3], qpos[:, :, 3:7], qpos[:, :, 7:], params=ep.meta)
-    clip.attention = np.asarray(ep.attention, dtype=np.float32)  # (T, 2, 15, 15)
+    clip = ep.to_clip(f"episode:{path.stem}")
+    clip.attention = np.asarray(ep.attention, dtype=np.float32)  # (T, layers, 2, heads, 15, 15)
     return clip
+
+
+def example_prompts() -> list[str]:
+    """Held-out paraphrases first (wording the model never saw), then the training texts."""
+    held = [fill(t, "right") for texts in HELD_OUT.values() for t in texts]
+    train = [fill(t, "right") for texts in TRAIN.values() for t in texts]
+    return list(dict.fromkeys(held + train))
 
 
 def open_clips(motions: str | None) -> ClipSource:
@@ -64,8 +72,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
     parser.add_argument("--port", type=int, default=8080, help="port to listen on")
     parser.add_argument("--motions", metavar="PATH", help="a motion library folder, or clip .npz file(s)")
+    parser.add_argument("--checkpoints", metavar="DIR", help="folder of inter_dit_<variant>.safetensors (default: checkpoints/)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads for sampling")
     args = parser.parse_args(argv)
-    app = create_studio(open_clips(args.motions), host=args.host, port=args.port)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    variants = VariantStore(args.checkpoints)
+    print(f"[studio] variants: {', '.join(variants.names()) or 'none (clip playback only)'}")
+    app = create_studio(open_clips(args.motions), host=args.host, port=args.port, variants=variants, examples=example_prompts())
     print(f"[studio] open http://{args.host}:{args.port} (Ctrl-C to stop)")
     app.serve_forever()
 

@@ -47,8 +47,29 @@ def test_closed_loop_runs_records_and_is_deterministic():
         eps.append(c.episode)
     assert results[0]["steps"] == 30 and not results[0]["unstable"]
     np.testing.assert_array_equal(np.asarray(eps[0].qpos), np.asarray(eps[1].qpos))
-    att = np.asarray(eps[0].attention)
-    assert att.shape == (30, 2, 15, 15) and (att > 0).any()  # SIG's kept edges, every step
+    att = np.asarray(eps[0].attention, dtype=np.float32)
+    assert att.shape == (30, 2, 2, 4, 15, 15)  # (steps, layers, agents, heads, own j, other i)
+    assert (att[:, 0] > 0).any(axis=(1, 2, 3, 4)).all() and (att[:, 1] > 0).any()  # kept edges of both layers
+    # SIG keeps round(225 / 2) = 112 edges of each head per query: after the mean over queries, at least those
+    assert ((att[:, 0] > 0).sum(axis=(3, 4)) >= 112).all()
+
+
+def test_reset_with_the_same_seed_repeats_the_episode_and_a_push_is_recorded():
+    c = _controller(seed=2)
+    run_episode(c, "two people hug.", 0.3)
+    first = np.asarray(c.episode.qpos)
+    c.reset()
+    run_episode(c, "two people hug.", 0.3)
+    np.testing.assert_array_equal(np.asarray(c.episode.qpos), first)
+    before = c.world.data.qvel.copy()
+    c.push(1, (0.0, 1.5, 0.0))
+    moved = c.world.data.qvel - before
+    a = c.world.agents[1]
+    start = a.qvel.start if isinstance(a.qvel, slice) else a.qvel[0]
+    np.testing.assert_allclose(moved[start : start + 3], [0.0, 1.5, 0.0])
+    assert np.count_nonzero(moved) == 1 and c.episode.events[-1][1].startswith("push agent 1")
+    with pytest.raises(ValueError, match="agent 0 or 1"):
+        c.push(2)
 
 
 def test_a_new_prompt_switches_the_behaviour():
@@ -88,6 +109,9 @@ def test_episode_round_trip_and_corrupt_file(tmp_path):
     back = Episode.load(tmp_path / "ep.npz")
     np.testing.assert_allclose(np.asarray(back.qpos), np.asarray(c.episode.qpos), atol=1e-6)
     assert back.prompts == [(0, "two people bow.")]
+    clip = back.to_clip("ep")
+    np.testing.assert_allclose(clip.qpos(), np.asarray(back.qpos), atol=1e-6)
+    assert clip.texts == ["two people bow."] and clip.fps == 30
     (tmp_path / "bad.npz").write_bytes(b"nope")
     with pytest.raises(ValueError, match="bad.npz"):
         Episode.load(tmp_path / "bad.npz")
@@ -99,17 +123,22 @@ def test_generate_command_without_a_checkpoint_names_the_command(tmp_path, capsy
     assert "interagent dit train" in capsys.readouterr().err
 
 
-@pytest.mark.slow
-def test_generate_command_end_to_end(tmp_path, capsys):
+def save_tiny_checkpoint(path, name="sig3"):
+    """A tiny untrained Inter-DiT checkpoint, as `interagent dit export` writes it."""
+    from dataclasses import asdict
+
     from interagent import checkpoint
 
-    c = _controller()
+    c = _controller(name=name)
     tensors = {f"model.{k}": v for k, v in c.model.state_dict().items()}
     for k, n in c.norms.items():
         tensors[f"norm.{k}.mean"], tensors[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
-    from dataclasses import asdict
+    checkpoint.save(path, tensors, {"kind": "inter_dit", "model_config": asdict(c.cfg), "step": 0})
 
-    checkpoint.save(tmp_path / "tiny.safetensors", tensors, {"kind": "inter_dit", "model_config": asdict(c.cfg), "step": 0})
+
+@pytest.mark.slow
+def test_generate_command_end_to_end(tmp_path, capsys):
+    save_tiny_checkpoint(tmp_path / "tiny.safetensors")
     out = tmp_path / "ep.npz"
     assert main(["generate", "--prompt", "two people shake hands.", "--seconds", "0.5", "--checkpoint", str(tmp_path / "tiny.safetensors"),
                  "--out", str(out), "--threads", "1", "--json"]) == 0  # fmt: skip

@@ -298,3 +298,116 @@ def test_kind_filter_narrows_the_clip_picker():
         assert len(app.gui.clip.options) == 4 and app.clip_id == "wave_0000"
     finally:
         app.close()
+
+
+# -- the live studio -------------------------------------------------------------------------
+@pytest.fixture
+def tiny_variants(tmp_path):
+    from test_control import save_tiny_checkpoint
+
+    from ui.variants import VariantStore
+
+    save_tiny_checkpoint(tmp_path / "inter_dit_sig3.safetensors", "sig3")
+    save_tiny_checkpoint(tmp_path / "inter_dit_fig3.safetensors", "fig3")
+    return VariantStore(tmp_path)
+
+
+def test_live_studio_without_a_browser(tiny_variants, tmp_path):
+    """Run, compare, pin, push, save and load through the app's own calls."""
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
+    try:
+        assert not app.run_prompt("  ") and "empty" in app.gui.status.content
+        assert not app.run_prompt("x" * 400) and "at most" in app.gui.status.content
+        assert app.run_prompt("two people shake hands.")
+        assert wait_for(lambda: app.mode == "live" and app.session.head > 10, timeout=60.0)
+        assert wait_for(lambda: app.frame > 5, timeout=10.0)  # the display follows the simulation
+        assert app.gui.recent.options[0] == "two people shake hands."
+        app.push(0)
+        assert app.session.runs[0].controller.episode.events
+        saved = app.save_episode()
+        assert len(saved) == 1 and saved[0].is_file()
+
+        app.gui.compare.value = True
+        app.gui.variant_b.value = "fig3"
+        old = app.session
+        assert app.run_prompt("two people hug.")
+        assert wait_for(lambda: app.session is not old and app.session.head > 5, timeout=60.0)
+        assert [r.name for r in app.session.runs] == ["sig3", "fig3"] and app.pair_b.visible
+
+        app.apply_pin("agent 1", "tiny_wave")
+        assert app.pinned_agent == 1 and app.run_prompt("one person waves back.")
+        assert wait_for(lambda: app.session.head > 5, timeout=30.0)
+        colours = app.draw.colors[app._agent_rows[1]]
+        assert (colours == [150, 150, 150]).all()  # the pinned agent is drawn grey
+
+        assert app.load_episode(saved[0].name) and app.mode == "clip" and app.clip.num_frames >= 10
+        assert not app.load_episode("missing.npz") and "Cannot load" in app.gui.status.content
+    finally:
+        app.close()
+
+
+def test_live_studio_says_which_command_makes_a_missing_checkpoint(tmp_path):
+    from ui.variants import VariantStore
+
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=VariantStore(tmp_path))
+    try:
+        assert "interagent dit train" in app.gui.status.content
+        assert not app.run_prompt("two people hug.") and "interagent dit export" in app.gui.status.content
+    finally:
+        app.close()
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is not installed (apt-get install chromium)")
+def test_live_studio_in_chromium(tiny_variants, tmp_path):
+    """Typing a prompt and pressing Run simulates; an empty prompt shows the message; pinning and
+    switching the variant work, all through the real page."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    pytest.importorskip("PIL")
+    port = free_port()
+    app = create_studio(HandClips(), port=port, verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
+    shots = Path(tmp_path)
+    try:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1000, "height": 640})
+                page.goto(f"http://127.0.0.1:{port}")
+                page.wait_for_selector("canvas", timeout=30_000)
+                assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
+                page.evaluate(TAG_SCENE_CANVAS)
+                page.get_by_role("button", name="Run").wait_for(timeout=15_000)
+
+                page.get_by_role("button", name="Run").click()  # empty prompt
+                page.get_by_text("the prompt is empty").wait_for(timeout=10_000)
+                assert app.mode == "clip"
+
+                app.set_playing(False)
+                before = scene_pixels(page)
+                # viser's text input is not tied to its label: the input that follows the label
+                page.locator("xpath=//label[text()='Prompt']/following::input[1]").fill("two people shake hands.")
+                page.get_by_role("button", name="Run").click()
+                assert wait_for(lambda: app.mode == "live" and app.session is not None and app.session.head > 30, timeout=60.0)
+                assert wait_for(lambda: app.frame > 20, timeout=20.0)
+                after = scene_pixels(page)
+                page.screenshot(path=str(shots / "live.png"))
+                assert np.abs(after - before).max(axis=-1).mean() > 0.5, "the picture did not change"
+
+                page.get_by_label("Variant", exact=True).click()
+                page.get_by_role("option", name="fig3").click()
+                assert wait_for(lambda: app.gui.variant.value == "fig3", timeout=10.0)
+                page.get_by_role("button", name="Run").click()
+                assert wait_for(lambda: app.session is not None and app.session.runs[0].name == "fig3" and app.session.head > 5, timeout=60.0)
+
+                page.get_by_role("tab", name="Reactive").click()
+                page.get_by_label("Pin", exact=True).click()
+                page.get_by_role("option", name="agent 0").click()
+                page.get_by_role("button", name="Apply pin").click()
+                assert wait_for(lambda: app.pinned_agent == 0, timeout=10.0)
+                assert wait_for(lambda: app.session.head > 5 and app.frame > 2, timeout=30.0)
+                page.screenshot(path=str(shots / "pinned.png"))
+            finally:
+                browser.close()
+    finally:
+        app.close()
