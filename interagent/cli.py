@@ -257,6 +257,38 @@ def cmd_generate(args: argparse.Namespace) -> dict:
     return dict(result, out=args.out, variant=args.variant)
 
 
+def cmd_dit_eval(args: argparse.Namespace) -> dict:
+    """Episodes from the standing start for each held-out (or training) text: fall rate and
+    physical metrics of the variant."""
+    import numpy as np
+    import torch
+
+    from interagent.control import run_episode
+    from interagent.metrics import physical_metrics, body_positions_from_qpos
+    from interagent.motion.texts import HELD_OUT, TRAIN, fill
+
+    torch.set_num_threads(args.threads)
+    table = HELD_OUT if args.texts == "held_out" else TRAIN
+    texts = [fill(t, hand) for t_list in table.values() for t in t_list for hand in (("right", "left") if "{hand}" in t else ("right",))]
+    if args.limit and args.limit < len(texts):
+        texts = [texts[i] for i in np.linspace(0, len(texts) - 1, args.limit).round().astype(int)]
+    controller, meta = _controller(args)
+    per, falls = [], 0
+    for k, text in enumerate(texts):
+        controller.reset()
+        res = run_episode(controller, text, args.seconds)
+        phys = physical_metrics(body_positions_from_qpos(np.asarray(controller.episode.qpos)))
+        falls += int(res["fell"] or res["unstable"])
+        per.append({"text": text, "fell": res["fell"], "unstable": res["unstable"], "rtf": res["rtf"], **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})
+        if not args.json:
+            print(f"{k + 1}/{len(texts)} fell={res['fell']} rtf={res['rtf']} {text}")
+    mean = lambda key: round(float(np.mean([p[key] for p in per])), 3)  # noqa: E731
+    return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "episodes": len(per), "seconds": args.seconds,
+            "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
+            **{f"mean_{k}": mean(k) for k in ("rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
+            "episodes_detail": per}  # fmt: skip
+
+
 def cmd_bench_control(args: argparse.Namespace) -> dict:
     """Closed-loop real-time factor; with no shipped checkpoint, an untrained model of the same size."""
     import torch
@@ -285,6 +317,12 @@ def cmd_bench_control(args: argparse.Namespace) -> dict:
     res["trained_checkpoint"] = trained
     res["execute"], res["denoise_steps"] = controller.execute, controller.steps
     return res
+
+
+def cmd_bench_studio(args: argparse.Namespace) -> dict:
+    from ui.bench import bench_studio
+
+    return bench_studio(args.variant, args.seconds, compare=args.compare, threads=args.threads)
 
 
 def cmd_bench_env(args: argparse.Namespace) -> dict:
@@ -344,6 +382,12 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--motions", default=None, help="motion library folder")
 
+    sp = add(bench, "studio", cmd_bench_studio, "frames per second delivered to one client and the server's CPU share, live")
+    sp.add_argument("--variant", default="sig3")
+    sp.add_argument("--compare", default=None, help="a second variant side by side")
+    sp.add_argument("--seconds", type=float, default=10.0)
+    sp.add_argument("--threads", type=int, default=2)
+
     sp = add(bench, "control", cmd_bench_control, "closed-loop real-time factor and where the time goes")
     _control_args(sp)
     sp.add_argument("--seconds", type=float, default=10.0)
@@ -360,6 +404,12 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--until", type=int, default=None, help="stop at this step of the schedule (resumable)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
+
+    sp = add(dit, "eval", cmd_dit_eval, "fall rate and physical metrics over held-out texts, 10-second episodes")
+    _control_args(sp)
+    sp.add_argument("--texts", choices=("held_out", "train"), default="held_out")
+    sp.add_argument("--limit", type=int, default=None, help="N texts, spread over the kinds (quick)")
+    sp.add_argument("--seconds", type=float, default=10.0)
 
     sp = add(dit, "export", cmd_dit_export, "write a run's model for shipping (checkpoints/inter_dit_<variant>)")
     sp.add_argument("--run", required=True)
