@@ -30,6 +30,8 @@ from interagent.sim.scene import WorldConfig, build_world
 from interagent.tracking.reference import clip_qvel
 
 HEAD = C.BODY_INDEX["head"]
+DEFAULT_EXECUTE = 2
+"""Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
 
 
 @dataclass
@@ -87,7 +89,7 @@ class Episode:
 
 class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
-                 execute: int = 1, seed: int = 0, world_config: WorldConfig | None = None):  # fmt: skip
+                 execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None):  # fmt: skip
         self.model, self.norms, self.text_encoder = model, norms, text_encoder
         cfg = model.cfg
         self.cfg, self.steps = cfg, steps or cfg.sample_steps

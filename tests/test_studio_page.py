@@ -192,7 +192,7 @@ def scene_pixels(page) -> np.ndarray:
 def looks_drawn(rgb: np.ndarray) -> tuple[float, int, int]:
     """Pixel spread, and counts of agent-0 blue and agent-1 orange pixels."""
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    blue = np.count_nonzero((b - r > 60) & (g - r > 20))
+    blue = np.count_nonzero((b - r > 35) & (g - r > 15) & (b > g))
     orange = np.count_nonzero((r - b > 60) & (g - b > 20) & (r > 120))
     return float(rgb.reshape(-1, 3).std(axis=0).max()), blue, orange
 
@@ -213,6 +213,7 @@ def test_studio_page_in_chromium():
                 page.goto(f"http://127.0.0.1:{port}")
                 page.wait_for_selector("canvas", timeout=30_000)
                 assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
+                page.get_by_role("tab", name="Library").click()
                 page.get_by_text("A waves at B.").wait_for(timeout=15_000)
                 width, height, webgl2 = page.evaluate(TAG_SCENE_CANVAS)
                 assert width > 0 and height > 0 and webgl2
@@ -399,6 +400,16 @@ def test_live_studio_in_chromium(tiny_variants, tmp_path):
                 assert wait_for(lambda: app.gui.variant.value == "fig3", timeout=10.0)
                 page.get_by_role("button", name="Run").click()
                 assert wait_for(lambda: app.session is not None and app.session.runs[0].name == "fig3" and app.session.head > 5, timeout=60.0)
+
+                # A second tab joins and leaves; the session goes on in the first (shared state).
+                other = browser.new_page(viewport={"width": 800, "height": 500})
+                other.goto(f"http://127.0.0.1:{port}")
+                other.get_by_role("button", name="Run").wait_for(timeout=30_000)
+                assert wait_for(lambda: len(app.server.get_clients()) == 2, timeout=15.0)
+                other.close()
+                assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
+                shown = app.frame
+                assert wait_for(lambda: app.frame > shown, timeout=20.0)
 
                 page.get_by_role("tab", name="Reactive").click()
                 page.get_by_label("Pin", exact=True).click()

@@ -42,7 +42,7 @@ class VariantStore:
 
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None):
         """A fresh Controller for `variant`; FileNotFoundError names the command that makes it."""
-        from interagent.control import Controller
+        from interagent.control import DEFAULT_EXECUTE, Controller
         from interagent.model.text import make_text_encoder
         from interagent.model.train import load_inter_dit
 
@@ -59,4 +59,4 @@ class VariantStore:
                 progress(0.6, f"loading the {name} text encoder")
                 self._encoders[name] = make_text_encoder(name)
         progress(0.9, f"building the {variant} world")
-        return Controller(model, norms, self._encoders[name], seed=seed, execute=model.cfg.horizon)
+        return Controller(model, norms, self._encoders[name], seed=seed, execute=DEFAULT_EXECUTE)
