@@ -83,3 +83,50 @@ def bench_env(num_envs: int = 128, seconds: float = 5.0) -> dict:
             batch.forward()
     raw_rate = steps / (time.perf_counter() - start)
     return {"env_steps_per_s": round(env_rate), "raw_steps_per_s": round(raw_rate), "ratio": round(env_rate / raw_rate, 3), "num_envs": num_envs}
+
+
+def bench_attention(base: str = "cpu", repeats: int = 30, ratio: float = 0.5) -> dict:
+    """Wall time of one denoising step (both agents, the guided batch of 2) of Inter-DiT with
+    sparse SIG attention at `ratio` against dense FIG attention at the same width, and of the
+    window's IG attention layer alone; medians over `repeats` calls, history tokens excluded
+    (a sampler encodes them once per sampling)."""
+    from dataclasses import replace
+
+    import torch
+
+    from interagent.model.config import named_config
+    from interagent.model.inter_dit import InterDiT
+    from interagent.sim import constants as C
+
+    out = {"base": base, "threads": torch.get_num_threads(), "ratio": ratio}
+    calls = {}
+    for name in ("sig3", "fig3"):
+        cfg = named_config(f"{base}-{name}")
+        if name == "sig3":
+            cfg = replace(cfg, sparsity=ratio)
+        torch.manual_seed(0)
+        model = InterDiT(cfg).eval()
+        b = 2  # conditional + unconditional copy
+        x = {"p": torch.randn(b, 2, cfg.horizon, C.PROPRIO_DIM), "e": torch.randn(b, 2, cfg.horizon, cfg.extero_dim),
+             "a": torch.randn(b, 2, cfg.horizon, C.ACTION_DIM)}  # fmt: skip
+        hist = {"p": torch.randn(1, 2, cfg.history_tokens, C.PROPRIO_DIM), "e": torch.randn(1, 2, cfg.history_tokens, cfg.extero_dim)}
+        t, text = torch.full((b,), 500), torch.randn(b, cfg.text_dim)
+        with torch.no_grad():
+            tokens = tuple(torch.cat([v, v]) for v in model.history_tokens(hist))
+        q_in = torch.randn(2 * b, cfg.width)
+        e_in = x["e"].reshape(2 * b, cfg.horizon, -1)
+        calls[name] = (lambda m=model, x=x, t=t, text=text, tokens=tokens: m(x, t, text, tokens),
+                       lambda m=model, e=e_in, q=q_in: m.window_extero(e, q))  # fmt: skip
+    times = {f"{n}_{w}": [] for n in calls for w in ("step", "layer")}
+    with torch.no_grad():
+        for _ in range(repeats + 3):  # interleaved, so that load changes hit both alike
+            for name, (step, layer) in calls.items():
+                for what, fn in (("step", step), ("layer", layer)):
+                    t0 = time.perf_counter()
+                    fn()
+                    times[f"{name}_{what}"].append(time.perf_counter() - t0)
+    for name in calls:
+        out[f"{name}_ms_per_denoise_step"] = round(1000 * float(np.median(times[f"{name}_step"][3:])), 3)
+        out[f"{name}_ms_ig_attention_layer"] = round(1000 * float(np.median(times[f"{name}_layer"][3:])), 3)
+    out["sig_over_fig_step"] = round(out["sig3_ms_per_denoise_step"] / out["fig3_ms_per_denoise_step"], 3)
+    return out

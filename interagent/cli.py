@@ -319,6 +319,15 @@ def cmd_bench_control(args: argparse.Namespace) -> dict:
     return res
 
 
+def cmd_bench_attention(args: argparse.Namespace) -> dict:
+    import torch
+
+    from interagent.bench import bench_attention
+
+    torch.set_num_threads(args.threads)
+    return bench_attention(args.base, args.repeats, args.ratio)
+
+
 def cmd_bench_studio(args: argparse.Namespace) -> dict:
     from ui.bench import bench_studio
 
@@ -381,6 +390,12 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--motions", default=None, help="motion library folder")
+
+    sp = add(bench, "attention", cmd_bench_attention, "denoising step with sparse SIG against dense FIG attention, same width")
+    sp.add_argument("--base", default="cpu", help="cpu or paper")
+    sp.add_argument("--ratio", type=float, default=0.5, help="SIG sparsity ratio")
+    sp.add_argument("--repeats", type=int, default=30)
+    sp.add_argument("--threads", type=int, default=1)
 
     sp = add(bench, "studio", cmd_bench_studio, "frames per second delivered to one client and the server's CPU share, live")
     sp.add_argument("--variant", default="sig3")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -64,7 +65,7 @@ class SparseIGAttention(nn.Module):
             gumbel = -torch.log(-torch.log(torch.rand_like(logits).clamp(1e-9, 1 - 1e-9)))
             logits = (logits + gumbel) / self.tau
         attn = logits.softmax(-1)
-        kept = attn if self.ratio >= 1 else self._mask(attn, j2) * attn
+        kept = attn if self.ratio >= 1 else torch.where(self._mask(attn, j2), attn, 0.0)
         out = torch.einsum("bhlc,hdc->bhld", kept @ x, wv) + kept.sum(-1, keepdim=True) * self.v.bias.view(self.heads, 1, dh)
         if self.record:
             self.last_attention = kept.detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
@@ -74,15 +75,24 @@ class SparseIGAttention(nn.Module):
         return max(1, int(round(self.ratio * per_head / group)))
 
     def _mask(self, attn: torch.Tensor, j_other: int) -> torch.Tensor:
-        """Binary top-k mask per query row (Eq. logits mask), without gradient."""
+        """Top-k mask per query row (Eq. logits mask), boolean, without gradient."""
         with torch.no_grad():
             if self.ratio >= 1:
-                return torch.ones_like(attn)
+                return torch.ones_like(attn, dtype=torch.bool)
             if self.mode == "edge":
-                top = attn.topk(self.keep_count(attn.shape[-1]), dim=-1, sorted=False).indices
-                return torch.zeros_like(attn).scatter_(-1, top, 1.0)
+                return attn >= kth_largest(attn, self.keep_count(attn.shape[-1]))
             grouped = attn.unflatten(-1, (-1, j_other))  # (B, H, Lq, joints in chunk, J)
             score = grouped.sum(-1)
-            top = score.topk(self.keep_count(score.shape[-1]), dim=-1, sorted=False).indices
-            keep = torch.zeros_like(score).scatter_(-1, top, 1.0)
+            keep = score >= kth_largest(score, self.keep_count(score.shape[-1]))
             return keep[..., None].expand_as(grouped).flatten(-2)
+
+
+def kth_largest(x: torch.Tensor, k: int) -> torch.Tensor:
+    """The k-th largest value of each row of x (..., n), keepdim: `x >= it` keeps the top k
+    (ties at the threshold, which have probability zero with continuous scores, keep all tied).
+    On the CPU numpy's introselect (np.partition) is 6x faster than torch.topk here."""
+    n = x.shape[-1]
+    if x.device.type != "cpu":
+        return x.topk(k, dim=-1, sorted=False).values.amin(-1, keepdim=True)
+    part = np.partition(x.detach().float().numpy(), n - k, axis=-1)[..., n - k : n - k + 1]
+    return torch.from_numpy(part).to(x.dtype)
