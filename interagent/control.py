@@ -274,5 +274,6 @@ def run_episode(controller: Controller, prompt: str, seconds: float) -> dict:
             break
     wall = time.perf_counter() - start
     sim = (k + 1) / C.CONTROL_HZ
+    timing["other_s"] = wall - sum(timing.values())  # recording, fall checks, pinning, Python
     return {"fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": unstable, "steps": k + 1,
             "rtf": round(sim / wall, 3), "wall_s": round(wall, 3), **{k: round(v, 3) for k, v in timing.items()}}  # fmt: skip
