@@ -422,3 +422,16 @@ def test_live_studio_in_chromium(tiny_variants, tmp_path):
                 browser.close()
     finally:
         app.close()
+
+
+def test_variants_offer_inference_time_sig_ratios(tiny_variants):
+    names = tiny_variants.names()
+    assert names[:2] == ["sig3", "fig3"] and "sig3@1/4" in names
+    quarter = tiny_variants.controller("sig3@1/4")
+    half = tiny_variants.controller("sig3")
+    assert [s.ratio for s in quarter.model.sig_modules()] == [0.25, 0.25]
+    assert [s.ratio for s in half.model.sig_modules()] == [0.5, 0.5]  # the shared weights keep their ratio
+    with pytest.raises(FileNotFoundError, match="interagent dit train --variant rs3"):
+        tiny_variants.controller("rs3")
+    with pytest.raises(ValueError, match="keep ratio"):
+        tiny_variants.controller("sig3@2/3")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import threading
 from pathlib import Path
@@ -9,6 +10,9 @@ from pathlib import Path
 from interagent import paths
 
 PREFIX = "inter_dit_"
+RATIOS = {"3/4": 0.75, "1/4": 0.25, "1/8": 0.125, "1": 1.0}
+"""Inference-time SIG keep ratios offered for the main model: "sig3@1/4" is the sig3 checkpoint
+(trained at 1/2) keeping a quarter of the edges per query."""
 
 
 def make_hint(variant: str) -> str:
@@ -30,7 +34,7 @@ class VariantStore:
     def names(self) -> list[str]:
         found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
         main = [n for n in found if n == "sig3"]
-        return main + [n for n in found if n != "sig3"]
+        return main + [n for n in found if n != "sig3"] + [f"sig3@{r}" for r in RATIOS if main]
 
     def path(self, variant: str) -> Path:
         return self.folder / f"{PREFIX}{variant}.safetensors"
@@ -46,6 +50,9 @@ class VariantStore:
         from interagent.model.text import make_text_encoder
         from interagent.model.train import load_inter_dit
 
+        variant, _, ratio = variant.partition("@")
+        if ratio and ratio not in RATIOS:
+            raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
         path = self.path(variant)
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({path}); {make_hint(variant)}")
@@ -58,5 +65,9 @@ class VariantStore:
             if name not in self._encoders:
                 progress(0.6, f"loading the {name} text encoder")
                 self._encoders[name] = make_text_encoder(name)
+        if ratio:  # its own copy: another run may use the same weights at another ratio
+            model = copy.deepcopy(model)
+            for sig in model.sig_modules():
+                sig.ratio = RATIOS[ratio]
         progress(0.9, f"building the {variant} world")
         return Controller(model, norms, self._encoders[name], seed=seed, execute=DEFAULT_EXECUTE)
