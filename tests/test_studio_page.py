@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import io
 import socket
@@ -167,6 +168,24 @@ def test_app_opens_a_library_or_a_preview(tmp_path, monkeypatch):
 
 
 # -- (b) the page in headless Chromium -----------------------------------------------------
+@contextlib.contextmanager
+def studio_in_chromium(app, viewport=(800, 560)):
+    """(browser, page) on the started `app`, the page loaded and its client connected."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    pytest.importorskip("PIL")
+    port = app.server.get_port()
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+            page.goto(f"http://127.0.0.1:{port}")
+            page.wait_for_selector("canvas", timeout=30_000)
+            assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
+            yield browser, page
+        finally:
+            browser.close()
+
+
 # viser's page holds two canvases: an empty overlay and the WebGL one (the largest buffer).
 TAG_SCENE_CANVAS = """() => { const cs = Array.from(document.querySelectorAll('canvas'));
   const c = cs.reduce((a, b) => (b.width * b.height > a.width * a.height ? b : a));
@@ -201,44 +220,33 @@ def looks_drawn(rgb: np.ndarray) -> tuple[float, int, int]:
 @pytest.mark.slow
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is not installed (apt-get install chromium)")
 def test_studio_page_in_chromium():
-    sync_api = pytest.importorskip("playwright.sync_api")
-    pytest.importorskip("PIL")
-    port = free_port()
-    app = create_studio(HandClips(), port=port, verbose=False).start()
+    app = create_studio(HandClips(), port=free_port(), verbose=False).start()
     try:
-        with sync_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 800, "height": 560})
-                page.goto(f"http://127.0.0.1:{port}")
-                page.wait_for_selector("canvas", timeout=30_000)
-                assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
-                page.get_by_role("tab", name="Library").click()
-                page.get_by_text("A waves at B.").wait_for(timeout=15_000)
-                width, height, webgl2 = page.evaluate(TAG_SCENE_CANVAS)
-                assert width > 0 and height > 0 and webgl2
+        with studio_in_chromium(app) as (browser, page):
+            page.get_by_role("tab", name="Library").click()
+            page.get_by_text("A waves at B.").wait_for(timeout=15_000)
+            width, height, webgl2 = page.evaluate(TAG_SCENE_CANVAS)
+            assert width > 0 and height > 0 and webgl2
 
-                # The canvas is drawn: not one flat colour, and both agents' colours show.
-                state = {}
+            # The canvas is drawn: not one flat colour, and both agents' colours show.
+            state = {}
 
-                def drawn() -> bool:
-                    state["v"] = spread, blue, orange = looks_drawn(scene_pixels(page))
-                    return spread > 10 and blue > 2000 and orange > 2000
+            def drawn() -> bool:
+                state["v"] = spread, blue, orange = looks_drawn(scene_pixels(page))
+                return spread > 10 and blue > 2000 and orange > 2000
 
-                assert wait_for(drawn, timeout=30.0, interval=0.5), f"canvas not drawn: {state.get('v')}"
+            assert wait_for(drawn, timeout=30.0, interval=0.5), f"canvas not drawn: {state.get('v')}"
 
-                # The frame advances while playing (server state).
-                start = app.frame
-                assert wait_for(lambda: app.frame != start, timeout=5.0)
+            # The frame advances while playing (server state).
+            start = app.frame
+            assert wait_for(lambda: app.frame != start, timeout=5.0)
 
-                # Choosing another clip in the dropdown changes the server's clip.
-                page.get_by_label("Clip", exact=True).click()
-                page.get_by_role("option", name="tiny_stand").click()
-                assert wait_for(lambda: app.clip_id == "tiny_stand", timeout=10.0)
-                page.get_by_text("They stand still.").wait_for(timeout=10_000)
-                assert wait_for(lambda: app.frame > 3, timeout=5.0), "new clip does not play"
-            finally:
-                browser.close()
+            # Choosing another clip in the dropdown changes the server's clip.
+            page.get_by_label("Clip", exact=True).click()
+            page.get_by_role("option", name="tiny_stand").click()
+            assert wait_for(lambda: app.clip_id == "tiny_stand", timeout=10.0)
+            page.get_by_text("They stand still.").wait_for(timeout=10_000)
+            assert wait_for(lambda: app.frame > 3, timeout=5.0), "new clip does not play"
     finally:
         app.close()
 
@@ -364,62 +372,52 @@ def test_live_studio_says_which_command_makes_a_missing_checkpoint(tmp_path):
 def test_live_studio_in_chromium(tiny_variants, tmp_path):
     """Typing a prompt and pressing Run simulates; an empty prompt shows the message; pinning and
     switching the variant work, all through the real page."""
-    sync_api = pytest.importorskip("playwright.sync_api")
-    pytest.importorskip("PIL")
-    port = free_port()
-    app = create_studio(HandClips(), port=port, verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
+    port = app.server.get_port()
     shots = Path(tmp_path)
     try:
-        with sync_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1000, "height": 640})
-                page.goto(f"http://127.0.0.1:{port}")
-                page.wait_for_selector("canvas", timeout=30_000)
-                assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
-                page.evaluate(TAG_SCENE_CANVAS)
-                page.get_by_role("button", name="Run").wait_for(timeout=15_000)
+        with studio_in_chromium(app, (1000, 640)) as (browser, page):
+            page.evaluate(TAG_SCENE_CANVAS)
+            page.get_by_role("button", name="Run").wait_for(timeout=15_000)
 
-                page.get_by_role("button", name="Run").click()  # empty prompt
-                page.get_by_text("the prompt is empty").wait_for(timeout=10_000)
-                assert app.mode == "clip"
+            page.get_by_role("button", name="Run").click()  # empty prompt
+            page.get_by_text("the prompt is empty").wait_for(timeout=10_000)
+            assert app.mode == "clip"
 
-                app.set_playing(False)
-                before = scene_pixels(page)
-                # viser's text input is not tied to its label: the input that follows the label
-                page.locator("xpath=//label[text()='Prompt']/following::input[1]").fill("two people shake hands.")
-                page.get_by_role("button", name="Run").click()
-                assert wait_for(lambda: app.mode == "live" and app.session is not None and app.session.head > 30, timeout=60.0)
-                assert wait_for(lambda: app.frame > 20, timeout=20.0)
-                after = scene_pixels(page)
-                page.screenshot(path=str(shots / "live.png"))
-                assert np.abs(after - before).max(axis=-1).mean() > 0.5, "the picture did not change"
+            app.set_playing(False)
+            before = scene_pixels(page)
+            # viser's text input is not tied to its label: the input that follows the label
+            page.locator("xpath=//label[text()='Prompt']/following::input[1]").fill("two people shake hands.")
+            page.get_by_role("button", name="Run").click()
+            assert wait_for(lambda: app.mode == "live" and app.session is not None and app.session.head > 30, timeout=60.0)
+            assert wait_for(lambda: app.frame > 20, timeout=20.0)
+            after = scene_pixels(page)
+            page.screenshot(path=str(shots / "live.png"))
+            assert np.abs(after - before).max(axis=-1).mean() > 0.5, "the picture did not change"
 
-                page.get_by_label("Variant", exact=True).click()
-                page.get_by_role("option", name="fig3").click()
-                assert wait_for(lambda: app.gui.variant.value == "fig3", timeout=10.0)
-                page.get_by_role("button", name="Run").click()
-                assert wait_for(lambda: app.session is not None and app.session.runs[0].name == "fig3" and app.session.head > 5, timeout=60.0)
+            page.get_by_label("Variant", exact=True).click()
+            page.get_by_role("option", name="fig3").click()
+            assert wait_for(lambda: app.gui.variant.value == "fig3", timeout=10.0)
+            page.get_by_role("button", name="Run").click()
+            assert wait_for(lambda: app.session is not None and app.session.runs[0].name == "fig3" and app.session.head > 5, timeout=60.0)
 
-                # A second tab joins and leaves; the session goes on in the first (shared state).
-                other = browser.new_page(viewport={"width": 800, "height": 500})
-                other.goto(f"http://127.0.0.1:{port}")
-                other.get_by_role("button", name="Run").wait_for(timeout=30_000)
-                assert wait_for(lambda: len(app.server.get_clients()) == 2, timeout=15.0)
-                other.close()
-                assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
-                shown = app.frame
-                assert wait_for(lambda: app.frame > shown, timeout=20.0)
+            # A second tab joins and leaves; the session goes on in the first (shared state).
+            other = browser.new_page(viewport={"width": 800, "height": 500})
+            other.goto(f"http://127.0.0.1:{port}")
+            other.get_by_role("button", name="Run").wait_for(timeout=30_000)
+            assert wait_for(lambda: len(app.server.get_clients()) == 2, timeout=15.0)
+            other.close()
+            assert wait_for(lambda: len(app.server.get_clients()) == 1, timeout=15.0)
+            shown = app.frame
+            assert wait_for(lambda: app.frame > shown, timeout=20.0)
 
-                page.get_by_role("tab", name="Reactive").click()
-                page.get_by_label("Pin", exact=True).click()
-                page.get_by_role("option", name="agent 0").click()
-                page.get_by_role("button", name="Apply pin").click()
-                assert wait_for(lambda: app.pinned_agent == 0, timeout=10.0)
-                assert wait_for(lambda: app.session.head > 5 and app.frame > 2, timeout=30.0)
-                page.screenshot(path=str(shots / "pinned.png"))
-            finally:
-                browser.close()
+            page.get_by_role("tab", name="Reactive").click()
+            page.get_by_label("Pin", exact=True).click()
+            page.get_by_role("option", name="agent 0").click()
+            page.get_by_role("button", name="Apply pin").click()
+            assert wait_for(lambda: app.pinned_agent == 0, timeout=10.0)
+            assert wait_for(lambda: app.session.head > 5 and app.frame > 2, timeout=30.0)
+            page.screenshot(path=str(shots / "pinned.png"))
     finally:
         app.close()
 
