@@ -108,7 +108,10 @@ class Controller:
 
     # ---- set-up --------------------------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None) -> None:
-        """Start a new episode (same seed: the same prompt gives the same episode again)."""
+        """Start a new episode (same seed: the same prompt gives the same episode again). With
+        an agent pinned, both agents start where the clip's first frame has them."""
+        if qpos is None and self.pinned is not None:
+            qpos = self.pinned[1].qpos()[0]
         self.world.reset(qpos)
         self.generator.manual_seed(self.seed)
         self.history: deque = deque(maxlen=self.cfg.history)
