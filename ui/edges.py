@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-WIDTHS = (0.004, 0.009, 0.016)  # metres, for the lower, middle and upper third of the shown weights
+WIDTHS = (1.5, 3.0, 5.5)  # screen pixels, for the lower, middle and upper third of the shown weights
+# (world-unit widths of a few millimetres shrink below a pixel at studio distances and wash out)
 LOW, HIGH = np.array([70, 130, 230], float), np.array([235, 60, 40], float)  # weak blue -> strong red
 
 
@@ -44,7 +45,7 @@ def top_edges(body_pos: np.ndarray, attention: np.ndarray, top_k: int, agents=(0
 class EdgeDraw:
     def __init__(self, scene, name: str = "/sig_edges"):
         empty = np.zeros((1, 2, 3), np.float32)
-        self.handles = [scene.add_line_segments(f"{name}/w{k}", empty, (0, 0, 0), thickness=t, visible=False) for k, t in enumerate(WIDTHS)]
+        self.handles = [scene.add_line_segments(f"{name}/w{k}", empty, (0, 0, 0), thickness=t, thickness_units="screen", visible=False) for k, t in enumerate(WIDTHS)]
 
     def update(self, body_pos: np.ndarray, attention: np.ndarray | None, top_k: int = 40, agents=(0, 1), visible: bool = True) -> int:
         """Redraw; returns how many edges are shown."""

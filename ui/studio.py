@@ -33,8 +33,8 @@ from ui.edges import EdgeDraw, select_attention
 from ui.scene_draw import DrawMode, SceneDraw
 from ui.variants import VariantStore, make_hint
 
-PAIR_OFFSET = np.array([0.0, -3.2, 0.0])
-"""Where the second pair (variant B) stands, relative to the first."""
+PAIR_OFFSET = np.array([3.6, 0.0, 0.0])
+"""Where the second pair (variant B) stands, relative to the first: beside it on screen."""
 PINNED_RGB = np.array([150, 150, 150], np.uint8)
 """The pinned (replayed) agent is drawn grey."""
 BODY_PARTS = {"torso": (0, 1, 2), "arms": (3, 4, 5, 6, 7, 8), "legs": (9, 10, 11, 12, 13, 14)}
@@ -167,6 +167,7 @@ class StudioApp:
         self.edges = EdgeDraw(server.scene)
         self._colors0 = self.draw.colors.copy()
         self.pair_b = server.scene.add_frame("/pair_b", position=PAIR_OFFSET, show_axes=False, visible=False)
+        self.labels = [server.scene.add_label(f"{root}/label", "", position=(0.0, 0.0, 2.1), visible=False) for root in ("/pair_a", "/pair_b")]
         self.draw_b = SceneDraw(server.scene, self.world_b.model, self.world_b.data, geom_ids=agent_geoms, mode=draw_mode, root="/pair_b/mujoco")
         self.edges_b = EdgeDraw(server.scene, name="/pair_b/sig_edges")
         self._agent_rows = [np.isin(self.draw.geom_ids, a.geom_ids) for a in world.agents]
@@ -221,8 +222,9 @@ class StudioApp:
             edges_head = g.add_dropdown("Head", ("mean", "0", "1", "2", "3"), initial_value="mean")
             t = np.zeros(1)
             mass_plot = g.add_uplot(
-                (t, t, t, t), (viser.uplot.Series(label="s"), *(viser.uplot.Series(label=k, stroke=c, width=2) for k, c in
-                 zip(BODY_PARTS, ("#7a5", "#37c", "#c53")))), title="kept weight on the partner's body parts", aspect=1.6,
+                (t, t, t, t), (viser.uplot.Series(label="time (s)"), *(viser.uplot.Series(label=k, stroke=c, width=2) for k, c in
+                 zip(BODY_PARTS, ("#7a5", "#37c", "#c53")))), title="share of kept weight on the partner's body parts",
+                scales={"x": viser.uplot.Scale(time=False), "y": viser.uplot.Scale(range=(0.0, 1.0))}, aspect=1.6,
             )  # fmt: skip
         with tabs.add_tab("Library", viser.Icon.BOOKS):
             kind = g.add_dropdown("Kind", kinds, initial_value="all")
@@ -420,6 +422,8 @@ class StudioApp:
         if self.mode == "live" and self.session is not None:
             self.session.set_running(False)
         self.mode = "clip"
+        for label in getattr(self, "labels", []):
+            label.visible = False
 
     def _wanted_variants(self) -> list[str]:
         a = self.gui.variant.value
@@ -481,6 +485,11 @@ class StudioApp:
             self.recent = self.recent[:10]
             self.gui.recent.options = self.recent
             self.gui.info.content = f"**Live:** {' vs '.join(r.name for r in self.session.runs)}"
+            runs = self.session.runs
+            for k, label in enumerate(self.labels):  # name the pairs when there are two
+                label.visible = len(runs) > 1 and k < len(runs)
+                if label.visible:
+                    label.text = f"{'AB'[k]}: {runs[k].name}"
             self.set_playing(True)
             self._shown = None
         self.frame_all_cameras()
