@@ -533,6 +533,10 @@ class StudioApp:
             else:
                 clip = self.source.get(clip_name)
         self.pinned_agent, self._pin_clip = agent, clip
+        with self.server.atomic():  # the widgets show the pin however it was set
+            self.gui.pin_agent.value = who
+            if clip_name in self.gui.pin_clip.options:
+                self.gui.pin_clip.value = clip_name
         if self.session is not None:
             self.session.pin(agent, clip)
             self._session_key = (self._session_key[0], agent) if self._session_key else None
