@@ -479,6 +479,7 @@ class StudioApp:
         with self._lock:
             self.mode = "live"
             self.session.set_prompt(text)
+            self.gui.prompt.value = text
             if text in self.recent:
                 self.recent.remove(text)
             self.recent.insert(0, text)
