@@ -341,13 +341,13 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         old = app.session
         assert app.run_prompt("two people hug.")
         assert wait_for(lambda: app.session is not old and app.session.head > 5, timeout=60.0)
-        assert [r.name for r in app.session.runs] == ["sig3", "fig3"] and app.pair_b.visible
+        assert [r.name for r in app.session.runs] == ["sig3", "fig3"]
+        assert wait_for(lambda: app.pair_b.visible, timeout=10.0)  # drawn by the display thread
 
         app.apply_pin("agent 1", "tiny_wave")
         assert app.pinned_agent == 1 and app.run_prompt("one person waves back.")
         assert wait_for(lambda: app.session.head > 5, timeout=30.0)
-        colours = app.draw.colors[app._agent_rows[1]]
-        assert (colours == [150, 150, 150]).all()  # the pinned agent is drawn grey
+        assert wait_for(lambda: (app.draw.colors[app._agent_rows[1]] == [150, 150, 150]).all(), timeout=10.0)  # drawn grey
 
         assert app.load_episode(saved[0].name) and app.mode == "clip" and app.clip.num_frames >= 10
         assert not app.load_episode("missing.npz") and "Cannot load" in app.gui.status.content
