@@ -43,9 +43,17 @@ def top_edges(body_pos: np.ndarray, attention: np.ndarray, top_k: int, agents=(0
 
 
 class EdgeDraw:
+    """One line-segment node per width class. A class is re-added with its points and colours
+    together on every update: in-place colour updates of line segments did not reach the
+    page in the studio scene (the lines stayed white), fresh nodes do."""
+
     def __init__(self, scene, name: str = "/sig_edges"):
+        self.scene, self.name = scene, name
         empty = np.zeros((1, 2, 3), np.float32)
-        self.handles = [scene.add_line_segments(f"{name}/w{k}", empty, (0, 0, 0), thickness=t, thickness_units="screen", visible=False) for k, t in enumerate(WIDTHS)]
+        self.handles = [self._add(k, empty, np.zeros((1, 2, 3), np.uint8), visible=False) for k in range(len(WIDTHS))]
+
+    def _add(self, k: int, points: np.ndarray, colors: np.ndarray, visible: bool = True):
+        return self.scene.add_line_segments(f"{self.name}/w{k}", points, colors, thickness=WIDTHS[k], thickness_units="screen", visible=visible)
 
     def update(self, body_pos: np.ndarray, attention: np.ndarray | None, top_k: int = 40, agents=(0, 1), visible: bool = True) -> int:
         """Redraw; returns how many edges are shown."""
@@ -64,7 +72,5 @@ class EdgeDraw:
                 h.visible = False
                 continue
             colour = (LOW + (HIGH - LOW) * w[sel, None]).astype(np.uint8)
-            h.points = segs[sel].astype(np.float32)
-            h.colors = np.repeat(colour[:, None], 2, axis=1)
-            h.visible = True
+            self.handles[k] = self._add(k, segs[sel].astype(np.float32), np.repeat(colour[:, None], 2, axis=1))
         return len(w)
