@@ -151,6 +151,7 @@ class StudioApp:
         self._last_figures = 0.0
         self.recent: list[str] = []
         self.pinned_agent: int | None = None
+        self._pin_clip: MotionClip | None = None
         self.clip: MotionClip = source.get(ids[0])
         self._qpos = self.clip.qpos()
         self.world_b = build_world()  # poses the second pair for drawing
@@ -442,7 +443,7 @@ class StudioApp:
         if self._loading:
             self.say("Still loading the model; one moment.")
             return False
-        key = (tuple(self._wanted_variants()), self.pinned_agent)
+        key = tuple(self._wanted_variants())
         if self.session is None or self._session_key != key:
             threading.Thread(target=self._load_and_run, args=(key, text), name="studio-load", daemon=True).start()
             return True
@@ -455,18 +456,17 @@ class StudioApp:
         bar.visible, bar.value = True, 5.0
         try:
             runs = []
-            for i, name in enumerate(key[0]):
+            for i, name in enumerate(key):
                 def progress(fraction, what, i=i):
-                    bar.value = 100.0 * (i + fraction) / len(key[0])
+                    bar.value = 100.0 * (i + fraction) / len(key)
                     self.say(f"Loading: {what}…")
                 runs.append(LiveRun(name, self.variants.controller(name, seed=self.seed, progress=progress)))
             old, self.session = self.session, LiveSession(runs)
             if old is not None:
                 old.close()
-            self._session_key = (key[0], None)
-            if self.pinned_agent is not None and self._pin_clip is not None:
+            self._session_key = key
+            if self.pinned_agent is not None:
                 self.session.pin(self.pinned_agent, self._pin_clip)
-                self._session_key = key
             self.say("")
             self._go_live(text)
         except Exception as err:  # a missing or corrupt checkpoint: say so, keep the studio usable
@@ -540,12 +540,9 @@ class StudioApp:
                 self.gui.pin_clip.value = clip_name
         if self.session is not None:
             self.session.pin(agent, clip)
-            self._session_key = (self._session_key[0], agent) if self._session_key else None
             self.frame = 0
         self.say("Released the pin." if agent is None else f"Agent {agent} replays `{clip.clip_id}`; the other reacts. Press Run.")
         self.redraw()
-
-    _pin_clip: MotionClip | None = None
 
     def _episode_files(self) -> list[str]:
         return sorted((p.name for p in self.episodes_dir.glob("*.npz")), reverse=True) if self.episodes_dir.is_dir() else []
