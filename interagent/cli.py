@@ -101,7 +101,11 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
         cfg = replace(config_from_dict(meta["config"]), total_env_steps=args.steps)
     else:
         cfg = PPOConfig(env=EnvConfig(num_envs=args.envs, threads=args.threads), total_env_steps=args.steps, seed=args.seed)
+    if args.lr is not None or args.target_kl is not None:  # new settings, also for a resumed run
+        cfg = replace(cfg, lr=args.lr if args.lr is not None else cfg.lr, target_kl=args.target_kl if args.target_kl is not None else cfg.target_kl)
     trainer = Trainer(bank, cfg, args.run, data_version=version)
+    if args.lr is not None:
+        trainer.set_lr(args.lr)
     if args.init and not trainer.iteration:
         trainer.warm_start(args.init)
         print(f"warm start from {args.init} ({trainer.env_steps} env steps of experience)")
@@ -201,7 +205,8 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
 
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
     sampler = WindowSampler(data, model_cfg, table)
-    cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed)
+    cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
+                      history_noise=args.history_noise, snapshot_every=args.snapshot_every)
     trainer = InterDiTTrainer(sampler, cfg, args.run or f"runs/dit_{args.variant}", data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
@@ -381,6 +386,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--motions", default=None, help="motion library folder")
+    sp.add_argument("--lr", type=float, default=None, help="learning rate (also replaces a resumed run's)")
+    sp.add_argument("--target-kl", type=float, default=None, help="adaptive learning rate around this KL per minibatch")
     sp = add(track, "export", cmd_track_export, "write a run's policy (no critic, no optimiser) for shipping")
     sp.add_argument("--run", default="runs/tracker")
     sp.add_argument("--out", default="checkpoints/tracker.safetensors")
@@ -417,6 +424,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--batch", type=int, default=64)
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--until", type=int, default=None, help="stop at this step of the schedule (resumable)")
+    sp.add_argument("--history-noise", type=float, default=0.0, help="largest std of noise on the history, normalised units")
+    sp.add_argument("--snapshot-every", type=int, default=0, help="keep step_<N> copies of the run every N steps")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
 

@@ -57,10 +57,11 @@ def _to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
     return torch.einsum("...ab,...nb->...na", h_inv, vecs)
 
 
-def _in_frame(me: BodyState, s: BodyState, first: int) -> torch.Tensor:
+def _in_frame(me: BodyState, s: BodyState, first: int, h_inv: torch.Tensor | None = None) -> torch.Tensor:
     """Bodies `first`.. of `s` seen from `me`'s heading frame: height of s's pelvis, positions
-    relative to me's pelvis, orientations (6D), linear and angular velocities, flattened."""
-    h_inv = heading_inverse(me)
+    relative to me's pelvis, orientations (6D), linear and angular velocities, flattened.
+    `h_inv` is heading_inverse(me), when the caller has it already."""
+    h_inv = heading_inverse(me) if h_inv is None else h_inv
     p = _to_frame(h_inv, s.pos[..., first:, :] - me.pos[..., :1, :])
     r = R.matrix_to_6d(h_inv[..., None, :, :] @ s.rot)
     v = _to_frame(h_inv, s.linvel)
@@ -69,9 +70,9 @@ def _in_frame(me: BodyState, s: BodyState, first: int) -> torch.Tensor:
     return torch.cat([s.pos[..., 0, 2:3], *(x.reshape(lead + (-1,)) for x in (p, r, v, w))], dim=-1)
 
 
-def proprioception(state: BodyState) -> torch.Tensor:
+def proprioception(state: BodyState, h_inv: torch.Tensor | None = None) -> torch.Tensor:
     """(..., 15, ·) body state of one agent -> (..., 223) (the pelvis's own position is omitted)."""
-    return _in_frame(state, state, first=1)
+    return _in_frame(state, state, first=1, h_inv=h_inv)
 
 
 def relative_state(me: BodyState, other: BodyState) -> torch.Tensor:
@@ -79,11 +80,11 @@ def relative_state(me: BodyState, other: BodyState) -> torch.Tensor:
     return _in_frame(me, other, first=0)
 
 
-def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True, h_inv: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
     """FIG edges and edge velocities (None with velocities=False) in `me`'s heading frame, each
     (..., 15, 15, 3) as [j_me, i_other]. Rotating the bodies first, then differencing, is the
     same as differencing then rotating, and 15x cheaper."""
-    h_inv = heading_inverse(me)
+    h_inv = heading_inverse(me) if h_inv is None else h_inv
     rot = lambda x: torch.einsum("...ab,...nb->...na", h_inv, x)  # noqa: E731
     edges = lambda o, m: o[..., None, :, :] - m[..., :, None, :]  # noqa: E731
     fig = edges(rot(other.pos), rot(me.pos))

@@ -10,7 +10,8 @@ import torch.multiprocessing as mp
 
 from interagent.model.config import named_config
 from interagent.model.data import Rollouts, WindowSampler, state_features
-from interagent.model.train import InterDiTTrainer, TrainConfig, load_inter_dit
+from interagent.diffusion import CosineSchedule
+from interagent.model.train import InterDiTTrainer, TrainConfig, global_batch, load_inter_dit
 from interagent.tracking.collect import write_shard
 
 torch.set_num_threads(1)
@@ -65,6 +66,24 @@ def test_windows_align_history_states_and_actions(tmp_path):
     fh = state_features(d.qpos[hidx], d.qvel[hidx], "fig")
     torch.testing.assert_close(hist["e"][0], sampler.norm["e"].normalize(fh["e"]).transpose(0, 1))
     assert texts[0] in d.meta[r]["texts"]
+
+
+def test_history_noise_perturbs_the_history_only(tmp_path):
+    cfg = replace(named_config("fig3"), **TINY)
+    sampler = _sampler(_rollouts(tmp_path / "roll"), cfg)
+    sched = CosineSchedule(cfg.train_timesteps)
+    clean = global_batch(sampler, TrainConfig(batch=16), cfg, 3, sched)
+    noisy = global_batch(sampler, TrainConfig(batch=16, history_noise=0.2), cfg, 3, sched)
+    for k in clean[0]:  # the window, its diffusion noise, timesteps and text are the same draws
+        torch.testing.assert_close(noisy[0][k], clean[0][k])
+        torch.testing.assert_close(noisy[4][k], clean[4][k])
+    torch.testing.assert_close(noisy[2], clean[2])
+    torch.testing.assert_close(noisy[3], clean[3])
+    for k in ("p", "e"):
+        delta = (noisy[1][k] - clean[1][k]).flatten(1)
+        std = delta.std(dim=1)
+        assert (std > 0).all() and (std < 0.2 * 1.05).all()  # a std per sample, at most the setting
+        assert std.max() / std.min() > 2  # drawn per sample, not one level for the batch
 
 
 def _ddp_worker(rank, world, folder, init_file, out):

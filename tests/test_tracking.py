@@ -13,7 +13,7 @@ from interagent.sim.kinematics import BodyState
 from interagent.tracking.env import OBS_DIM, EnvConfig, TrackingEnv
 from interagent.tracking.ppo import PPOConfig, Trainer, gae
 from interagent.tracking.reference import ReferenceBank
-from interagent.tracking.rewards import RewardConfig, edge_weights, tracking_reward
+from interagent.tracking.rewards import RewardConfig, edge_weights, pairwise_distances, tracking_reward
 
 
 def _clips(kinds=("handshake", "wave", "bow"), seed=0) -> list[MotionClip]:
@@ -138,8 +138,10 @@ def test_resume_continues_the_step_count_and_refuses_other_data(tmp_path):
     assert again.iteration == 3 and again.env_steps == first.env_steps
     for a, b in zip(first.model.parameters(), again.model.parameters()):
         torch.testing.assert_close(a, b)
+    again.set_lr(3e-5)  # a resumed run can take a new learning rate (track train --lr)
     again.run(log=lambda *_: None)
     assert again.iteration == 5 and again.env_steps == 8 * 16 * 5
+    assert Trainer(bank, cfg, tmp_path / "run").lr == 3e-5
     with pytest.raises(checkpoint.CheckpointError, match="other clips"):
         Trainer(ReferenceBank.from_clips(_clips(("wave",))), cfg, tmp_path / "run")
 
@@ -234,3 +236,19 @@ def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
     obs = torch.randn(2, 2, OBS_DIM)
     torch.testing.assert_close(fresh.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
     assert fresh.env_steps == first.env_steps and fresh.iteration == 0
+
+
+def test_pairwise_distances_match_the_broadcast_norm():
+    g = torch.Generator().manual_seed(0)
+    x, y = torch.randn(4, 2, 15, 3, generator=g), torch.randn(4, 2, 15, 3, generator=g)
+    want = (y[..., None, :, :] - x[..., :, None, :]).norm(dim=-1)
+    torch.testing.assert_close(pairwise_distances(x, y), want)
+    assert (pairwise_distances(x, x).diagonal(dim1=-2, dim2=-1) == 0).all()  # exact, no cancellation
+
+
+def test_observing_some_envs_matches_observing_all(bank):
+    env = TrackingEnv(bank, EnvConfig(num_envs=4), seed=1)
+    for _ in range(3):
+        env.step(np.zeros((4, 2, 28)))
+    ids = np.array([3, 1])
+    torch.testing.assert_close(env.observe(ids=ids), env.observe()[ids])

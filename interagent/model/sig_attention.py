@@ -65,7 +65,7 @@ class SparseIGAttention(nn.Module):
             gumbel = -torch.log(-torch.log(torch.rand_like(logits).clamp(1e-9, 1 - 1e-9)))
             logits = (logits + gumbel) / self.tau
         attn = logits.softmax(-1)
-        kept = attn if self.ratio >= 1 else torch.where(self._mask(attn, j2), attn, 0.0)
+        kept = attn if self.ratio >= 1 else attn * self._mask(attn, j2)
         out = torch.einsum("bhlc,hdc->bhld", kept @ x, wv) + kept.sum(-1, keepdim=True) * self.v.bias.view(self.heads, 1, dh)
         if self.record:
             self.last_attention = kept.detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
@@ -75,24 +75,24 @@ class SparseIGAttention(nn.Module):
         return max(1, int(round(self.ratio * per_head / group)))
 
     def _mask(self, attn: torch.Tensor, j_other: int) -> torch.Tensor:
-        """Top-k mask per query row (Eq. logits mask), boolean, without gradient."""
+        """Top-k mask per query row (Eq. logits mask), 0/1 in attn's dtype, without gradient
+        (multiplying by it is cheaper on the CPU than torch.where)."""
         with torch.no_grad():
-            if self.ratio >= 1:
-                return torch.ones_like(attn, dtype=torch.bool)
             if self.mode == "edge":
-                return attn >= kth_largest(attn, self.keep_count(attn.shape[-1]))
+                return top_k_mask(attn, self.keep_count(attn.shape[-1]))
             grouped = attn.unflatten(-1, (-1, j_other))  # (B, H, Lq, joints in chunk, J)
-            score = grouped.sum(-1)
-            keep = score >= kth_largest(score, self.keep_count(score.shape[-1]))
+            keep = top_k_mask(grouped.sum(-1), self.keep_count(grouped.shape[-2]))
             return keep[..., None].expand_as(grouped).flatten(-2)
 
 
-def kth_largest(x: torch.Tensor, k: int) -> torch.Tensor:
-    """The k-th largest value of each row of x (..., n), keepdim: `x >= it` keeps the top k
-    (ties at the threshold, which have probability zero with continuous scores, keep all tied).
-    On the CPU numpy's introselect (np.partition) is 6x faster than torch.topk here."""
+def top_k_mask(x: torch.Tensor, k: int) -> torch.Tensor:
+    """1 on the k largest values of each row of x (..., n), else 0, in x's dtype (ties at the
+    threshold, of probability zero with continuous scores, keep all tied). On the CPU the k-th
+    largest value comes from numpy's introselect (np.partition), several times faster than
+    torch.topk or torch.kthvalue on these small rows."""
     n = x.shape[-1]
     if x.device.type != "cpu":
-        return x.topk(k, dim=-1, sorted=False).values.amin(-1, keepdim=True)
-    part = np.partition(x.detach().float().numpy(), n - k, axis=-1)[..., n - k : n - k + 1]
-    return torch.from_numpy(part).to(x.dtype)
+        return (x >= x.topk(k, dim=-1, sorted=False).values.amin(-1, keepdim=True)).to(x.dtype)
+    a = x.detach().float().numpy()
+    threshold = np.partition(a, n - k, axis=-1)[..., n - k : n - k + 1]
+    return torch.from_numpy((a >= threshold).astype(np.float32)).to(x.dtype)

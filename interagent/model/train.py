@@ -40,6 +40,12 @@ class TrainConfig:
     warmup: int = 500
     weight_decay: float = 2e-5
     save_every: int = 250
+    snapshot_every: int = 0
+    """Also keep a copy of the run's state as step_<N>.safetensors every N steps (0: never)."""
+    history_noise: float = 0.0
+    """Largest std (normalised units) of Gaussian noise added to the history and current state;
+    each sample draws its std uniformly in [0, history_noise]. It trains the model on states
+    a little off the data, as closed-loop drift produces (0: off, the paper's setting)."""
     seed: int = 0
 
 
@@ -62,6 +68,9 @@ def global_batch(sampler, cfg: TrainConfig, model_cfg: InterDiTConfig, step: int
     t = torch.randint(0, sched.timesteps, (cfg.batch,), generator=g)
     noise = {k: torch.randn(v.shape, generator=g) for k, v in x0.items()}
     keep = (torch.rand(cfg.batch, generator=g) >= model_cfg.cfg_dropout).float()[:, None]
+    if cfg.history_noise > 0:  # drawn after the rest, so the batches with it off stay the same
+        std = cfg.history_noise * torch.rand(cfg.batch, 1, 1, 1, generator=g)
+        hist = {k: v + std * torch.randn(v.shape, generator=g) for k, v in hist.items()}
     return x0, hist, text * keep, t, noise
 
 
@@ -113,6 +122,8 @@ class InterDiTTrainer:
             t0 = time.time()
             rec = self.train_step()
             rec["s_per_step"] = round(time.time() - t0, 3)
+            if self.cfg.history_noise:
+                rec["history_noise"] = self.cfg.history_noise
             self.history.append(rec)
             if self.rank == 0:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -122,6 +133,8 @@ class InterDiTTrainer:
                     log(f"step {self.step}/{self.cfg.iterations} loss {rec['loss']:.4f} lr {rec['lr']:.2e} {rec['s_per_step']:.2f} s/step")
                 if self.step % self.cfg.save_every == 0:
                     self.save()
+                if self.cfg.snapshot_every and self.step % self.cfg.snapshot_every == 0:
+                    self.save(self.run_dir / f"step_{self.step}.safetensors")
             if stop_after_s is not None and time.time() - start > stop_after_s:
                 break
         if self.rank == 0:

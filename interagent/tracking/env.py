@@ -19,6 +19,7 @@ driven by one shared policy, so the policy sees 2 * num_envs samples per step.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import mujoco
@@ -55,6 +56,21 @@ class EnvConfig:
     reward: RewardConfig = RewardConfig()
 
 
+@contextmanager
+def torch_threads(n: int):
+    """Run torch ops on n threads inside the block. The env's features are many small ops:
+    on one thread they are faster, and no idle OpenMP worker spins against MuJoCo's stepping
+    threads between them (the policy update keeps its own thread count)."""
+    old = torch.get_num_threads()
+    if old != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if old != n:
+            torch.set_num_threads(old)
+
+
 class TrackingEnv:
     def __init__(self, bank: ReferenceBank, cfg: EnvConfig = EnvConfig(), seed: int = 0):
         self.bank, self.cfg = bank, cfg
@@ -84,21 +100,23 @@ class TrackingEnv:
         self.reset_envs(np.arange(n))
 
     # ---- state ---------------------------------------------------------------------------
-    def sim_state(self) -> BodyState:
-        """Body states of both agents in every env, (N, 2, 15, ·), float32, from MuJoCo's own
-        outputs (stepping ends with the velocity stage, so they describe the current state).
-        cvel is a (angular, linear) velocity at the subtree centre of mass; moved to the body
-        origin: v(x) = v(c) + w x (x - c)."""
-        pos = self.xpos[:, self.body_idx]
-        rot = self.xmat[:, self.body_idx].reshape(pos.shape[:3] + (3, 3))
-        cvel = self.cvel[:, self.body_idx]
-        com = self.subtree_com[:, self.root_of]
+    def sim_state(self, ids: np.ndarray | None = None) -> BodyState:
+        """Body states of both agents in every env (or in envs `ids`), (N, 2, 15, ·), float32,
+        from MuJoCo's own outputs (stepping ends with the velocity stage, so they describe the
+        current state). cvel is a (angular, linear) velocity at the subtree centre of mass;
+        moved to the body origin: v(x) = v(c) + w x (x - c)."""
+        e = slice(None) if ids is None else ids[:, None, None]
+        pos = self.xpos[e, self.body_idx]
+        rot = self.xmat[e, self.body_idx].reshape(pos.shape[:3] + (3, 3))
+        cvel = self.cvel[e, self.body_idx]
+        com = self.subtree_com[e, self.root_of]
         ang = cvel[..., :3]
         lin = cvel[..., 3:] + np.cross(ang, pos - com)
         return BodyState(*(torch.from_numpy(x.astype(np.float32)) for x in (pos, rot, lin, ang)))
 
-    def ref_state(self, offset: int = 0) -> BodyState:
-        f = self.bank.frame(self.clip, self.t + offset)
+    def ref_state(self, offset: int = 0, ids: np.ndarray | None = None) -> BodyState:
+        e = slice(None) if ids is None else ids
+        f = self.bank.frame(self.clip[e], self.t[e] + offset)
         b = self.bank
         return BodyState(*(torch.from_numpy(x[f]) for x in (b.body_pos, b.body_rot, b.body_linvel, b.body_angvel)))  # float32
 
@@ -128,17 +146,22 @@ class TrackingEnv:
         self.ep_len[ids] = 0
 
     # ---- observation ---------------------------------------------------------------------
-    def observe(self, sim: BodyState | None = None) -> torch.Tensor:
-        """(N, 2, 1124) float32 observations of both agents."""
-        sim = self.sim_state() if sim is None else sim
-        ref = self.ref_state(1)
+    def observe(self, sim: BodyState | None = None, ids: np.ndarray | None = None) -> torch.Tensor:
+        """(N, 2, 1124) float32 observations of both agents, in every env or in envs `ids`
+        (`sim`, when given, is theirs)."""
+        with torch_threads(1):
+            return self._observe(sim, ids)
+
+    def _observe(self, sim: BodyState | None, ids: np.ndarray | None) -> torch.Tensor:
+        sim = self.sim_state(ids) if sim is None else sim
+        ref = self.ref_state(1, ids)
         me = sim
         h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
         rot = lambda v: torch.einsum("...ab,...nb->...na", h_inv, v)  # noqa: E731
         n = me.pos.shape[0]
-        proprio = F.proprioception(me)
+        proprio = F.proprioception(me, h_inv)
         other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
-        fig, _ = F.interaction_graph(me, other, velocities=False)
+        fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
         d_pos = rot(ref.pos - me.pos)
         d_rot = R.matrix_to_6d(me.rot.transpose(-1, -2) @ ref.rot)
         d_vel = rot(ref.linvel - me.linvel)
@@ -161,6 +184,10 @@ class TrackingEnv:
         """Advance one control step. Returns (obs, reward (N, 2), terminated (N,), truncated (N,),
         info). Ended envs are reset, and `obs` is already theirs after the reset; info holds
         the observation before the reset ('final_obs') for bootstrapping truncated episodes."""
+        with torch_threads(1):
+            return self._step(action)
+
+    def _step(self, action) -> tuple[torch.Tensor, torch.Tensor, np.ndarray, np.ndarray, dict]:
         action = np.asarray(action, dtype=np.float64).reshape(self.cfg.num_envs, 2, C.N_DOF)
         ctrl = self.ctrl.copy()
         ctrl[:, self.ctrl_idx] = self.targets(action)
@@ -183,7 +210,7 @@ class TrackingEnv:
         self.ep_return += reward.numpy().mean(1)
         self.ep_err += err.mean(1)
         self.ep_len += 1
-        obs = self.observe(sim)
+        obs = self._observe(sim, None)
         info = {f"reward/{k}": float(v.mean()) for k, v in terms.items()}
         info["mpjpe_m"] = float(err.mean())
         done = terminated | truncated
@@ -193,7 +220,7 @@ class TrackingEnv:
             info["done_ids"] = ids
             self._record(ids, terminated[ids])
             self.reset_envs(ids)
-            obs[ids] = self.observe()[ids]
+            obs[ids] = self._observe(None, ids)
         return obs, reward, terminated, truncated, info
 
     def _record(self, ids: np.ndarray, failed: np.ndarray) -> None:

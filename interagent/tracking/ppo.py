@@ -182,6 +182,11 @@ class Trainer:
         self.model.load_state_dict(state, strict=False)
         self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
 
+    def set_lr(self, lr: float) -> None:
+        self.lr = lr
+        for group in self.opt.param_groups:
+            group["lr"] = lr
+
     def save(self, path: Path | None = None) -> Path:
         path = path or self.run_dir / "last.safetensors"
         tensors, meta = self.state()
@@ -197,9 +202,7 @@ class Trainer:
         self.env.fail_rate[:] = tensors["env.fail_rate"].numpy()
         self.env.rng.bit_generator.state = meta["rng"]
         self.iteration, self.env_steps = meta["iteration"], meta["env_steps"]
-        self.lr = meta.get("lr", self.cfg.lr)
-        for group in self.opt.param_groups:
-            group["lr"] = self.lr
+        self.set_lr(meta.get("lr", self.cfg.lr))
         self.history = list(meta.get("history_tail", []))
 
     # ---- training ------------------------------------------------------------------------
@@ -256,11 +259,9 @@ class Trainer:
                 nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
                 self.opt.step()
                 if cfg.target_kl is not None and s["losses/approx_kl"] > 2 * cfg.target_kl:
-                    self.lr = max(self.lr / 1.5, 1e-5)
+                    self.set_lr(max(self.lr / 1.5, 1e-5))
                 elif cfg.target_kl is not None and s["losses/approx_kl"] < cfg.target_kl / 2:
-                    self.lr = min(self.lr * 1.5, 1e-3)
-                for group in self.opt.param_groups:
-                    group["lr"] = self.lr
+                    self.set_lr(min(self.lr * 1.5, 1e-3))
                 for key, v in s.items():
                     stats[key] = stats.get(key, 0.0) + v / (cfg.epochs * cfg.minibatches)
         # Only now: the rollout's log-probabilities were taken under the old statistics.

@@ -35,22 +35,27 @@ class RewardConfig:
     """m: length scale of the edge weights."""
 
 
+def pairwise_distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """|y_i - x_j| for x (..., n, 3) and y (..., m, 3) -> (..., n, m) indexed [j, i].
+    Exact differences, coordinates first: a reduction over a trailing axis of 3 is an order of
+    magnitude slower in torch on the CPU than over a leading one."""
+    yt, xt = y.transpose(-1, -2).contiguous(), x.transpose(-1, -2).contiguous()  # (..., 3, ·) in memory too
+    d = yt[..., :, None, :] - xt[..., :, :, None]  # (..., 3, n, m)
+    return (d * d).sum(-3).sqrt()
+
+
 def edge_weights(ref_pos: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Weights of agent k's self and cross edges from the reference: ref_pos (..., 2, 15, 3)
     -> (..., 2, 15, 15) each, summing to one over the last two axes."""
-    own = ref_pos
-    other = ref_pos.flip(-3)
-    w_self = torch.exp(-(own[..., :, None, :] - own[..., None, :, :]).norm(dim=-1) / sigma)
-    w_cross = torch.exp(-(other[..., None, :, :] - own[..., :, None, :]).norm(dim=-1) / sigma)
+    own, other = ref_pos, ref_pos.flip(-3)
     norm = lambda w: w / w.sum(dim=(-1, -2), keepdim=True)  # noqa: E731
-    return norm(w_self), norm(w_cross)
+    return norm(torch.exp(-pairwise_distances(own, own) / sigma)), norm(torch.exp(-pairwise_distances(own, other) / sigma))
 
 
 def _edge_errors(delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """|e_ij^ref - e_ij^sim| for self and cross edges from delta = ref - sim per body, (..., 2, 15, 3).
     Edges are differences, so their errors are differences of the per-body errors."""
-    own, other = delta, delta.flip(-3)
-    return (own[..., None, :, :] - own[..., :, None, :]).norm(dim=-1), (other[..., None, :, :] - own[..., :, None, :]).norm(dim=-1)
+    return pairwise_distances(delta, delta), pairwise_distances(delta, delta.flip(-3))
 
 
 def interaction_graph_reward(sim_pos, sim_vel, ref_pos, ref_vel, cfg: RewardConfig) -> dict[str, torch.Tensor]:
