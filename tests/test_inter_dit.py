@@ -44,6 +44,26 @@ def test_sig_keeps_exactly_k_edges_per_query_row(ratio):
     assert attn.last_attention.shape == (3, 4, 4, 15, 15)
 
 
+@pytest.mark.parametrize("ratio", [1.0, 0.5])
+def test_sig_equals_the_textbook_attention_with_materialised_keys_and_values(ratio):
+    """Eqs. (logits), (logits mask), (sparse attn) computed literally: K and V projected from
+    every edge, softmax over the head's edges, top-k mask, (M o A) V."""
+    torch.manual_seed(0)
+    m = SparseIGAttention(32, heads=4, ratio=ratio).eval()
+    f, edges = torch.randn(3, 4, 32), torch.randn(3, 4, 15, 15, 3)
+    with torch.no_grad():
+        got = m(f, edges)
+        x = edges.reshape(3, 4, -1, 3)  # (B, H, per, 3)
+        q = m.q(f).view(3, 4, 4, 8).transpose(1, 2)
+        k = m.k(x).view(3, 4, -1, 4, 8)[:, torch.arange(4), :, torch.arange(4)].transpose(0, 1)  # head h's slice
+        v = m.v(x).view(3, 4, -1, 4, 8)[:, torch.arange(4), :, torch.arange(4)].transpose(0, 1)
+        a = (q @ k.transpose(-1, -2) / 8**0.5).softmax(-1)
+        keep = a.topk(m.keep_count(a.shape[-1]), dim=-1).indices
+        mask = torch.zeros_like(a).scatter_(-1, keep, 1.0)
+        want = m.out(((mask * a) @ v).transpose(1, 2).reshape(3, 4, 32))
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-6)
+
+
 def test_sig_joint_mode_keeps_whole_joints():
     attn = SparseIGAttention(32, heads=4, ratio=0.5, mode="joint").eval()
     attn.record = True

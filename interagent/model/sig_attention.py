@@ -53,20 +53,20 @@ class SparseIGAttention(nn.Module):
         dh = self.dim // self.heads
         x = edges.reshape(b, self.heads, per, 3)  # head h's chunk of edges
         q = self.q(f).view(b, lq, self.heads, dh).transpose(1, 2)  # (B, H, Lq, dh)
-        # K = x W^K + b^K and V = x W^V + b^V per head. Both are linear in the 3-D edges, so
-        # Q K^T = (Q W^K^T) x^T + Q b^K and (M o A) V = ((M o A) x) W^V + rowsum(M o A) b^V:
-        # exact, and never materialises the (B, H, edges, dh) keys and values.
-        wk = self.k.weight.view(self.heads, dh, 3)
-        wv = self.v.weight.view(self.heads, dh, 3)
-        q_edge = torch.einsum("bhld,hdc->bhlc", q, wk)  # (B, H, Lq, 3)
-        q_bias = torch.einsum("bhld,hd->bhl", q, self.k.bias.view(self.heads, dh))[..., None]
-        logits = (q_edge @ x.transpose(-1, -2) + q_bias) / math.sqrt(dh)  # (B, H, Lq, per)
+        # K = x W^K + b^K and V = x W^V + b^V per head. Both are affine in the 3-D edges, so with
+        # x~ = [x, 1] and W~ = [W, b]: Q K^T = (Q W~^K) x~^T and (M o A) V = ((M o A) x~) W~^V^T.
+        # Exact, never materialises the (B, H, edges, dh) keys and values, and takes three
+        # matrix products per call.
+        wk = torch.cat([self.k.weight.view(self.heads, dh, 3), self.k.bias.view(self.heads, dh, 1)], -1) / math.sqrt(dh)
+        wv = torch.cat([self.v.weight.view(self.heads, dh, 3), self.v.bias.view(self.heads, dh, 1)], -1)
+        x1 = torch.cat([x, x.new_ones(b, self.heads, per, 1)], -1)  # (B, H, per, 4)
+        logits = (q @ wk) @ x1.transpose(-1, -2)  # (B, H, Lq, per)
         if self.training and self.ratio < 1:  # dense IG attention is a plain softmax
             gumbel = -torch.log(-torch.log(torch.rand_like(logits).clamp(1e-9, 1 - 1e-9)))
             logits = (logits + gumbel) / self.tau
         attn = logits.softmax(-1)
         kept = attn if self.ratio >= 1 else attn * self._mask(attn, j2)
-        out = torch.einsum("bhlc,hdc->bhld", kept @ x, wv) + kept.sum(-1, keepdim=True) * self.v.bias.view(self.heads, 1, dh)
+        out = (kept @ x1) @ wv.transpose(-1, -2)  # (B, H, Lq, dh)
         if self.record:
             self.last_attention = kept.detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
         return self.out(out.transpose(1, 2).reshape(b, lq, self.dim))
