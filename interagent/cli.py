@@ -219,11 +219,16 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     from interagent import checkpoint
     from interagent.model.train import KIND
 
-    tensors, meta = checkpoint.load(Path(args.run) / "last.safetensors", KIND, hint="interagent dit train")
-    keep = {k: (v.half() if args.half and k.startswith("model.") and v.is_floating_point() else v)
-            for k, v in tensors.items() if k.startswith(("model.", "norm."))}  # fmt: skip
+    source = Path(args.run) if Path(args.run).is_file() else Path(args.run) / "last.safetensors"
+    tensors, meta = checkpoint.load(source, KIND, hint="interagent dit train")
+    prefix = "ema." if args.weights == "ema" else "model."
+    if not any(k.startswith(prefix) for k in tensors):
+        raise CliError(f"{source} holds no {args.weights} weights (a run trained with ema 0); use --weights raw")
+    weights = {"model." + k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    norms = {k: v for k, v in tensors.items() if k.startswith("norm.")}
+    keep = {k: (v.half() if args.half and k.startswith("model.") and v.is_floating_point() else v) for k, v in (weights | norms).items()}
     quality = json.loads(Path(args.quality).read_text()) if args.quality else {}
-    checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run)))
+    checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run), weights=args.weights))
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
 
 
@@ -271,6 +276,7 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     from interagent.control import run_episode
     from interagent.metrics import physical_metrics, body_positions_from_qpos
     from interagent.motion.texts import HELD_OUT, TRAIN, fill
+    from interagent.sim import constants as C
 
     torch.set_num_threads(args.threads)
     table = HELD_OUT if args.texts == "held_out" else TRAIN
@@ -284,12 +290,15 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
         res = run_episode(controller, text, args.seconds)
         phys = physical_metrics(body_positions_from_qpos(np.asarray(controller.episode.qpos)))
         falls += int(res["fell"] or res["unstable"])
-        per.append({"text": text, "fell": res["fell"], "unstable": res["unstable"], "rtf": res["rtf"], **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})
+        fell_at = [f / C.CONTROL_HZ for f in res["fell_at_step"] if f is not None]
+        per.append({"text": text, "fell": res["fell"], "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": res["unstable"], "rtf": res["rtf"], **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})
         if not args.json:
             print(f"{k + 1}/{len(texts)} fell={res['fell']} rtf={res['rtf']} {text}")
     mean = lambda key: round(float(np.mean([p[key] for p in per])), 3)  # noqa: E731
+    fall_times = [p["fell_at_s"] for p in per if p["fell_at_s"] is not None]
     return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "episodes": len(per), "seconds": args.seconds,
             "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
+            "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
             **{f"mean_{k}": mean(k) for k in ("rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
             "episodes_detail": per}  # fmt: skip
 
@@ -436,9 +445,10 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--seconds", type=float, default=10.0)
 
     sp = add(dit, "export", cmd_dit_export, "write a run's model for shipping (checkpoints/inter_dit_<variant>)")
-    sp.add_argument("--run", required=True)
+    sp.add_argument("--run", required=True, help="run folder (its last.safetensors) or one of its checkpoint files")
     sp.add_argument("--out", required=True)
     sp.add_argument("--half", action="store_true", help="store the weights in float16")
+    sp.add_argument("--weights", choices=("ema", "raw"), default="ema", help="the weights' moving average (default) or the last weights")
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
 
     sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")

@@ -12,6 +12,7 @@ are not). Falls (pelvis below 0.45 m or head below 0.7 m) and non-finite states 
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections import deque
@@ -108,10 +109,11 @@ class Controller:
 
     # ---- set-up --------------------------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None) -> None:
-        """Start a new episode (same seed: the same prompt gives the same episode again). With
-        an agent pinned, both agents start where the clip's first frame has them."""
-        if qpos is None and self.pinned is not None:
-            qpos = self.pinned[1].qpos()[0]
+        """Start a new episode (same seed: the same prompt gives the same episode again) from
+        the rest pose the data's clips start from. With an agent pinned, both agents start
+        where the clip's first frame has them."""
+        if qpos is None:
+            qpos = self.pinned[1].qpos()[0] if self.pinned is not None else _rest_qpos()
         self.world.reset(qpos)
         self.generator.manual_seed(self.seed)
         self.history: deque = deque(maxlen=self.cfg.history)
@@ -248,6 +250,13 @@ class Controller:
         ep.actions.append(target)
         ep.attention.append(self.attention().astype(np.float16))
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
+
+
+@functools.cache
+def _rest_qpos() -> np.ndarray:
+    from interagent.motion.library import rest_pair_qpos
+
+    return rest_pair_qpos()
 
 
 def _limits():

@@ -140,9 +140,30 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     trainer = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=4, iterations=2, warmup=1), tmp_path / "run", model_cfg=cfg)
     trainer.run(log=lambda *_: None)
     out = tmp_path / "ship.safetensors"
-    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--half", "--json"]) == 0
-    capsys.readouterr()
+    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--half", "--weights", "raw", "--json"]) == 0
     model, norms, meta = load_inter_dit(out)
     assert meta["step"] == 2 and out.stat().st_size < (tmp_path / "run" / "last.safetensors").stat().st_size / 4
     for (name, a), b in zip(model.named_parameters(), trainer.model.parameters()):
         torch.testing.assert_close(a, b.detach(), atol=2e-3, rtol=2e-3, msg=name)
+    # By default the moving average of the weights ships.
+    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--json"]) == 0
+    capsys.readouterr()
+    model, _, meta = load_inter_dit(out)
+    assert meta["weights"] == "ema"
+    for name, a in model.state_dict().items():
+        torch.testing.assert_close(a, trainer.ema[name], msg=name)
+
+
+def test_the_weights_moving_average_follows_the_weights_and_resumes(tmp_path):
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("fig3"), **TINY)
+    tcfg = TrainConfig(batch=4, iterations=4, warmup=1, lr=1e-2, ema=0.5, save_every=2)
+    trainer = InterDiTTrainer(_sampler(folder, cfg), replace(tcfg, iterations=2), tmp_path / "run", model_cfg=cfg)
+    before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    trainer.train_step()
+    for k, v in trainer.model.state_dict().items():  # one step of decay 0.5: halfway
+        torch.testing.assert_close(trainer.ema[k], 0.5 * (before[k] + v), msg=k)
+    trainer.run(log=lambda *_: None)
+    again = InterDiTTrainer(_sampler(folder, cfg), tcfg, tmp_path / "run", model_cfg=cfg)
+    for k in trainer.ema:
+        torch.testing.assert_close(again.ema[k], trainer.ema[k], msg=k)

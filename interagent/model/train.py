@@ -40,6 +40,9 @@ class TrainConfig:
     warmup: int = 500
     weight_decay: float = 2e-5
     save_every: int = 250
+    ema: float = 0.999
+    """Decay of an exponential moving average of the weights, kept next to them and shipped by
+    `dit export` (as in DiT); 0 turns it off."""
     snapshot_every: int = 0
     """Also keep a copy of the run's state as step_<N>.safetensors every N steps (0: never)."""
     history_noise: float = 0.0
@@ -91,6 +94,7 @@ class InterDiTTrainer:
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
         self.sched = CosineSchedule(self.model_cfg.train_timesteps)
         self.step, self.data_info, self.history = 0, data_info or {}, []
+        self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()} if cfg.ema else None
         if (self.run_dir / "last.safetensors").is_file():
             self._resume()
 
@@ -107,6 +111,11 @@ class InterDiTTrainer:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
         self.opt.step()
+        if self.ema is not None:
+            with torch.no_grad():
+                current = self.model.state_dict()
+                floats = [k for k, v in self.ema.items() if v.is_floating_point()]
+                torch._foreach_lerp_([self.ema[k] for k in floats], [current[k] for k in floats], 1 - self.cfg.ema)
         self.step += 1
         stats = torch.stack([loss.detach(), *[v.detach() for v in per.values()]])
         if self.world > 1:
@@ -144,6 +153,8 @@ class InterDiTTrainer:
     # ---- checkpoints ---------------------------------------------------------------------
     def tensors(self, with_optimizer: bool = True) -> dict[str, torch.Tensor]:
         out = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        if self.ema is not None:
+            out |= {f"ema.{k}": v for k, v in self.ema.items()}
         for k, n in self.sampler.norm.items():
             out[f"norm.{k}.mean"], out[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
         return out | (checkpoint.optimizer_tensors(self.opt) if with_optimizer else {})
@@ -162,6 +173,8 @@ class InterDiTTrainer:
         if meta["model_config"] != asdict(self.model_cfg):
             raise checkpoint.CheckpointError(f"{self.run_dir} holds a different model config; use a new --run folder")
         self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        if self.ema is not None:  # a run saved without an average starts one from its weights
+            self.ema = {k: tensors.get(f"ema.{k}", v).detach().clone() for k, v in self.model.state_dict().items()}
         checkpoint.load_optimizer(self.opt, tensors)
         self.step = meta["step"]
         self.history = list(meta.get("history_tail", []))

@@ -366,6 +366,17 @@ KINDS: dict[str, tuple[Callable, float, tuple[float, float]]] = {
 }
 
 
+def rest_pair_qpos(distance: float = 1.0, height: float = 0.9125) -> np.ndarray:
+    """qpos (2, 35) of the pair standing face to face `distance` m apart (agent 0 at -x) in the
+    rest pose every clip starts from: knees a little bent, arms at rest, soles on the floor.
+    The closed loop starts here, in the states the data begins with; MuJoCo's zero pose (legs
+    straight, arms hanging) lies about 4 normalised units from every state in the data."""
+    a, b = _pair(np.arange(2) / FPS, distance, height)  # the foot planner needs two frames
+    _look_at_each_other(a, b)
+    solved = [perf.solve() for perf in (a, b)]
+    return np.stack([np.concatenate([s["root_pos"][0], s["root_quat"][0], s["dof"][0]]) for s in solved]).astype(np.float64)
+
+
 def sample_params(kind: str, rng: np.random.Generator) -> dict:
     """Parameters that vary every clip of a kind: the same text never means one fixed motion."""
     if kind not in KINDS:
