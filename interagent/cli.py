@@ -206,7 +206,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
     sampler = WindowSampler(data, model_cfg, table)
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
-                      history_noise=args.history_noise, snapshot_every=args.snapshot_every)
+                      history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight)
     trainer = InterDiTTrainer(sampler, cfg, args.run or f"runs/dit_{args.variant}", data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
@@ -301,6 +301,24 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
             "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
             **{f"mean_{k}": mean(k) for k in ("rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
             "episodes_detail": per}  # fmt: skip
+
+
+def cmd_dit_probe(args: argparse.Namespace) -> dict:
+    """Teacher-forced action error on recorded rollouts of the test clips (offline, a minute):
+    how much better than holding the pose the model's first action is."""
+    import numpy as np
+    import torch
+
+    from interagent import paths
+    from interagent.control import teacher_forced_error
+    from interagent.model.data import Rollouts
+
+    torch.set_num_threads(args.threads)
+    data = Rollouts.load(args.rollouts or str(paths.data_dir() / "rollouts" / "v1"), split=args.split)
+    picks = np.linspace(0, len(data.meta) - 1, min(args.count, len(data.meta))).round().astype(int).tolist()
+    controller, meta = _controller(args)
+    return {"variant": args.variant, "checkpoint": _dit_checkpoint(args), "step": meta.get("step"), "split": args.split,
+            "rollouts": len(picks), **teacher_forced_error(controller, data, picks)}  # fmt: skip
 
 
 def cmd_bench_control(args: argparse.Namespace) -> dict:
@@ -435,6 +453,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--until", type=int, default=None, help="stop at this step of the schedule (resumable)")
     sp.add_argument("--history-noise", type=float, default=0.0, help="largest std of noise on the history, normalised units")
     sp.add_argument("--snapshot-every", type=int, default=0, help="keep step_<N> copies of the run every N steps")
+    sp.add_argument("--action-weight", type=float, default=1.0, help="weight of the action loss against the states'")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
 
@@ -443,6 +462,12 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--texts", choices=("held_out", "train"), default="held_out")
     sp.add_argument("--limit", type=int, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=float, default=10.0)
+
+    sp = add(dit, "probe", cmd_dit_probe, "teacher-forced action error on recorded rollouts (offline, quick)")
+    _control_args(sp)
+    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v1)")
+    sp.add_argument("--split", choices=("test", "train"), default="test")
+    sp.add_argument("--count", type=int, default=40, help="rollouts, spread over the folder")
 
     sp = add(dit, "export", cmd_dit_export, "write a run's model for shipping (checkpoints/inter_dit_<variant>)")
     sp.add_argument("--run", required=True, help="run folder (its last.safetensors) or one of its checkpoint files")

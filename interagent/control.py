@@ -194,6 +194,8 @@ class Controller:
                     inpaint=self._inpaint(), generator=self.generator)  # fmt: skip
         t2 = time.perf_counter()
         actions = self.norms["a"].denormalize(x0["a"][0]).numpy()  # (2, m, 28)
+        if self.cfg.action == "residual":  # relative to the joint angles of the current state
+            actions = actions + self.history[-1][0][:, None, 7:]
         self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
 
@@ -289,3 +291,26 @@ def run_episode(controller: Controller, prompt: str, seconds: float) -> dict:
     timing["other_s"] = wall - sum(timing.values())  # recording, fall checks, pinning, Python
     return {"fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": unstable, "steps": k + 1,
             "rtf": round(sim / wall, 3), "wall_s": round(wall, 3), **{k: round(v, 3) for k, v in timing.items()}}  # fmt: skip
+
+
+def teacher_forced_error(controller: Controller, data, rollouts: list[int], every: int = 6) -> dict:
+    """Offline action accuracy: feed recorded rollout states (`data`, a model.data.Rollouts)
+    into the history, sample the plan and compare its first action with the recorded clean
+    PD target a_n, at every `every`-th frame. `hold_rms_rad` is the error of holding the
+    current joint angles instead, the baseline a useful policy must beat by far."""
+    errors, hold = [], []
+    for r in rollouts:
+        a, b = int(data.offsets[r]), int(data.offsets[r + 1])
+        qpos, qvel, target = (np.asarray(x[a:b], dtype=np.float64) for x in (data.qpos, data.qvel, data.target))
+        controller.reset(qpos[0])
+        controller.set_prompt(data.meta[r]["texts"][0])
+        for n in range(0, b - a - 1, every):
+            controller.history = deque([(qpos[0], qvel[0])] * controller.cfg.history, maxlen=controller.cfg.history)
+            controller.history.extend(zip(qpos[: n + 1], qvel[: n + 1]))
+            controller.plan_actions()
+            errors.append(float(np.sqrt(np.mean((controller.plan[0] - target[n]) ** 2))))
+            hold.append(float(np.sqrt(np.mean((qpos[n, :, 7:] - target[n]) ** 2))))
+    controller.reset()
+    return {"action_rms_rad": round(float(np.mean(errors)), 4), "hold_rms_rad": round(float(np.mean(hold)), 4),
+            "error_over_hold": round(float(np.mean(errors) / np.mean(hold)), 3), "samples": len(errors)}  # fmt: skip
+

@@ -145,3 +145,24 @@ def test_generate_command_end_to_end(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["steps"] == 15 and "fell" in res and res["rtf"] > 0
     assert len(Episode.load(out).qpos) == 15
+
+
+@pytest.mark.parametrize("action", ["residual", "absolute"])
+def test_predicted_actions_are_decoded_as_the_model_was_trained(action):
+    """A model that predicts zeros (DiT's zero-initialised output layers) with zero-mean action
+    statistics asks for 'no change' (residual: hold the current angles) or for the zero pose."""
+    cfg = replace(named_config("sig3"), **TINY, action=action)
+    model = InterDiT(cfg).eval()  # untrained: predicts x0 = 0
+    dims = {"p": 223, "e": cfg.extero_dim, "a": 28}
+    norms = {k: Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32)) for k, d in dims.items()}
+    c = Controller(model, norms, _Text(), execute=2)
+    c.set_prompt("two people wave.")
+    c.plan_actions()
+    want = c.history[-1][0][:, 7:] if action == "residual" else np.zeros((2, 28))
+    np.testing.assert_allclose(c.plan[0], want, atol=1e-5)
+    np.testing.assert_allclose(c.plan[1], want, atol=1e-5)  # every action of the window is relative to q_n
+
+
+def test_the_closed_loop_starts_in_the_rest_pose_of_the_clips():
+    c = _controller()
+    np.testing.assert_allclose(c.history[-1][0], L.rest_pair_qpos(), atol=1e-9)

@@ -60,8 +60,11 @@ def test_windows_align_history_states_and_actions(tmp_path):
     start = d.offsets[r]
     f = state_features(d.qpos[start + n + 1 : start + n + 5], d.qvel[start + n + 1 : start + n + 5], "fig")
     torch.testing.assert_close(x0["p"][0], sampler.norm["p"].normalize(f["p"]).transpose(0, 1))
-    a = torch.from_numpy(d.target[start + n : start + n + 4])  # actions a_n .. a_{n+3}
+    a = torch.from_numpy(d.target[start + n : start + n + 4] - d.qpos[start + n][None, :, 7:])  # a_n .. a_{n+3} - q_n
     torch.testing.assert_close(x0["a"][0], sampler.norm["a"].normalize(a).transpose(0, 1))
+    absolute = _sampler(folder, replace(cfg, action="absolute"))
+    x0_abs = absolute.batch(5, np.random.default_rng(1))[0]
+    torch.testing.assert_close(x0_abs["a"][0], absolute.norm["a"].normalize(torch.from_numpy(d.target[start + n : start + n + 4])).transpose(0, 1))
     hidx = start + np.maximum(n + np.array(cfg.history_offsets()), 0)  # before the start: first frame
     fh = state_features(d.qpos[hidx], d.qvel[hidx], "fig")
     torch.testing.assert_close(hist["e"][0], sampler.norm["e"].normalize(fh["e"]).transpose(0, 1))
@@ -167,3 +170,29 @@ def test_the_weights_moving_average_follows_the_weights_and_resumes(tmp_path):
     again = InterDiTTrainer(_sampler(folder, cfg), tcfg, tmp_path / "run", model_cfg=cfg)
     for k in trainer.ema:
         torch.testing.assert_close(again.ema[k], trainer.ema[k], msg=k)
+
+
+def test_teacher_forced_error_compares_the_first_action_with_the_recorded_one(tmp_path):
+    from interagent.control import Controller, teacher_forced_error
+
+    class _Text:
+        dim = 8
+
+        def encode(self, texts):
+            return torch.ones(len(texts), 8)
+
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("sig3"), **TINY)
+    sampler = _sampler(folder, cfg)
+    from interagent.model.inter_dit import InterDiT
+
+    controller = Controller(InterDiT(cfg).eval(), sampler.norm, _Text())  # untrained: predicts the mean residual
+    data = sampler.data
+    res = teacher_forced_error(controller, data, [0, 1], every=5)
+    frames = [n for r in (0, 1) for n in range(0, int(np.diff(data.offsets)[r]) - 1, 5)]
+    assert res["samples"] == len(frames)
+    want = np.mean([np.sqrt(np.mean((data.qpos[data.offsets[r] + n, :, 7:] - data.target[data.offsets[r] + n]) ** 2))
+                    for r in (0, 1) for n in range(0, int(np.diff(data.offsets)[r]) - 1, 5)])  # fmt: skip
+    assert res["hold_rms_rad"] == pytest.approx(want, abs=1e-4)
+    # The untrained model asks for q_n + the mean residual, which is the recorded +0.01 here.
+    assert res["action_rms_rad"] < 0.5 * res["hold_rms_rad"]

@@ -32,6 +32,12 @@ class InterDiTConfig:
     """Most recent history frames kept as they are."""
     history_samples: int = 12
     """The older h - keep frames, uniformly downsampled to this many."""
+    action: str = "residual"
+    """What the action stream holds: "residual", the PD targets minus the current joint angles
+    (a_{n+k} - q_n for the window's k-th action), or "absolute" PD targets (the paper's
+    wording; checkpoints written before this setting existed hold absolute ones). A residual
+    spares the network from rebuilding q_n out of body rotations, and its spread is a
+    fraction of the poses', so the same normalised error moves the servos far less."""
     text_encoder: str = "minilm"
     text_dim: int = 384
     cfg_dropout: float = 0.1
@@ -46,6 +52,8 @@ class InterDiTConfig:
             raise ValueError(f"extero must be rs, fig or sig, not {self.extero!r}")
         if self.streams not in (1, 2, 3):
             raise ValueError(f"streams must be 1, 2 or 3, not {self.streams}")
+        if self.action not in ("residual", "absolute"):
+            raise ValueError(f"action must be residual or absolute, not {self.action!r}")
 
     @property
     def extero_dim(self) -> int:

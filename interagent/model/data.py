@@ -92,7 +92,13 @@ class WindowSampler:
         idx = rng.choice(len(self.data.qpos), size=min(frames, len(self.data.qpos)), replace=False)
         f = state_features(self.data.qpos[idx], self.data.qvel[idx], self.cfg.extero)
         stats = {k: Normalizer.fit(v.reshape(-1, v.shape[-1]).numpy()) for k, v in f.items()}
-        stats["a"] = Normalizer.fit(self.data.target[idx].reshape(-1, 28))
+        if self.cfg.action == "residual":  # a_{n+k} - q_n over the window's k, within the rollout
+            last = self.data.offsets[np.searchsorted(self.data.offsets, idx, side="right")] - 1
+            later = np.minimum(idx + rng.integers(0, self.cfg.horizon, size=len(idx)), last)
+            actions = self.data.target[later] - self.data.qpos[idx, :, 7:]
+        else:
+            actions = self.data.target[idx]
+        stats["a"] = Normalizer.fit(actions.reshape(-1, 28))
         return stats
 
     def batch(self, size: int, rng: np.random.Generator) -> tuple[dict, dict, torch.Tensor, list[str]]:
@@ -110,7 +116,10 @@ class WindowSampler:
         to_agents = lambda x: x.transpose(1, 2)  # noqa: E731  (B, T, 2, ·) -> (B, 2, T, ·)
         hist = {k: to_agents(self.norm[k].normalize(v[:, :L])) for k, v in f.items()}
         x0 = {k: to_agents(self.norm[k].normalize(v[:, L:])) for k, v in f.items()}
-        x0["a"] = to_agents(self.norm["a"].normalize(torch.from_numpy(d.target[act_idx]).float()))
+        actions = d.target[act_idx]  # (B, m, 2, 28)
+        if self.cfg.action == "residual":  # relative to the current joint angles q_n
+            actions = actions - d.qpos[start + n][:, None, :, 7:]
+        x0["a"] = to_agents(self.norm["a"].normalize(torch.from_numpy(actions).float()))
         texts = [d.meta[i]["texts"][rng.integers(len(d.meta[i]["texts"]))] for i in r]
         text = torch.stack([self.text_table[t] for t in texts])
         return x0, hist, text, texts

@@ -45,6 +45,9 @@ class TrainConfig:
     `dit export` (as in DiT); 0 turns it off."""
     snapshot_every: int = 0
     """Also keep a copy of the run's state as step_<N>.safetensors every N steps (0: never)."""
+    action_weight: float = 1.0
+    """Weight of the action stream's loss against the states' (1: the paper's plain sum). The
+    actions drive the servos, and their error is what makes a pair fall."""
     history_noise: float = 0.0
     """Largest std (normalised units) of Gaussian noise added to the history and current state;
     each sample draws its std uniformly in [0, history_noise]. It trains the model on states
@@ -77,10 +80,13 @@ def global_batch(sampler, cfg: TrainConfig, model_cfg: InterDiTConfig, step: int
     return x0, hist, text * keep, t, noise
 
 
-def batch_loss(model, sched, x0, hist, text, t, noise) -> tuple[torch.Tensor, dict]:
+def batch_loss(model, sched, x0, hist, text, t, noise, action_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
+    """The paper's clean-sample loss ||X - Phi(X_t, t, c, S)||^2 per modality (normalised
+    units), averaged over the modalities with the action's weight `action_weight`."""
     pred = model(q_sample(sched, x0, t, noise), t, text, hist)
     per = {k: (pred[k] - x0[k]).pow(2).mean() for k in x0}
-    return sum(per.values()) / len(per), per
+    weights = {k: action_weight if k == "a" else 1.0 for k in per}
+    return sum(weights[k] * v for k, v in per.items()) / sum(weights.values()), per
 
 
 class InterDiTTrainer:
@@ -106,7 +112,7 @@ class InterDiTTrainer:
             text, t = text[rows], t[rows]
         for group in self.opt.param_groups:
             group["lr"] = lr_at(self.step, self.cfg)
-        loss, per = batch_loss(self.ddp or self.model, self.sched, x0, hist, text, t, noise)
+        loss, per = batch_loss(self.ddp or self.model, self.sched, x0, hist, text, t, noise, self.cfg.action_weight)
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
@@ -183,7 +189,7 @@ class InterDiTTrainer:
 def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], dict]:
     """A trained Inter-DiT, its normalisers and metadata (for the controller and the studio)."""
     tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
-    cfg = InterDiTConfig(**meta["model_config"])
+    cfg = InterDiTConfig(**{"action": "absolute", **meta["model_config"]})  # older checkpoints: absolute targets
     model = InterDiT(cfg)
     model.load_state_dict({k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")})
     norms = {k: Normalizer(tensors[f"norm.{k}.mean"].float().numpy(), tensors[f"norm.{k}.std"].float().numpy()) for k in ("p", "e", "a")}
