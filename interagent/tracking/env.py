@@ -182,8 +182,9 @@ class TrackingEnv:
 
     def step(self, action) -> tuple[torch.Tensor, torch.Tensor, np.ndarray, np.ndarray, dict]:
         """Advance one control step. Returns (obs, reward (N, 2), terminated (N,), truncated (N,),
-        info). Ended envs are reset, and `obs` is already theirs after the reset; info holds
-        the observation before the reset ('final_obs') for bootstrapping truncated episodes."""
+        info). Ended envs ('done_ids') are reset, and `obs` is already theirs after the reset;
+        for the truncated ones ('trunc_ids') info holds the observation before the reset
+        ('final_obs'), to bootstrap their values (a terminated episode needs none)."""
         with torch_threads(1):
             return self._step(action)
 
@@ -210,18 +211,20 @@ class TrackingEnv:
         self.ep_return += reward.numpy().mean(1)
         self.ep_err += err.mean(1)
         self.ep_len += 1
-        obs = self._observe(sim, None)
         info = {f"reward/{k}": float(v.mean()) for k, v in terms.items()}
         info["mpjpe_m"] = float(err.mean())
         done = terminated | truncated
-        if done.any():
-            ids = np.flatnonzero(done)
-            info["final_obs"] = obs[ids].clone()
-            info["done_ids"] = ids
-            self._record(ids, terminated[ids])
-            self.reset_envs(ids)
-            obs[ids] = self._observe(None, ids)
-        return obs, reward, terminated, truncated, info
+        if not done.any():
+            return self._observe(sim, None), reward, terminated, truncated, info
+        # Observe once, after the resets (most steps end some episode); only a truncated
+        # episode's last observation is needed as well, and only for its own rows.
+        ids, trunc = np.flatnonzero(done), np.flatnonzero(truncated)
+        if len(trunc):
+            info["final_obs"], info["trunc_ids"] = self._observe(None, trunc), trunc
+        info["done_ids"] = ids
+        self._record(ids, terminated[ids])
+        self.reset_envs(ids)
+        return self._observe(None, None), reward, terminated, truncated, info
 
     def _record(self, ids: np.ndarray, failed: np.ndarray) -> None:
         for i, f in zip(ids, failed):

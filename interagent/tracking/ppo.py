@@ -221,8 +221,8 @@ class Trainer:
             next_obs, reward, terminated, truncated, info = env.step(action.numpy())
             with torch.no_grad():
                 boot = next_obs.clone()
-                if "final_obs" in info:
-                    boot[info["done_ids"]] = info["final_obs"]
+                if "final_obs" in info:  # truncated episodes bootstrap from their last observation
+                    boot[info["trunc_ids"]] = info["final_obs"]
                 next_value = model.value(boot)
             done = terminated | truncated
             for k, v in (("obs", obs), ("actions", action), ("logp", logp), ("values", value), ("rewards", reward),
