@@ -204,10 +204,16 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     from dataclasses import replace
 
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
+    run = Path(args.run or f"runs/dit_{args.variant}")
+    if (run / "last.safetensors").is_file():  # resuming keeps the run's own model config
+        from interagent import checkpoint
+        from interagent.model.train import KIND, saved_config
+
+        model_cfg = saved_config(checkpoint.load(run / "last.safetensors", KIND)[1])
     sampler = WindowSampler(data, model_cfg, table)
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
                       history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight)
-    trainer = InterDiTTrainer(sampler, cfg, args.run or f"runs/dit_{args.variant}", data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
+    trainer = InterDiTTrainer(sampler, cfg, run, data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
 

@@ -196,3 +196,21 @@ def test_teacher_forced_error_compares_the_first_action_with_the_recorded_one(tm
     assert res["hold_rms_rad"] == pytest.approx(want, abs=1e-4)
     # The untrained model asks for q_n + the mean residual, which is the recorded +0.01 here.
     assert res["action_rms_rad"] < 0.5 * res["hold_rms_rad"]
+
+
+def test_a_run_saved_before_residual_actions_resumes_as_absolute(tmp_path):
+    import json as _json
+
+    from interagent.model.train import saved_config
+
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("fig3"), **TINY, action="absolute")
+    trainer = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=4, iterations=2, warmup=1), tmp_path / "run", model_cfg=cfg)
+    trainer.run(log=lambda *_: None)
+    meta_path = tmp_path / "run" / "last.json"
+    meta = _json.loads(meta_path.read_text())
+    del meta["model_config"]["action"]  # as written before the setting existed
+    meta_path.write_text(_json.dumps(meta))
+    assert saved_config(meta) == cfg
+    again = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=4, iterations=3, warmup=1), tmp_path / "run", model_cfg=cfg)
+    assert again.step == 2

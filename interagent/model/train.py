@@ -176,7 +176,7 @@ class InterDiTTrainer:
 
     def _resume(self) -> None:
         tensors, meta = checkpoint.load(self.run_dir / "last.safetensors", KIND)
-        if meta["model_config"] != asdict(self.model_cfg):
+        if saved_config(meta) != self.model_cfg:
             raise checkpoint.CheckpointError(f"{self.run_dir} holds a different model config; use a new --run folder")
         self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
         if self.ema is not None:  # a run saved without an average starts one from its weights
@@ -186,10 +186,16 @@ class InterDiTTrainer:
         self.history = list(meta.get("history_tail", []))
 
 
+def saved_config(meta: dict) -> InterDiTConfig:
+    """The model config a checkpoint was written with (older ones, without `action`, hold
+    absolute PD targets)."""
+    return InterDiTConfig(**{"action": "absolute", **meta["model_config"]})
+
+
 def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], dict]:
     """A trained Inter-DiT, its normalisers and metadata (for the controller and the studio)."""
     tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
-    cfg = InterDiTConfig(**{"action": "absolute", **meta["model_config"]})  # older checkpoints: absolute targets
+    cfg = saved_config(meta)
     model = InterDiT(cfg)
     model.load_state_dict({k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")})
     norms = {k: Normalizer(tensors[f"norm.{k}.mean"].float().numpy(), tensors[f"norm.{k}.std"].float().numpy()) for k in ("p", "e", "a")}
