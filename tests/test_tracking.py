@@ -68,6 +68,33 @@ def test_edge_weights_favour_close_pairs_and_sum_to_one(bank):
     assert flat_w[flat_d.argmin()] > flat_w[flat_d.argmax()]
 
 
+def test_graph_reward_matches_the_equations_edge_by_edge(bank):
+    """d_pos, d_vel of the supplement written out per edge: agent k's edges run from each of its
+    bodies j to every body i of itself (self) and of the partner (cross); weights exp(-|p^ref|/sigma)
+    normalised per group, the two groups averaged."""
+    from interagent.tracking.rewards import interaction_graph_reward
+
+    ref = _state(bank, np.array([5, 30]))
+    g = torch.Generator().manual_seed(0)
+    sim_pos = ref.pos + 0.05 * torch.randn(ref.pos.shape, generator=g, dtype=ref.pos.dtype)
+    sim_vel = ref.linvel + 0.3 * torch.randn(ref.linvel.shape, generator=g, dtype=ref.pos.dtype)
+    cfg = RewardConfig()
+    got = interaction_graph_reward(sim_pos, sim_vel, ref.pos, ref.linvel, cfg)
+    for n in range(2):
+        for k in range(2):
+            d = {}
+            for name, sim, rf in (("pos", sim_pos, ref.pos), ("vel", sim_vel, ref.linvel)):
+                total = 0.0
+                for other in (k, 1 - k):  # self group, then cross group
+                    w = np.array([[np.exp(-float((ref.pos[n, other, i] - ref.pos[n, k, j]).norm()) / cfg.sigma) for i in range(15)] for j in range(15)])
+                    e = np.array([[float(((rf[n, other, i] - rf[n, k, j]) - (sim[n, other, i] - sim[n, k, j])).norm()) for i in range(15)] for j in range(15)])
+                    total += 0.5 * float((w / w.sum() * e).sum())
+                d[name] = total
+            assert float(got["d_pos"][n, k]) == pytest.approx(d["pos"], rel=1e-5)
+            assert float(got["d_vel"][n, k]) == pytest.approx(d["vel"], rel=1e-5)
+            assert float(got["r_ig"][n, k]) == pytest.approx(np.exp(-cfg.lambda_pos * d["pos"] - cfg.lambda_vel * d["vel"]), rel=1e-5)
+
+
 def test_gae_matches_a_hand_computation():
     r = torch.tensor([[1.0], [1.0], [1.0]])
     v = torch.tensor([[0.5], [0.5], [0.5]])
@@ -173,7 +200,7 @@ def test_collection_records_noisy_states_with_clean_actions(bank):
 
     # The first 0.6 s of two clips: short enough for PD on the reference alone to stay up.
     clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
-    cfg = CollectConfig(rollouts=2, max_tries=4, noise=0.5, envs=4)
+    cfg = CollectConfig(rollouts=2, max_tries=4, noise=(0.5,), envs=4)
     env_cfg = EnvConfig(num_envs=4, threads=1)
     noisy, tries = rollout_clips(_ZeroPolicy(), env_cfg, clips, cfg, seed=0)
     assert noisy, "no successful rollout"
@@ -186,12 +213,36 @@ def test_collection_records_noisy_states_with_clean_actions(bank):
         expected = np.clip(clip.dof[1 : t + 1].astype(np.float64), lo, hi)  # next reference frames
         expected = np.concatenate([expected, np.repeat(expected[-1:], t - len(expected), 0)])
         np.testing.assert_allclose(r["target"], expected, atol=1e-5)  # the clean action, not the noisy one
-    clean, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, CollectConfig(rollouts=2, max_tries=4, noise=0.0, envs=4), seed=0)
+    clean, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, CollectConfig(rollouts=2, max_tries=4, noise=(0.0,), envs=4), seed=0)
     a = next(r for r in noisy if r["rollout"] == 0)
     b = next(r for r in clean if r["clip_id"] == a["clip_id"] and r["rollout"] == 0)
     n = min(len(a["qpos"]), len(b["qpos"]))
     assert np.abs(a["qpos"][:n] - b["qpos"][:n]).max() > 1e-3  # the noise moved the recorded states
     np.testing.assert_array_equal(a["target"][:n], b["target"][:n])  # ... but not the actions
+
+
+def test_noise_levels_are_used_in_turn_and_recorded(bank):
+    from interagent.tracking.collect import CollectConfig, rollout_clips
+
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
+    cfg = CollectConfig(rollouts=2, max_tries=4, noise=(0.0, 0.3), noise_rho=0.9, envs=4)
+    out, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=4, threads=1), clips, cfg, seed=0)
+    for clip in clips:  # a clip's first two attempts: level 0, then level 1 (both succeed on these clips)
+        assert sorted(r["noise"] for r in out if r["clip_id"] == clip.clip_id) == [0.0, 0.3]
+
+
+def test_ar1_noise_keeps_unit_variance_with_the_asked_correlation():
+    from interagent.tracking.collect import ar1_step
+
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(20000)
+    xs = []
+    for _ in range(40):
+        x = ar1_step(x, 0.9, rng)
+        xs.append(x)
+    xs = np.stack(xs)
+    assert abs(xs.std() - 1.0) < 0.02
+    assert abs(np.mean(xs[1:] * xs[:-1]) - 0.9) < 0.02
 
 
 def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):

@@ -3,7 +3,14 @@
 For each clip the tracker runs from the first frame with Gaussian action noise
 (sigma = 0.01 in the policy's action units) and we record the *noisy* states with the
 *clean* actions pi(s_t, s_ref): the PD targets the noiseless policy asks for in the state it
-is actually in. A rollout is kept when it succeeds (no fall, mean joint error under 0.15 m);
+is actually in.
+
+Beyond the paper: `noise` may hold several levels, used in turn by a clip's attempts, and
+`noise_rho` makes the noise temporally correlated (AR(1): n_t = rho n_{t-1} + sqrt(1 - rho^2)
+sigma eps_t, same per-step std). sigma = 0.01 moves the PD targets by 0.0025 rad, far below
+the action error of a learnt Inter-DiT (~0.04 rad); larger, slower noise pushes the tracker
+off its nominal path and records its corrections there (DART, Laskey et al. 2017), the states
+a closed-loop policy drifts into. A rollout is kept when it succeeds (no fall, mean joint error under 0.15 m);
 each clip gets `rollouts` kept rollouts out of at most `max_tries` attempts, and clips that
 never succeed are reported.
 
@@ -35,8 +42,11 @@ class CollectConfig:
     """Successful rollouts kept per clip."""
     max_tries: int = 24
     """Attempts per clip before giving up on it."""
-    noise: float = 0.01
-    """Std of the Gaussian action noise, in the policy's action units."""
+    noise: tuple[float, ...] = (0.01,)
+    """Std of the Gaussian action noise, in the policy's action units; attempt k of a clip uses
+    level k mod len(noise)."""
+    noise_rho: float = 0.0
+    """Step-to-step correlation of the noise (0: white, as in the paper)."""
     clips_per_shard: int = 16
     envs: int = 64
     seed: int = 0
@@ -44,6 +54,11 @@ class CollectConfig:
 
 def file_hash(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def ar1_step(state: np.ndarray, rho: float, rng: np.random.Generator) -> np.ndarray:
+    """Unit-variance AR(1) noise: n_t = rho n_{t-1} + sqrt(1 - rho^2) eps_t (rho = 0: white)."""
+    return rho * state + np.sqrt(1.0 - rho**2) * rng.standard_normal(state.shape)
 
 
 def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple[list[dict], dict[str, int]]:
@@ -64,14 +79,20 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
 
     slot = np.full(n_envs, -1)
     rec = [None] * n_envs
+    levels = np.atleast_1d(np.asarray(cfg.noise, dtype=np.float64))
+    sigma = np.zeros((n_envs, 1, 1))
+    state = np.zeros((n_envs, 2, 28))
+    rho = float(cfg.noise_rho)
 
     def start(i: int) -> None:
         c = next_clip()
         slot[i] = c
         if c >= 0:
+            sigma[i] = levels[tries[c] % levels.size]
+            state[i] = rng.standard_normal((2, 28))
             tries[c] += 1
             env.reset_envs(np.array([i]), clips=np.array([c]))
-            rec[i] = {"qpos": [], "qvel": [], "target": [], "try": tries[c]}
+            rec[i] = {"qpos": [], "qvel": [], "target": [], "try": tries[c], "noise": float(sigma[i, 0, 0])}
 
     env.pop_finished()
     for i in range(n_envs):
@@ -80,7 +101,8 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
     while (slot >= 0).any():
         with torch.no_grad():
             clean = model.act(obs, deterministic=True).numpy().astype(np.float64)
-        noisy = clean + cfg.noise * rng.standard_normal(clean.shape)
+        state = ar1_step(state, rho, rng)
+        noisy = clean + sigma * state
         qpos, qvel, target = env.qpos[:, env.qpos_idx].copy(), env.qvel[:, env.qvel_idx].copy(), env.targets(clean)
         for i in np.flatnonzero(slot >= 0):
             rec[i]["qpos"].append(qpos[i])
@@ -92,7 +114,8 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
             if c < 0:
                 continue
             if not ep["failed"] and ep["mpjpe_m"] < SUCCESS_MPJPE_M and len(kept[c]) < cfg.rollouts:
-                kept[c].append({k: np.asarray(v, dtype=np.float32) for k, v in rec[i].items() if k != "try"} | {"try": rec[i]["try"]})
+                kept[c].append({k: np.asarray(v, dtype=np.float32) for k, v in rec[i].items() if k in ("qpos", "qvel", "target")}
+                              | {"try": rec[i]["try"], "noise": rec[i]["noise"]})
             start(i)
         obs = env.observe()
     out = []
@@ -130,7 +153,7 @@ def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summ
     offsets = np.cumsum([0] + [len(r["qpos"]) for r in rollouts])
     cat = lambda k, w: np.concatenate([r[k] for r in rollouts]) if rollouts else np.zeros((0, 2, w), np.float32)  # noqa: E731
     meta = [{"clip_id": r["clip_id"], "kind": r["kind"], "split": split_of[r["clip_id"]], "texts": r["texts"],
-             "rollout": r["rollout"], "try": r["try"]} for r in rollouts]  # fmt: skip
+             "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise")} for r in rollouts]  # fmt: skip
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), offsets=offsets,
              meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), summary=np.frombuffer(json.dumps(summary or {}).encode(), np.uint8))  # fmt: skip
@@ -155,7 +178,7 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     manifest_path = out_dir / "manifest.json"
     if manifest_path.is_file():
         old = json.loads(manifest_path.read_text())
-        if old.get("tracker_hash") != digest or old.get("config") != asdict(cfg):
+        if old.get("tracker_hash") != digest or old.get("config") != json.loads(json.dumps(asdict(cfg))):
             raise ValueError(f"{out_dir} holds a collection from another tracker or config; choose a new --out")
     header = {"tracker": str(checkpoint_path), "tracker_hash": digest, "config": asdict(cfg), "motions": lib.manifest["version"], "seed": cfg.seed}
     manifest_path.write_text(json.dumps(dict(header, complete=False), indent=1))
