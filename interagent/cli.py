@@ -172,7 +172,8 @@ def cmd_collect(args: argparse.Namespace) -> dict:
     from interagent import paths
     from interagent.tracking.collect import CollectConfig, collect
 
-    cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho, seed=args.seed)
+    cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
+                        hold_until_s=args.hold_until, seed=args.seed)  # fmt: skip
     out = args.out or str(paths.data_dir() / "rollouts" / "v1")
     manifest = collect(args.checkpoint, out, cfg, motions=args.motions, workers=args.workers, limit=args.clips, progress=not args.json)
     return dict(manifest, path=out)
@@ -497,6 +498,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--max-tries", type=int, default=24, help="attempts per clip")
     sp.add_argument("--noise", type=float, nargs="+", default=[0.01], help="action noise std, policy units (several: used in turn by a clip's attempts)")
     sp.add_argument("--noise-rho", type=float, default=0.0, help="step-to-step correlation of the noise (0: white)")
+    sp.add_argument("--hold-until", type=float, default=0.0, help="rollouts go on, the reference holding its last frame, until they last this many seconds")
     sp.add_argument("--clips", type=int, default=None, help="N clips per split (quick)")
     sp.add_argument("--workers", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)

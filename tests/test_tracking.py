@@ -231,6 +231,20 @@ def test_noise_levels_are_used_in_turn_and_recorded(bank):
         assert sorted(r["noise"] for r in out if r["clip_id"] == clip.clip_id) == [0.0, 0.3]
 
 
+def test_a_hold_extends_the_rollout_past_the_clip(bank):
+    from interagent.tracking.collect import CollectConfig, rollout_clips, with_hold
+
+    clip = MotionClip(*(lambda c: (c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]))(_clips(("wave",))[0]))
+    held = with_hold(clip, 1.0)
+    assert held.num_frames == 30 and held.params["hold_from_frame"] == 18
+    np.testing.assert_array_equal(held.dof[18:], np.repeat(clip.dof[-1:], 12, 0))
+    assert with_hold(clip, 0.5) is clip  # already that long
+    cfg = CollectConfig(rollouts=1, max_tries=2, noise=(0.0,), hold_until_s=1.0, envs=2)
+    out, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), [clip], cfg, seed=0)
+    assert len(out[0]["qpos"]) == 29 and out[0]["hold_from_frame"] == 18  # 30 reference frames, 29 steps
+    np.testing.assert_allclose(out[0]["target"][18:], np.repeat(clip.dof[-1:], 11, 0), atol=1e-5)  # it holds the last pose
+
+
 def test_ar1_noise_keeps_unit_variance_with_the_asked_correlation():
     from interagent.tracking.collect import ar1_step
 

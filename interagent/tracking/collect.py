@@ -10,7 +10,13 @@ Beyond the paper: `noise` may hold several levels, used in turn by a clip's atte
 sigma eps_t, same per-step std). sigma = 0.01 moves the PD targets by 0.0025 rad, far below
 the action error of a learnt Inter-DiT (~0.04 rad); larger, slower noise pushes the tracker
 off its nominal path and records its corrections there (DART, Laskey et al. 2017), the states
-a closed-loop policy drifts into. A rollout is kept when it succeeds (no fall, mean joint error under 0.15 m);
+a closed-loop policy drifts into.
+
+Also beyond the paper: with `hold_until_s` a rollout goes on after its clip ends, the
+reference holding the clip's last frame (the pair settles and stands), until the rollout is
+that long. Our clips last 2.5-8 s; without the hold the data never shows what follows an
+interaction, which every closed-loop episode longer than its clip (a 10 s evaluation, a
+studio session) reaches. A rollout is kept when it succeeds (no fall, mean joint error under 0.15 m);
 each clip gets `rollouts` kept rollouts out of at most `max_tries` attempts, and clips that
 never succeed are reported.
 
@@ -47,6 +53,9 @@ class CollectConfig:
     level k mod len(noise)."""
     noise_rho: float = 0.0
     """Step-to-step correlation of the noise (0: white, as in the paper)."""
+    hold_until_s: float = 0.0
+    """Rollouts go on, the reference holding the clip's last frame, until they last this long
+    (0: they end with the clip, as in the paper)."""
     clips_per_shard: int = 16
     envs: int = 64
     seed: int = 0
@@ -61,11 +70,25 @@ def ar1_step(state: np.ndarray, rho: float, rng: np.random.Generator) -> np.ndar
     return rho * state + np.sqrt(1.0 - rho**2) * rng.standard_normal(state.shape)
 
 
+def with_hold(clip, until_s: float):
+    """The clip with its last frame repeated until it lasts `until_s` seconds (unchanged if it
+    is already that long): finite-difference velocities are zero in the hold."""
+    from interagent.motion.clip import MotionClip
+
+    extra = int(round(until_s * clip.fps)) - clip.num_frames
+    if extra <= 0:
+        return clip
+    pad = lambda x: np.concatenate([x, np.repeat(x[-1:], extra, 0)])  # noqa: E731
+    return MotionClip(clip.clip_id, clip.kind, clip.texts, pad(clip.root_pos), pad(clip.root_quat), pad(clip.dof), clip.fps,
+                      dict(clip.params, hold_from_frame=clip.num_frames))  # fmt: skip
+
+
 def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple[list[dict], dict[str, int]]:
     """Run the clips (MotionClip list) until each has `rollouts` successes or `max_tries` attempts."""
     from interagent.tracking.env import TrackingEnv
     from interagent.tracking.reference import ReferenceBank
 
+    clips = [with_hold(c, cfg.hold_until_s) for c in clips] if cfg.hold_until_s > 0 else clips
     bank = ReferenceBank.from_clips(clips)
     n_envs = min(cfg.envs, cfg.max_tries * len(clips))
     env = TrackingEnv(bank, replace(env_cfg, num_envs=n_envs, random_start=False), seed=seed)
@@ -121,7 +144,8 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
     out = []
     for c, eps in kept.items():
         for k, ep in enumerate(eps):
-            out.append(dict(ep, clip_id=clips[c].clip_id, kind=clips[c].kind, texts=clips[c].texts, rollout=k))
+            out.append(dict(ep, clip_id=clips[c].clip_id, kind=clips[c].kind, texts=clips[c].texts, rollout=k,
+                            hold_from_frame=clips[c].params.get("hold_from_frame")))  # fmt: skip
     return out, {clips[c].clip_id: tries[c] for c in kept}
 
 
@@ -153,7 +177,8 @@ def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summ
     offsets = np.cumsum([0] + [len(r["qpos"]) for r in rollouts])
     cat = lambda k, w: np.concatenate([r[k] for r in rollouts]) if rollouts else np.zeros((0, 2, w), np.float32)  # noqa: E731
     meta = [{"clip_id": r["clip_id"], "kind": r["kind"], "split": split_of[r["clip_id"]], "texts": r["texts"],
-             "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise")} for r in rollouts]  # fmt: skip
+             "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise"),
+             "hold_from_frame": r.get("hold_from_frame")} for r in rollouts]  # fmt: skip
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), offsets=offsets,
              meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), summary=np.frombuffer(json.dumps(summary or {}).encode(), np.uint8))  # fmt: skip
