@@ -174,7 +174,7 @@ def cmd_collect(args: argparse.Namespace) -> dict:
 
     cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
                         hold_until_s=args.hold_until, seed=args.seed)  # fmt: skip
-    out = args.out or str(paths.data_dir() / "rollouts" / "v1")
+    out = args.out or str(paths.rollouts_dir())
     manifest = collect(args.checkpoint, out, cfg, motions=args.motions, workers=args.workers, limit=args.clips, progress=not args.json)
     return dict(manifest, path=out)
 
@@ -196,7 +196,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
 
     init_distributed()
     torch.set_num_threads(args.threads)
-    folder = args.rollouts or str(paths.data_dir() / "rollouts" / "v1")
+    folder = args.rollouts or str(paths.rollouts_dir())
     data = Rollouts.load(folder, split="train")
     model_cfg = named_config(args.variant if "-" in args.variant or args.base == "cpu" else f"{args.base}-{args.variant}")
     encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
@@ -204,7 +204,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     table = dict(zip(texts, encoder.encode(texts)))
     from dataclasses import replace
 
-    model_cfg = replace(model_cfg, text_dim=encoder.dim)
+    model_cfg = replace(model_cfg, text_dim=encoder.dim, **({"action": args.action} if args.action else {}))
     run = Path(args.run or f"runs/dit_{args.variant}")
     if (run / "last.safetensors").is_file():  # resuming keeps the run's own model config
         from interagent import checkpoint
@@ -214,9 +214,19 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     sampler = WindowSampler(data, model_cfg, table)
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
                       history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight)
-    trainer = InterDiTTrainer(sampler, cfg, run, data_info={"rollouts": folder, "rollouts_count": len(data.meta)}, model_cfg=model_cfg)
+    data_info = {"rollouts": folder, "rollouts_count": len(data.meta), "collection": collection_info(folder)}
+    trainer = InterDiTTrainer(sampler, cfg, run, data_info=data_info, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
+
+
+def collection_info(folder: str | Path) -> dict | None:
+    """What made a rollout folder (from its manifest): tracker hash, collection config, counts."""
+    path = Path(folder) / "manifest.json"
+    if not path.is_file():
+        return None
+    m = json.loads(path.read_text())
+    return {k: m.get(k) for k in ("tracker_hash", "config", "motions", "rollouts", "frames")}
 
 
 def cmd_dit_export(args: argparse.Namespace) -> dict:
@@ -235,6 +245,9 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     norms = {k: v for k, v in tensors.items() if k.startswith("norm.")}
     keep = {k: (v.half() if args.half and k.startswith("model.") and v.is_floating_point() else v) for k, v in (weights | norms).items()}
     quality = json.loads(Path(args.quality).read_text()) if args.quality else {}
+    data = meta.get("data") or {}
+    if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
+        meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
     checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run), weights=args.weights))
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
 
@@ -321,7 +334,7 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
     from interagent.model.data import Rollouts
 
     torch.set_num_threads(args.threads)
-    data = Rollouts.load(args.rollouts or str(paths.data_dir() / "rollouts" / "v1"), split=args.split)
+    data = Rollouts.load(args.rollouts or str(paths.rollouts_dir()), split=args.split)
     picks = np.linspace(0, len(data.meta) - 1, min(args.count, len(data.meta))).round().astype(int).tolist()
     controller, meta = _controller(args)
     return {"variant": args.variant, "checkpoint": _dit_checkpoint(args), "step": meta.get("step"), "split": args.split,
@@ -452,7 +465,7 @@ def _parser() -> argparse.ArgumentParser:
     sp = add(dit, "train", cmd_dit_train, "train (or resume) an Inter-DiT variant on the collected rollouts")
     sp.add_argument("--variant", default="sig3", help="sig3, fig3, fig2, fig1, rs3, ... (see model/config.py)")
     sp.add_argument("--base", default="cpu", help="cpu or paper (GPU) size")
-    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v1)")
+    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v2)")
     sp.add_argument("--run", default=None, help="run folder (default: runs/dit_<variant>); an existing one is resumed")
     sp.add_argument("--iterations", type=int, default=20_000)
     sp.add_argument("--batch", type=int, default=64)
@@ -461,6 +474,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--history-noise", type=float, default=0.0, help="largest std of noise on the history, normalised units")
     sp.add_argument("--snapshot-every", type=int, default=0, help="keep step_<N> copies of the run every N steps")
     sp.add_argument("--action-weight", type=float, default=1.0, help="weight of the action loss against the states'")
+    sp.add_argument("--action", choices=("residual", "absolute"), default=None,
+                    help="PD targets minus the current angles (the default) or absolute PD targets (the paper); a resumed run keeps its own")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
 
@@ -472,7 +487,7 @@ def _parser() -> argparse.ArgumentParser:
 
     sp = add(dit, "probe", cmd_dit_probe, "teacher-forced action error on recorded rollouts (offline, quick)")
     _control_args(sp)
-    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v1)")
+    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v2)")
     sp.add_argument("--split", choices=("test", "train"), default="test")
     sp.add_argument("--count", type=int, default=40, help="rollouts, spread over the folder")
 
@@ -492,13 +507,18 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default=None, help="episode file (.npz)")
 
     sp = add(sub, "collect", cmd_collect, "noisy tracker rollouts -> state-action dataset (resumable)")
+    from interagent.tracking.collect import CollectConfig
+
+    dc = CollectConfig()
     sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
-    sp.add_argument("--out", default=None, help="output folder (default: data/rollouts/v1)")
-    sp.add_argument("--rollouts", type=int, default=8, help="successful rollouts kept per clip")
-    sp.add_argument("--max-tries", type=int, default=24, help="attempts per clip")
-    sp.add_argument("--noise", type=float, nargs="+", default=[0.01], help="action noise std, policy units (several: used in turn by a clip's attempts)")
-    sp.add_argument("--noise-rho", type=float, default=0.0, help="step-to-step correlation of the noise (0: white)")
-    sp.add_argument("--hold-until", type=float, default=0.0, help="rollouts go on, the reference holding its last frame, until they last this many seconds")
+    sp.add_argument("--out", default=None, help="output folder (default: data/rollouts/v2)")
+    sp.add_argument("--rollouts", type=int, default=dc.rollouts, help="successful rollouts kept per clip")
+    sp.add_argument("--max-tries", type=int, default=dc.max_tries, help="attempts per clip")
+    sp.add_argument("--noise", type=float, nargs="+", default=list(dc.noise),
+                    help="action noise std, policy units; several are used in turn by a clip's attempts (the paper: 0.01)")
+    sp.add_argument("--noise-rho", type=float, default=dc.noise_rho, help="step-to-step correlation of the noise (the paper: 0, white)")
+    sp.add_argument("--hold-until", type=float, default=dc.hold_until_s,
+                    help="rollouts go on, the reference holding its last frame, until they last this many seconds (the paper: 0)")
     sp.add_argument("--clips", type=int, default=None, help="N clips per split (quick)")
     sp.add_argument("--workers", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)

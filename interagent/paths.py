@@ -12,3 +12,11 @@ def data_dir() -> Path:
 
 def checkpoint_dir() -> Path:
     return Path(os.environ.get("INTERAGENT_CHECKPOINTS", REPO_ROOT / "checkpoints"))
+
+
+ROLLOUTS_VERSION = "v2"
+"""The collection the shipped Inter-DiT models learnt from (see tracking/collect.py)."""
+
+
+def rollouts_dir() -> Path:
+    return data_dir() / "rollouts" / ROLLOUTS_VERSION

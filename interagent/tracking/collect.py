@@ -37,9 +37,6 @@ from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
-import torch
-
-from interagent.tracking.evaluate import SUCCESS_MPJPE_M
 
 
 @dataclass(frozen=True)
@@ -48,14 +45,14 @@ class CollectConfig:
     """Successful rollouts kept per clip."""
     max_tries: int = 24
     """Attempts per clip before giving up on it."""
-    noise: tuple[float, ...] = (0.01,)
+    noise: tuple[float, ...] = (0.01, 0.1, 0.2)
     """Std of the Gaussian action noise, in the policy's action units; attempt k of a clip uses
-    level k mod len(noise)."""
-    noise_rho: float = 0.0
-    """Step-to-step correlation of the noise (0: white, as in the paper)."""
-    hold_until_s: float = 0.0
+    level k mod len(noise) (the paper: 0.01 alone)."""
+    noise_rho: float = 0.9
+    """Step-to-step correlation of the noise (the paper: 0, white)."""
+    hold_until_s: float = 10.0
     """Rollouts go on, the reference holding the clip's last frame, until they last this long
-    (0: they end with the clip, as in the paper)."""
+    (the paper: 0, they end with the clip)."""
     clips_per_shard: int = 16
     envs: int = 64
     seed: int = 0
@@ -85,7 +82,10 @@ def with_hold(clip, until_s: float):
 
 def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple[list[dict], dict[str, int]]:
     """Run the clips (MotionClip list) until each has `rollouts` successes or `max_tries` attempts."""
+    import torch
+
     from interagent.tracking.env import TrackingEnv
+    from interagent.tracking.evaluate import SUCCESS_MPJPE_M
     from interagent.tracking.reference import ReferenceBank
 
     clips = [with_hold(c, cfg.hold_until_s) for c in clips] if cfg.hold_until_s > 0 else clips
@@ -151,6 +151,8 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
 
 def _shard_job(job) -> dict:
     shard, clip_ids, split_of, ckpt, motions, cfg, out_dir = job
+    import torch
+
     from interagent.cli import load_tracker
     from interagent.motion.dataset import MotionLibrary
 
