@@ -248,6 +248,8 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     data = meta.get("data") or {}
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
+    if args.guidance is not None:  # the sampling default the shipped model is used with
+        meta = dict(meta, model_config=dict(meta["model_config"], guidance=args.guidance))
     checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run), weights=args.weights))
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
 
@@ -497,6 +499,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--half", action="store_true", help="store the weights in float16")
     sp.add_argument("--weights", choices=("ema", "raw"), default="ema", help="the weights' moving average (default) or the last weights")
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
+    sp.add_argument("--guidance", type=float, default=None, help="the guidance scale the shipped model samples with by default (else the run's)")
 
     sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")
     sp.add_argument("--prompt", required=True)
