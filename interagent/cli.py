@@ -290,38 +290,49 @@ def cmd_generate(args: argparse.Namespace) -> dict:
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
-    """Episodes from the standing start for each held-out (or training) text: fall rate and
-    physical metrics of the variant."""
+    """Episodes from the standing start for each held-out (or training) text: fall rate,
+    physical metrics and how much the pair moves against the library's clips of the text's
+    kind (`extent_vs_data`, see metrics.motion_extent: a pair that stands still never falls)."""
     import numpy as np
     import torch
 
     from interagent.control import run_episode
-    from interagent.metrics import physical_metrics, body_positions_from_qpos
+    from interagent.metrics import body_positions_from_qpos, motion_extent, physical_metrics
+    from interagent.motion.dataset import MotionLibrary
     from interagent.motion.texts import HELD_OUT, TRAIN, fill
     from interagent.sim import constants as C
 
     torch.set_num_threads(args.threads)
     table = HELD_OUT if args.texts == "held_out" else TRAIN
-    texts = [fill(t, hand) for t_list in table.values() for t in t_list for hand in (("right", "left") if "{hand}" in t else ("right",))]
+    texts = [(kind, fill(t, hand)) for kind, t_list in table.items() for t in t_list for hand in (("right", "left") if "{hand}" in t else ("right",))]
     if args.limit and args.limit < len(texts):
         texts = [texts[i] for i in np.linspace(0, len(texts) - 1, args.limit).round().astype(int)]
+    lib = MotionLibrary.open_default()
+    data_extent = {}
+    for kind in sorted({k for k, _ in texts}):
+        ids = [c for c in lib.clip_ids("train") if c.rsplit("_", 1)[0] == kind][:20]
+        data_extent[kind] = float(np.mean([motion_extent(lib.get(c).qpos()) for c in ids])) if ids else float("nan")
     controller, meta = _controller(args)
     per, falls = [], 0
-    for k, text in enumerate(texts):
+    for k, (kind, text) in enumerate(texts):
         controller.reset()
         res = run_episode(controller, text, args.seconds)
-        phys = physical_metrics(body_positions_from_qpos(np.asarray(controller.episode.qpos)))
+        qpos = np.asarray(controller.episode.qpos)
+        phys = physical_metrics(body_positions_from_qpos(qpos))
         falls += int(res["fell"] or res["unstable"])
         fell_at = [f / C.CONTROL_HZ for f in res["fell_at_step"] if f is not None]
-        per.append({"text": text, "fell": res["fell"], "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": res["unstable"], "rtf": res["rtf"], **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})
+        extent = motion_extent(qpos)
+        per.append({"text": text, "kind": kind, "fell": res["fell"], "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": res["unstable"],
+                    "rtf": res["rtf"], "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent[kind], 3),
+                    **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})  # fmt: skip
         if not args.json:
-            print(f"{k + 1}/{len(texts)} fell={res['fell']} rtf={res['rtf']} {text}")
+            print(f"{k + 1}/{len(texts)} fell={res['fell']} extent={extent / data_extent[kind]:.2f} of the data's, rtf={res['rtf']} {text}")
     mean = lambda key: round(float(np.mean([p[key] for p in per])), 3)  # noqa: E731
     fall_times = [p["fell_at_s"] for p in per if p["fell_at_s"] is not None]
     return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "episodes": len(per), "seconds": args.seconds,
-            "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
+            "guidance": controller.guidance, "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
             "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
-            **{f"mean_{k}": mean(k) for k in ("rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
+            **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
             "episodes_detail": per}  # fmt: skip
 
 

@@ -154,3 +154,14 @@ def body_positions_from_qpos(qpos: np.ndarray) -> np.ndarray:
     """(T, 2, 35) MuJoCo qpos of both agents -> (T, 2, 15, 3) world body-origin positions (batched FK)."""
     q = _check(qpos, (None, C.N_AGENTS, C.QPOS_PER_AGENT), "qpos")
     return forward(q).pos.numpy()
+
+
+def motion_extent(qpos: np.ndarray, top: int = 5) -> float:
+    """How much a pair moves: per agent, the range (max - min, rad) of each of its 28 joint
+    angles over the sequence, the mean of the `top` largest, averaged over the two agents.
+    qpos (T, 2, 35). A pair that stands still scores about 0; waving an arm scores about the
+    arm's swing. Read against the same figure of the library's clips of the prompt's kind:
+    falls are rare in a pair that hardly moves, so a fall rate needs this beside it."""
+    q = _check(np.asarray(qpos, dtype=np.float64), (None, 2, C.QPOS_PER_AGENT), "qpos")[:, :, 7:]
+    ranges = np.ptp(q, axis=0) if len(q) else np.zeros((2, C.N_DOF))  # (2, 28)
+    return float(np.sort(ranges, axis=-1)[:, -top:].mean())

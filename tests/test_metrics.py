@@ -104,3 +104,15 @@ def test_shapes_are_validated(standing):
     identity = np.zeros((3, 2, 35))
     identity[..., 3] = 1.0  # unit quaternion
     assert body_positions_from_qpos(identity).shape == (3, 2, 15, 3)
+
+
+def test_motion_extent_is_zero_standing_and_the_swing_of_the_moving_joints():
+    from interagent.metrics import motion_extent
+
+    qpos = np.zeros((60, 2, C.QPOS_PER_AGENT))
+    assert motion_extent(qpos) == 0.0
+    t = np.linspace(0, 2 * np.pi, 60)
+    qpos[:, 0, 7 + 3] = 0.8 * np.sin(t)  # agent 0 swings one joint by +-0.8 rad
+    assert motion_extent(qpos) == pytest.approx(1.6 / 5 / 2, rel=1e-3)  # one of its top 5, half the pair
+    with pytest.raises(ValueError, match="qpos must have shape"):
+        motion_extent(np.zeros((10, 2, 28)))
