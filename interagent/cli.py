@@ -409,7 +409,7 @@ def _control_args(sp) -> None:
     sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>)")
     sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
     sp.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
-    sp.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default 3.5)")
+    sp.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default: the model's own, 7 for the v2 models, else 3.5)")
     sp.add_argument("--execute", type=int, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
