@@ -200,7 +200,7 @@ def test_collection_records_noisy_states_with_clean_actions(bank):
 
     # The first 0.6 s of two clips: short enough for PD on the reference alone to stay up.
     clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
-    cfg = CollectConfig(rollouts=2, max_tries=4, noise=(0.5,), envs=4)
+    cfg = CollectConfig(rollouts=2, max_tries=4, noise=(0.5,), noise_rho=0.0, hold_until_s=0.0, envs=4)
     env_cfg = EnvConfig(num_envs=4, threads=1)
     noisy, tries = rollout_clips(_ZeroPolicy(), env_cfg, clips, cfg, seed=0)
     assert noisy, "no successful rollout"
@@ -213,7 +213,7 @@ def test_collection_records_noisy_states_with_clean_actions(bank):
         expected = np.clip(clip.dof[1 : t + 1].astype(np.float64), lo, hi)  # next reference frames
         expected = np.concatenate([expected, np.repeat(expected[-1:], t - len(expected), 0)])
         np.testing.assert_allclose(r["target"], expected, atol=1e-5)  # the clean action, not the noisy one
-    clean, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, CollectConfig(rollouts=2, max_tries=4, noise=(0.0,), envs=4), seed=0)
+    clean, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, CollectConfig(rollouts=2, max_tries=4, noise=(0.0,), noise_rho=0.0, hold_until_s=0.0, envs=4), seed=0)
     a = next(r for r in noisy if r["rollout"] == 0)
     b = next(r for r in clean if r["clip_id"] == a["clip_id"] and r["rollout"] == 0)
     n = min(len(a["qpos"]), len(b["qpos"]))
@@ -225,7 +225,7 @@ def test_noise_levels_are_used_in_turn_and_recorded(bank):
     from interagent.tracking.collect import CollectConfig, rollout_clips
 
     clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
-    cfg = CollectConfig(rollouts=2, max_tries=4, noise=(0.0, 0.3), noise_rho=0.9, envs=4)
+    cfg = CollectConfig(rollouts=2, max_tries=4, noise=(0.0, 0.3), noise_rho=0.9, hold_until_s=0.0, envs=4)
     out, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=4, threads=1), clips, cfg, seed=0)
     for clip in clips:  # a clip's first two attempts: level 0, then level 1 (both succeed on these clips)
         assert sorted(r["noise"] for r in out if r["clip_id"] == clip.clip_id) == [0.0, 0.3]
