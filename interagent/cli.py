@@ -310,7 +310,7 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     lib = MotionLibrary.open_default()
     data_extent = {}
     for kind in sorted({k for k, _ in texts}):
-        ids = [c for c in lib.clip_ids("train") if c.rsplit("_", 1)[0] == kind][:20]
+        ids = lib.clip_ids("train", kind=kind)[:20]
         data_extent[kind] = float(np.mean([motion_extent(lib.get(c).qpos()) for c in ids])) if ids else float("nan")
     controller, meta = _controller(args)
     per, falls = [], 0

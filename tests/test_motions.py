@@ -43,6 +43,10 @@ def test_library_layout_counts_and_texts(small_lib):
         assert clip.fps == 30 and clip.dof.shape == (clip.num_frames, 2, 28)
         index = int(cid.rsplit("_", 1)[1])
         assert small_lib.split(cid) == split_of(index)
+    for kind in L.KINDS:  # a kind's clips, by split
+        ids = small_lib.clip_ids("train", kind=kind)
+        assert all(small_lib.get(c).kind == kind and small_lib.split(c) == "train" for c in ids)
+    assert sum(len(small_lib.clip_ids(kind=k)) for k in L.KINDS) == N_SMALL
 
 
 def test_held_out_paraphrases_never_appear_in_training_texts(small_lib):

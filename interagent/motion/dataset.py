@@ -214,10 +214,11 @@ class MotionLibrary:
             raise FileNotFoundError(f"no motion library under {root}; build one with `interagent motions build`")
         return cls.open(versions[-1])
 
-    def clip_ids(self, split: str | None = None) -> list[str]:
+    def clip_ids(self, split: str | None = None, kind: str | None = None) -> list[str]:
+        """The clips of a split (all splits by default), of one interaction kind if given."""
         if split is not None and split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; splits are {', '.join(SPLITS)}")
-        return [m["clip_id"] for s in ([split] if split else SPLITS) for m in self._splits[s]["meta"]]
+        return [m["clip_id"] for s in ([split] if split else SPLITS) for m in self._splits[s]["meta"] if kind is None or m["kind"] == kind]
 
     def split(self, clip_id: str) -> str:
         return self._lookup(clip_id)[0]

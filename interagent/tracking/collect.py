@@ -88,7 +88,7 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
     from interagent.tracking.evaluate import SUCCESS_MPJPE_M
     from interagent.tracking.reference import ReferenceBank
 
-    clips = [with_hold(c, cfg.hold_until_s) for c in clips] if cfg.hold_until_s > 0 else clips
+    clips = [with_hold(c, cfg.hold_until_s) for c in clips]
     bank = ReferenceBank.from_clips(clips)
     n_envs = min(cfg.envs, cfg.max_tries * len(clips))
     env = TrackingEnv(bank, replace(env_cfg, num_envs=n_envs, random_start=False), seed=seed)
@@ -205,6 +205,7 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     manifest_path = out_dir / "manifest.json"
     if manifest_path.is_file():
         old = json.loads(manifest_path.read_text())
+        # compared as JSON holds it (the noise levels come back as a list)
         if old.get("tracker_hash") != digest or old.get("config") != json.loads(json.dumps(asdict(cfg))):
             raise ValueError(f"{out_dir} holds a collection from another tracker or config; choose a new --out")
     header = {"tracker": str(checkpoint_path), "tracker_hash": digest, "config": asdict(cfg), "motions": lib.manifest["version"], "seed": cfg.seed}
