@@ -41,9 +41,12 @@ def bench_physics(seconds: float = 3.0) -> dict:
     return out
 
 
-def bench_env(num_envs: int = 128, seconds: float = 5.0) -> dict:
+def bench_env(num_envs: int = 128, seconds: float = 5.0, rounds: int = 10) -> dict:
     """Control steps per second of the whole tracking env (physics, features, reward, resets;
-    zero actions, no policy) against a bare batched mj_step loop over the same worlds."""
+    zero actions, no policy) against a bare batched mj_step loop over the same worlds: the
+    states, controls and solver warm starts the env stepped through, replayed (loading a state
+    is not timed). The two alternate in `rounds` slices of `seconds` each in all, so that a
+    change in the machine's speed hits both alike."""
     import mujoco.batch
     import torch
 
@@ -61,27 +64,38 @@ def bench_env(num_envs: int = 128, seconds: float = 5.0) -> dict:
         clips = [lib.get(c) for c in lib.clip_ids()]
     env = TrackingEnv(ReferenceBank.from_clips(clips), EnvConfig(num_envs=num_envs))
     action = np.zeros((num_envs, 2, C.N_DOF))
+    fields = ("qpos", "qvel", "ctrl", "qacc_warmstart")
+    env_fields = dict(zip(fields, (env.qpos, env.qvel, env.ctrl, env.batch.bind("qacc_warmstart"))))
     for _ in range(10):
         env.step(action)
-    steps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
+    recorded = []
+    for _ in range(60):  # the states to replay
+        ctrl = env.ctrl.copy()
+        ctrl[:, env.ctrl_idx] = env.targets(action)
+        recorded.append({**{k: v.copy() for k, v in env_fields.items()}, "ctrl": ctrl})
         env.step(action)
-        steps += num_envs
-    env_rate = steps / (time.perf_counter() - start)
-    # The same worlds in a bare loop: the env's states, stepped with the same controls.
-    batch = mujoco.batch.Batch(env.world.model, num_envs, nthread=2, persistent=True)
-    qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
-    qpos[:], qvel[:], ctrl[:] = env.qpos, env.qvel, env.ctrl
-    batch.forward()
-    snapshot = (qpos.copy(), qvel.copy())
-    steps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        batch.step(nstep=C.SUBSTEPS)
-        steps += num_envs
-        if steps % (num_envs * 30) == 0:  # keep the pairs in the same kind of states
-            qpos[:], qvel[:] = snapshot
-            batch.forward()
-    raw_rate = steps / (time.perf_counter() - start)
+    batch = mujoco.batch.Batch(env.world.model, num_envs, nthread=env.cfg.threads, persistent=True)
+    bound = {k: batch.bind(k) for k in fields}
+    env_steps = raw_steps = 0
+    env_time = raw_time = 0.0
+    for _ in range(rounds):
+        start = time.perf_counter()
+        while time.perf_counter() - start < seconds / rounds:
+            env.step(action)
+            env_steps += num_envs
+        env_time += time.perf_counter() - start
+        busy = 0.0
+        while busy < seconds / rounds:
+            state = recorded[(raw_steps // num_envs) % len(recorded)]
+            for k in fields:
+                bound[k][:] = state[k]
+            batch.forward(stage=mujoco.mjtStage.mjSTAGE_VEL)  # as the env's last step left it
+            t0 = time.perf_counter()
+            batch.step(nstep=C.SUBSTEPS, stage=mujoco.mjtStage.mjSTAGE_VEL)
+            busy += time.perf_counter() - t0
+            raw_steps += num_envs
+        raw_time += busy
+    env_rate, raw_rate = env_steps / env_time, raw_steps / raw_time
     return {"env_steps_per_s": round(env_rate), "raw_steps_per_s": round(raw_rate), "ratio": round(env_rate / raw_rate, 3), "num_envs": num_envs}
 
 

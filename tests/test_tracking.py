@@ -317,3 +317,16 @@ def test_observing_some_envs_matches_observing_all(bank):
         env.step(np.zeros((4, 2, 28)))
     ids = np.array([3, 1])
     torch.testing.assert_close(env.observe(ids=ids), env.observe()[ids])
+
+
+def test_observation_after_resets_is_a_fresh_one(bank):
+    """A step that ends episodes returns the reset envs' first observations, from their new
+    states, next to the others' (the step re-reads only the reset envs)."""
+    env = TrackingEnv(bank, EnvConfig(num_envs=4, max_drift=0.0), seed=2)  # every step ends every episode
+    rng = np.random.default_rng(0)
+    obs, _, terminated, truncated, info = env.step(rng.standard_normal((4, 2, 28)))
+    assert (terminated | truncated).all() and len(info["done_ids"]) == 4
+    torch.testing.assert_close(obs, env.observe())
+    env2 = TrackingEnv(bank, EnvConfig(num_envs=4), seed=2)
+    obs, _, terminated, truncated, info = env2.step(np.zeros((4, 2, 28)))
+    torch.testing.assert_close(obs, env2.observe())

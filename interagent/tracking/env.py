@@ -71,6 +71,10 @@ def torch_threads(n: int):
             torch.set_num_threads(old)
 
 
+def _rows(state: BodyState, ids: np.ndarray) -> BodyState:
+    return BodyState(state.pos[ids], state.rot[ids], state.linvel[ids], state.angvel[ids])
+
+
 class TrackingEnv:
     def __init__(self, bank: ReferenceBank, cfg: EnvConfig = EnvConfig(), seed: int = 0):
         self.bank, self.cfg = bank, cfg
@@ -157,13 +161,13 @@ class TrackingEnv:
         ref = self.ref_state(1, ids)
         me = sim
         h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
-        rot = lambda v: torch.einsum("...ab,...nb->...na", h_inv, v)  # noqa: E731
+        rot = lambda v: R.rotate(h_inv, v)  # noqa: E731
         n = me.pos.shape[0]
         proprio = F.proprioception(me, h_inv)
         other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
         fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
         d_pos = rot(ref.pos - me.pos)
-        d_rot = R.matrix_to_6d(me.rot.transpose(-1, -2) @ ref.rot)
+        d_rot = R.matrix_to_6d(R.matmul3(me.rot.transpose(-1, -2), ref.rot))
         d_vel = rot(ref.linvel - me.linvel)
         other_ref = rot(ref.pos.flip(1) - me.pos[:, :, :1])
         obs = torch.cat(
@@ -220,11 +224,14 @@ class TrackingEnv:
         # episode's last observation is needed as well, and only for its own rows.
         ids, trunc = np.flatnonzero(done), np.flatnonzero(truncated)
         if len(trunc):
-            info["final_obs"], info["trunc_ids"] = self._observe(None, trunc), trunc
+            info["final_obs"], info["trunc_ids"] = self._observe(_rows(sim, trunc), trunc), trunc
         info["done_ids"] = ids
         self._record(ids, terminated[ids])
         self.reset_envs(ids)
-        return self._observe(None, None), reward, terminated, truncated, info
+        fresh = self.sim_state(ids)  # only the reset envs have moved since `sim`
+        for x, y in zip((sim.pos, sim.rot, sim.linvel, sim.angvel), (fresh.pos, fresh.rot, fresh.linvel, fresh.angvel)):
+            x[ids] = y
+        return self._observe(sim, None), reward, terminated, truncated, info
 
     def _record(self, ids: np.ndarray, failed: np.ndarray) -> None:
         for i, f in zip(ids, failed):

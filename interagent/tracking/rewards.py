@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from interagent import rotations as R
@@ -36,44 +37,65 @@ class RewardConfig:
 
 
 def pairwise_distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """|y_i - x_j| for x (..., n, 3) and y (..., m, 3) -> (..., n, m) indexed [j, i].
-    Exact differences, coordinates first: a reduction over a trailing axis of 3 is an order of
-    magnitude slower in torch on the CPU than over a leading one."""
-    yt, xt = y.transpose(-1, -2).contiguous(), x.transpose(-1, -2).contiguous()  # (..., 3, ·) in memory too
-    d = yt[..., :, None, :] - xt[..., :, :, None]  # (..., 3, n, m)
-    return (d * d).sum(-3).sqrt()
+    """|y_i - x_j| for x (..., n, 3) and y (..., m, 3) -> (..., n, m) indexed [j, i]."""
+    return _distances(x.transpose(-1, -2).contiguous(), y.transpose(-1, -2).contiguous())
+
+
+def _distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """|b_i - a_j| for coordinates-first a (..., 3, n) and b (..., 3, m) -> (..., n, m).
+    Exact differences (no |a|^2 + |b|^2 - 2ab cancellation), one coordinate at a time, in
+    place: on the CPU this is 2x faster than differencing all three at once and reducing
+    over them (a reduction over a trailing axis of 3 is slower still)."""
+    total = None
+    for ac, bc in zip(a.unbind(-2), b.unbind(-2)):
+        d = (bc.unsqueeze(-2) - ac.unsqueeze(-1)).square_()
+        total = d if total is None else total.add_(d)
+    return sqrt(total)
+
+
+def sqrt(x: torch.Tensor) -> torch.Tensor:
+    """Elementwise square root. Without autograd it goes through numpy: torch's vectorised CPU
+    sqrt is ~10x slower on arrays with zeros in them (every self-edge matrix has a zero
+    diagonal), numpy's is not."""
+    if x.requires_grad or x.device.type != "cpu":
+        return x.sqrt()
+    return torch.from_numpy(np.sqrt(x.numpy()))
 
 
 def edge_weights(ref_pos: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Weights of agent k's self and cross edges from the reference: ref_pos (..., 2, 15, 3)
-    -> (..., 2, 15, 15) each, summing to one over the last two axes."""
+    -> (..., 2, 15, 15) each, summing to one over the last two axes (the reward computes the
+    same weights inline, sharing the work between the agents)."""
     own, other = ref_pos, ref_pos.flip(-3)
     norm = lambda w: w / w.sum(dim=(-1, -2), keepdim=True)  # noqa: E731
     return norm(torch.exp(-pairwise_distances(own, own) / sigma)), norm(torch.exp(-pairwise_distances(own, other) / sigma))
 
 
-def _edge_errors(delta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """|e_ij^ref - e_ij^sim| for self and cross edges from delta = ref - sim per body, (..., 2, 15, 3).
-    Edges are differences, so their errors are differences of the per-body errors."""
-    return pairwise_distances(delta, delta), pairwise_distances(delta, delta.flip(-3))
-
-
 def interaction_graph_reward(sim_pos, sim_vel, ref_pos, ref_vel, cfg: RewardConfig) -> dict[str, torch.Tensor]:
-    """Per agent r_ig (..., 2) with its d_pos and d_vel. Inputs (..., 2, 15, 3)."""
-    w_self, w_cross = edge_weights(ref_pos, cfg.sigma)
-    terms = {}
-    for name, sim, ref in (("pos", sim_pos, ref_pos), ("vel", sim_vel, ref_vel)):
-        e_self, e_cross = _edge_errors(ref - sim)
-        terms[f"d_{name}"] = 0.5 * ((w_self * e_self).sum(dim=(-1, -2)) + (w_cross * e_cross).sum(dim=(-1, -2)))
-    terms["r_ig"] = torch.exp(-cfg.lambda_pos * terms["d_pos"] - cfg.lambda_vel * terms["d_vel"])
-    return terms
+    """Per agent r_ig (..., 2) with its d_pos and d_vel. Inputs (..., 2, 15, 3).
+
+    Edges are differences, so an edge's error is the difference of its two bodies' errors
+    delta = ref - sim. Agent 1's cross edges are agent 0's transposed, with the same normalised
+    weights, so both agents share one cross term, computed once. Position and velocity errors
+    and the reference (for the weights) go through the distances together, coordinates first
+    (see pairwise_distances)."""
+    x = torch.stack([ref_pos - sim_pos, ref_vel - sim_vel, ref_pos]).transpose(-1, -2).contiguous()  # (3, ..., 2, 3, 15)
+    d_self = _distances(x, x)  # (3, ..., 2, 15, 15)
+    d_cross = _distances(x[..., 0, :, :], x[..., 1, :, :])  # (3, ..., 15, 15), agent 0's cross edges
+
+    def group(d):  # sum_ij w_ij |e_ij^ref - e_ij^sim| / sum_ij w_ij, for positions and velocities
+        w = torch.exp(-d[2] / cfg.sigma)
+        return (w * d[:2]).sum(dim=(-1, -2)) / w.sum(dim=(-1, -2))
+
+    d_pos, d_vel = 0.5 * (group(d_self) + group(d_cross)[..., None])  # each (..., 2)
+    return {"d_pos": d_pos, "d_vel": d_vel, "r_ig": torch.exp(-cfg.lambda_pos * d_pos - cfg.lambda_vel * d_vel)}
 
 
 def root_reward(sim_pos, sim_rot, sim_vel, sim_ang, ref_pos, ref_rot, ref_vel, ref_ang, cfg: RewardConfig) -> torch.Tensor:
     """Per agent r_root (...,) from pelvis position (..., 3), rotation (..., 3, 3), linear and
     angular velocity (..., 3)."""
     lp, lv, lr, lw = cfg.lambda_root
-    angle = R.matrix_angle(sim_rot.transpose(-1, -2) @ ref_rot)
+    angle = R.matrix_angle(R.matmul3(sim_rot.transpose(-1, -2), ref_rot))
     err = lp * (ref_pos - sim_pos).norm(dim=-1) + lv * (ref_vel - sim_vel).norm(dim=-1)
     err = err + lr * angle + lw * (ref_ang - sim_ang).norm(dim=-1)
     return torch.exp(-err)
