@@ -1,5 +1,6 @@
 """Inter-DiT: sparse IG attention, streams, weight sharing and symmetry, diffusion sampling."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -42,6 +43,31 @@ def test_sig_keeps_exactly_k_edges_per_query_row(ratio):
     k = 225 if ratio == 1 else attn.keep_count(225)
     assert torch.all(kept == 4 * k)  # four heads, one frame each
     assert attn.last_attention.shape == (3, 4, 4, 15, 15)
+
+
+def test_sig_in_training_keeps_k_edges_of_gumbel_perturbed_scores():
+    """Training draws Gumbel noise on the scores (fixed by torch's seed): still exactly k kept
+    per row, and a different draw keeps different edges."""
+    attn = SparseIGAttention(32, heads=4, ratio=0.5).train()
+    attn.record = True
+    f, edges = torch.randn(2, 4, 32), torch.randn(2, 4, 15, 15, 3)
+    kept = []
+    for seed in (0, 0, 1):
+        torch.manual_seed(seed)
+        attn(f, edges)
+        kept.append(attn.last_attention > 0)
+    assert torch.all(kept[0].flatten(2).sum(-1) == 4 * attn.keep_count(225))
+    assert torch.equal(kept[0], kept[1]) and not torch.equal(kept[0], kept[2])
+
+
+def test_gumbel_noise_has_the_gumbel_moments():
+    from interagent.model.sig_attention import gumbel_like
+
+    torch.manual_seed(0)
+    g = gumbel_like(torch.empty(400_000, dtype=torch.float64))
+    assert g.dtype == torch.float64 and g.shape == (400_000,)
+    assert float(g.mean()) == pytest.approx(0.5772, abs=0.01)  # Euler's constant
+    assert float(g.var()) == pytest.approx(np.pi**2 / 6, abs=0.02)
 
 
 @pytest.mark.parametrize("ratio", [1.0, 0.5])
