@@ -54,7 +54,7 @@ def heading_inverse(state: BodyState) -> torch.Tensor:
 
 def _to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
     """Rotate (..., N, 3) vectors by (..., 3, 3)."""
-    return R.rotate(h_inv, vecs)
+    return torch.einsum("...ab,...nb->...na", h_inv, vecs)
 
 
 def _in_frame(me: BodyState, s: BodyState, first: int, h_inv: torch.Tensor | None = None) -> torch.Tensor:
@@ -63,7 +63,7 @@ def _in_frame(me: BodyState, s: BodyState, first: int, h_inv: torch.Tensor | Non
     `h_inv` is heading_inverse(me), when the caller has it already."""
     h_inv = heading_inverse(me) if h_inv is None else h_inv
     p = _to_frame(h_inv, s.pos[..., first:, :] - me.pos[..., :1, :])
-    r = R.matrix_to_6d(R.matmul3(h_inv[..., None, :, :], s.rot))
+    r = R.matrix_to_6d(h_inv[..., None, :, :] @ s.rot)
     v = _to_frame(h_inv, s.linvel)
     w = _to_frame(h_inv, s.angvel)
     lead = me.pos.shape[:-2]
@@ -85,9 +85,10 @@ def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True, 
     (..., 15, 15, 3) as [j_me, i_other]. Rotating the bodies first, then differencing, is the
     same as differencing then rotating, and 15x cheaper."""
     h_inv = heading_inverse(me) if h_inv is None else h_inv
+    rot = lambda x: torch.einsum("...ab,...nb->...na", h_inv, x)  # noqa: E731
     edges = lambda o, m: o[..., None, :, :] - m[..., :, None, :]  # noqa: E731
-    fig = edges(R.rotate(h_inv, other.pos), R.rotate(h_inv, me.pos))
-    return fig, (edges(R.rotate(h_inv, other.linvel), R.rotate(h_inv, me.linvel)) if velocities else None)
+    fig = edges(rot(other.pos), rot(me.pos))
+    return fig, (edges(rot(other.linvel), rot(me.linvel)) if velocities else None)
 
 
 def _agent(state: BodyState, k: int) -> BodyState:

@@ -104,18 +104,6 @@ def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tenso
     return m.reshape(angle.shape + (3, 3))
 
 
-def matmul3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """a @ b for (..., n, 3) @ (..., 3, m) with broadcast leading axes, as three broadcast
-    multiply-adds over the inner dimension. On the CPU, batched products of many 3x3 matrices
-    (torch.matmul, einsum) run several times slower than this."""
-    return a[..., :, 0:1] * b[..., 0:1, :] + a[..., :, 1:2] * b[..., 1:2, :] + a[..., :, 2:3] * b[..., 2:3, :]
-
-
-def rotate(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors v (..., N, 3) by matrices m (..., 3, 3): m v for each of the N."""
-    return matmul3(v, m.transpose(-1, -2))
-
-
 def yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
     """Rotation about +z by `yaw` (...) -> (..., 3, 3)."""
     c, s = torch.cos(yaw), torch.sin(yaw)

@@ -167,13 +167,3 @@ def test_normalizer_round_trip():
     n2 = F.Normalizer.from_state_dict(n.state_dict())
     np.testing.assert_array_equal(n2.std, n.std)
 
-
-def test_small_matrix_products_match_matmul():
-    g = torch.Generator().manual_seed(0)
-    a = torch.randn(5, 2, 15, 3, generator=g, dtype=torch.float64)
-    b = torch.randn(5, 2, 3, 4, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(R.matmul3(a, b), a @ b)
-    m = torch.linalg.qr(torch.randn(5, 2, 3, 3, generator=g, dtype=torch.float64))[0]
-    torch.testing.assert_close(R.rotate(m, a), torch.einsum("...ab,...nb->...na", m, a))
-    r = torch.randn(5, 2, 15, 3, 3, generator=g, dtype=torch.float64)
-    torch.testing.assert_close(R.matmul3(m[:, :, None], r), m[:, :, None] @ r)

@@ -161,13 +161,13 @@ class TrackingEnv:
         ref = self.ref_state(1, ids)
         me = sim
         h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
-        rot = lambda v: R.rotate(h_inv, v)  # noqa: E731
+        rot = lambda v: torch.einsum("...ab,...nb->...na", h_inv, v)  # noqa: E731
         n = me.pos.shape[0]
         proprio = F.proprioception(me, h_inv)
         other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
         fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
         d_pos = rot(ref.pos - me.pos)
-        d_rot = R.matrix_to_6d(R.matmul3(me.rot.transpose(-1, -2), ref.rot))
+        d_rot = R.matrix_to_6d(me.rot.transpose(-1, -2) @ ref.rot)
         d_vel = rot(ref.linvel - me.linvel)
         other_ref = rot(ref.pos.flip(1) - me.pos[:, :, :1])
         obs = torch.cat(

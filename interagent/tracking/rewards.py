@@ -95,7 +95,7 @@ def root_reward(sim_pos, sim_rot, sim_vel, sim_ang, ref_pos, ref_rot, ref_vel, r
     """Per agent r_root (...,) from pelvis position (..., 3), rotation (..., 3, 3), linear and
     angular velocity (..., 3)."""
     lp, lv, lr, lw = cfg.lambda_root
-    angle = R.matrix_angle(R.matmul3(sim_rot.transpose(-1, -2), ref_rot))
+    angle = R.matrix_angle(sim_rot.transpose(-1, -2) @ ref_rot)
     err = lp * (ref_pos - sim_pos).norm(dim=-1) + lv * (ref_vel - sim_vel).norm(dim=-1)
     err = err + lr * angle + lw * (ref_ang - sim_ang).norm(dim=-1)
     return torch.exp(-err)
