@@ -214,7 +214,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     sampler = WindowSampler(data, model_cfg, table)
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
                       history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight)
-    data_info = {"rollouts": folder, "rollouts_count": len(data.meta), "collection": collection_info(folder)}
+    data_info = {"rollouts": paths.shown(folder), "rollouts_count": len(data.meta), "collection": collection_info(folder)}
     trainer = InterDiTTrainer(sampler, cfg, run, data_info=data_info, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}

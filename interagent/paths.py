@@ -10,6 +10,16 @@ def data_dir() -> Path:
     return Path(os.environ.get("INTERAGENT_DATA", REPO_ROOT / "data"))
 
 
+def shown(path: str | Path) -> str:
+    """A path as metadata records it: relative to the repository when inside it, so that a
+    shipped file does not carry the machine's directory layout."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
+
+
 def checkpoint_dir() -> Path:
     return Path(os.environ.get("INTERAGENT_CHECKPOINTS", REPO_ROOT / "checkpoints"))
 

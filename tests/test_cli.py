@@ -44,3 +44,12 @@ def test_missing_library_is_a_clear_error(tmp_path, capsys):
     assert main(["motions", "list", "--path", str(tmp_path / "none"), "--json"]) == 2
     err = capsys.readouterr().err
     assert "no motion library" in err and "interagent motions build" in err
+
+
+def test_metadata_paths_are_relative_to_the_repository(tmp_path):
+    from interagent import paths
+
+    assert paths.shown(paths.REPO_ROOT / "data" / "rollouts" / "v2") == "data/rollouts/v2"
+    assert paths.shown(tmp_path / "x") == str(tmp_path / "x")  # outside: as given
+    for meta in (paths.REPO_ROOT / "checkpoints").glob("*.json"):
+        assert str(paths.REPO_ROOT) not in meta.read_text(), f"{meta.name} records this machine's path"
