@@ -166,4 +166,3 @@ def test_normalizer_round_trip():
     np.testing.assert_allclose(zt.numpy(), z, atol=1e-6)
     n2 = F.Normalizer.from_state_dict(n.state_dict())
     np.testing.assert_array_equal(n2.std, n.std)
-
