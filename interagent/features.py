@@ -60,13 +60,15 @@ def _to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
 def _in_frame(me: BodyState, s: BodyState, first: int, h_inv: torch.Tensor | None = None) -> torch.Tensor:
     """Bodies `first`.. of `s` seen from `me`'s heading frame: height of s's pelvis, positions
     relative to me's pelvis, orientations (6D), linear and angular velocities, flattened.
-    `h_inv` is heading_inverse(me), when the caller has it already."""
+    `h_inv` is heading_inverse(me), when the caller has it already. All vectors turn in one
+    product: the positions, the first two columns of each rotation (R_h R's 6D is R_h applied
+    to R's first two columns), and the velocities."""
     h_inv = heading_inverse(me) if h_inv is None else h_inv
-    p = _to_frame(h_inv, s.pos[..., first:, :] - me.pos[..., :1, :])
-    r = R.matrix_to_6d(h_inv[..., None, :, :] @ s.rot)
-    v = _to_frame(h_inv, s.linvel)
-    w = _to_frame(h_inv, s.angvel)
+    n = s.pos.shape[-2] - first
+    vecs = torch.cat([s.pos[..., first:, :] - me.pos[..., :1, :], s.rot[..., 0], s.rot[..., 1], s.linvel, s.angvel], dim=-2)
+    p, c0, c1, v, w = _to_frame(h_inv, vecs).split([n, J, J, J, J], dim=-2)
     lead = me.pos.shape[:-2]
+    r = torch.cat([c0, c1], dim=-1)
     return torch.cat([s.pos[..., 0, 2:3], *(x.reshape(lead + (-1,)) for x in (p, r, v, w))], dim=-1)
 
 
@@ -85,10 +87,10 @@ def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True, 
     (..., 15, 15, 3) as [j_me, i_other]. Rotating the bodies first, then differencing, is the
     same as differencing then rotating, and 15x cheaper."""
     h_inv = heading_inverse(me) if h_inv is None else h_inv
-    rot = lambda x: torch.einsum("...ab,...nb->...na", h_inv, x)  # noqa: E731
+    vecs = [other.pos, me.pos] + ([other.linvel, me.linvel] if velocities else [])
+    turned = _to_frame(h_inv, torch.cat(vecs, dim=-2)).split(J, dim=-2)  # one product for all
     edges = lambda o, m: o[..., None, :, :] - m[..., :, None, :]  # noqa: E731
-    fig = edges(rot(other.pos), rot(me.pos))
-    return fig, (edges(rot(other.linvel), rot(me.linvel)) if velocities else None)
+    return edges(turned[0], turned[1]), (edges(turned[2], turned[3]) if velocities else None)
 
 
 def _agent(state: BodyState, k: int) -> BodyState:

@@ -28,7 +28,6 @@ import numpy as np
 import torch
 
 from interagent import features as F
-from interagent import rotations as R
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState, skeleton
 from interagent.sim.scene import build_world
@@ -161,15 +160,13 @@ class TrackingEnv:
         ref = self.ref_state(1, ids)
         me = sim
         h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
-        rot = lambda v: torch.einsum("...ab,...nb->...na", h_inv, v)  # noqa: E731
         n = me.pos.shape[0]
         proprio = F.proprioception(me, h_inv)
         other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
         fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
-        d_pos = rot(ref.pos - me.pos)
-        d_rot = R.matrix_to_6d(me.rot.transpose(-1, -2) @ ref.rot)
-        d_vel = rot(ref.linvel - me.linvel)
-        other_ref = rot(ref.pos.flip(1) - me.pos[:, :, :1])
+        offsets = torch.cat([ref.pos - me.pos, ref.linvel - me.linvel, ref.pos.flip(1) - me.pos[:, :, :1]], dim=-2)
+        d_pos, d_vel, other_ref = torch.einsum("...ab,...nb->...na", h_inv, offsets).split(C.N_BODIES, dim=-2)
+        d_rot = (me.rot.transpose(-1, -2) @ ref.rot[..., :2]).transpose(-1, -2)  # 6D: the first two columns only
         obs = torch.cat(
             [proprio, fig.reshape(n, 2, -1), d_pos.reshape(n, 2, -1), d_rot.reshape(n, 2, -1),
              d_vel.reshape(n, 2, -1), other_ref.reshape(n, 2, -1), ref.pos[:, :, 0, 2:3]],
