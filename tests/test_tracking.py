@@ -330,3 +330,27 @@ def test_observation_after_resets_is_a_fresh_one(bank):
     env2 = TrackingEnv(bank, EnvConfig(num_envs=4), seed=2)
     obs, _, terminated, truncated, info = env2.step(np.zeros((4, 2, 28)))
     torch.testing.assert_close(obs, env2.observe())
+
+
+def test_a_truncated_episode_reports_its_last_observation(bank):
+    """The observation a truncated episode bootstraps from is its state at the end of its own
+    clip, against that clip's reference: what observing it just before its reset gives."""
+    env = TrackingEnv(bank, EnvConfig(num_envs=3, random_start=False, max_drift=10.0), seed=3)
+    before_reset = {}
+    reset = env.reset_envs
+
+    def observe_then_reset(ids, clips=None):
+        before_reset["ids"], before_reset["obs"] = ids.copy(), env.observe(ids=ids)
+        reset(ids, clips)
+
+    env.reset_envs = observe_then_reset
+    for _ in range(400):
+        obs, _, terminated, truncated, info = env.step(np.zeros((3, 2, 28)))
+        if truncated.any():
+            break
+    assert truncated.any(), "no clip reached its end"
+    trunc = info["trunc_ids"]
+    assert (trunc == np.flatnonzero(truncated)).all()
+    rows = np.searchsorted(before_reset["ids"], trunc)
+    torch.testing.assert_close(info["final_obs"], before_reset["obs"][rows])
+    torch.testing.assert_close(obs, env.observe())

@@ -74,6 +74,10 @@ def _rows(state: BodyState, ids: np.ndarray) -> BodyState:
     return BodyState(state.pos[ids], state.rot[ids], state.linvel[ids], state.angvel[ids])
 
 
+def _cat(a: BodyState, b: BodyState) -> BodyState:
+    return BodyState(*(torch.cat([x, y]) for x, y in zip((a.pos, a.rot, a.linvel, a.angvel), (b.pos, b.rot, b.linvel, b.angvel))))
+
+
 class TrackingEnv:
     def __init__(self, bank: ReferenceBank, cfg: EnvConfig = EnvConfig(), seed: int = 0):
         self.bank, self.cfg = bank, cfg
@@ -153,12 +157,10 @@ class TrackingEnv:
         """(N, 2, 1124) float32 observations of both agents, in every env or in envs `ids`
         (`sim`, when given, is theirs)."""
         with torch_threads(1):
-            return self._observe(sim, ids)
+            return self._observe(self.sim_state(ids) if sim is None else sim, self.ref_state(1, ids))
 
-    def _observe(self, sim: BodyState | None, ids: np.ndarray | None) -> torch.Tensor:
-        sim = self.sim_state(ids) if sim is None else sim
-        ref = self.ref_state(1, ids)
-        me = sim
+    def _observe(self, me: BodyState, ref: BodyState) -> torch.Tensor:
+        """Observations of body states `me` against their next reference frames `ref`."""
         h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
         n = me.pos.shape[0]
         proprio = F.proprioception(me, h_inv)
@@ -216,19 +218,23 @@ class TrackingEnv:
         info["mpjpe_m"] = float(err.mean())
         done = terminated | truncated
         if not done.any():
-            return self._observe(sim, None), reward, terminated, truncated, info
-        # Observe once, after the resets (most steps end some episode); only a truncated
-        # episode's last observation is needed as well, and only for its own rows.
+            return self._observe(sim, self.ref_state(1)), reward, terminated, truncated, info
+        # One observation after the resets (most steps end some episode), for every env and,
+        # in extra rows, for the truncated episodes' last states against their old clips
+        # (read before the resets move their clocks), to bootstrap their values.
         ids, trunc = np.flatnonzero(done), np.flatnonzero(truncated)
-        if len(trunc):
-            info["final_obs"], info["trunc_ids"] = self._observe(_rows(sim, trunc), trunc), trunc
+        last, last_ref = _rows(sim, trunc), self.ref_state(1, trunc)
         info["done_ids"] = ids
         self._record(ids, terminated[ids])
         self.reset_envs(ids)
         fresh = self.sim_state(ids)  # only the reset envs have moved since `sim`
         for x, y in zip((sim.pos, sim.rot, sim.linvel, sim.angvel), (fresh.pos, fresh.rot, fresh.linvel, fresh.angvel)):
             x[ids] = y
-        return self._observe(sim, None), reward, terminated, truncated, info
+        if not len(trunc):
+            return self._observe(sim, self.ref_state(1)), reward, terminated, truncated, info
+        obs = self._observe(_cat(sim, last), _cat(self.ref_state(1), last_ref))
+        info["final_obs"], info["trunc_ids"] = obs[self.cfg.num_envs :], trunc
+        return obs[: self.cfg.num_envs], reward, terminated, truncated, info
 
     def _record(self, ids: np.ndarray, failed: np.ndarray) -> None:
         for i, f in zip(ids, failed):
