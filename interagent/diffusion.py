@@ -50,14 +50,27 @@ def diffusion_loss(model, sched: CosineSchedule, x0: dict, text: torch.Tensor, h
 
 
 @torch.no_grad()
+def guidance_rescale(guided: torch.Tensor, cond: torch.Tensor, phi: float) -> torch.Tensor:
+    """Guidance rescale (Lin et al. 2024, "Common diffusion noise schedules and sample steps
+    are flawed", Eqs. 15-16), on each sample's clean window of one stream: a large guidance
+    scale inflates the guided prediction's spread past the data's, which here is an
+    over-acting pair. x_rescaled = x_cfg * std(x_cond) / std(x_cfg), and the result is
+    phi * x_rescaled + (1 - phi) * x_cfg."""
+    dims = tuple(range(1, guided.ndim))
+    ratio = cond.std(dim=dims, keepdim=True) / guided.std(dim=dims, keepdim=True).clamp_min(1e-8)
+    return phi * guided * ratio + (1 - phi) * guided
+
+
 def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes: dict[str, tuple], steps: int = 5,
-           guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None) -> dict:
+           guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None,
+           rescale: float = 0.0) -> dict:
     """DDIM (eta = 0) from pure noise in `steps` steps.
 
     Classifier-free guidance: x0 = x0(empty text) + guidance * (x0(text) - x0(empty text));
-    guidance 1 is the conditional model alone (one forward pass). `inpaint(x0) -> x0` runs on
-    every predicted clean window before the next step (reactive mode overwrites the pinned
-    agent's proprioception there)."""
+    guidance 1 is the conditional model alone (one forward pass). `rescale` (phi) blends in the
+    guided window rescaled to the conditional one's spread (`guidance_rescale`). `inpaint(x0)
+    -> x0` runs on every predicted clean window before the next step (reactive mode overwrites
+    the pinned agent's proprioception there)."""
     b = text.shape[0]
     x = {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
     ts = torch.linspace(sched.timesteps - 1, 0, steps).round().long()
@@ -73,6 +86,8 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
         else:
             both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), torch.cat([text, torch.zeros_like(text)]), hist2)
             x0 = {k: v[b:] + guidance * (v[:b] - v[b:]) for k, v in both.items()}
+            if rescale:
+                x0 = {k: guidance_rescale(x0[k], both[k][:b], rescale) for k in x0}
         if inpaint is not None:
             x0 = inpaint(x0)
         if i == len(ts) - 1:

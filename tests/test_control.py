@@ -100,6 +100,8 @@ def test_prompt_errors_are_named():
         c.set_prompt("   ")
     with pytest.raises(TypeError, match="str"):
         c.set_prompt(42)
+    with pytest.raises(ValueError, match="guidance rescale"):
+        Controller(c.model, c.norms, c.text_encoder, rescale=1.5)
 
 
 def test_episode_round_trip_and_corrupt_file(tmp_path):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from interagent.diffusion import CosineSchedule, diffusion_loss, sample
+from interagent.diffusion import CosineSchedule, diffusion_loss, guidance_rescale, sample
 from interagent.model.config import config_names, named_config
 from interagent.model.inter_dit import InterDiT
 from interagent.model.sig_attention import SparseIGAttention
@@ -192,6 +192,31 @@ def test_guidance_one_equals_the_conditional_model():
         torch.testing.assert_close(a[k], x0[k])
     b = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=3.5, generator=torch.Generator().manual_seed(0))
     assert (b["a"] - a["a"]).abs().max() > 1e-4
+
+
+def test_guidance_rescale_restores_the_conditional_spread():
+    """Eq. 15-16 of the guidance rescale: phi = 1 gives each sample's guided window the
+    conditional window's standard deviation, phi = 0 is plain guidance, and between them the
+    result is the blend."""
+    g = torch.Generator().manual_seed(0)
+    cond, uncond = torch.randn(3, 2, 4, 28, generator=g), torch.randn(3, 2, 4, 28, generator=g)
+    guided = uncond + 7.0 * (cond - uncond)
+    full = guidance_rescale(guided, cond, 1.0)
+    torch.testing.assert_close(full.std(dim=(1, 2, 3)), cond.std(dim=(1, 2, 3)))
+    unit = lambda v: v / v.flatten(1).norm(dim=1)[:, None, None, None]  # noqa: E731
+    torch.testing.assert_close(unit(full), unit(guided))  # a rescale, not a new direction
+    torch.testing.assert_close(guidance_rescale(guided, cond, 0.0), guided)
+    torch.testing.assert_close(guidance_rescale(guided, cond, 0.7), 0.7 * full + 0.3 * guided)
+    cfg = _cfg("fig3")
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    x, hist, text = _batch(cfg)
+    shapes = {k: v.shape[1:] for k, v in x.items()}
+    plain = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0))
+    same = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0), rescale=0.0)
+    calmer = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0), rescale=1.0)
+    torch.testing.assert_close(same["a"], plain["a"])
+    assert calmer["a"].std() < plain["a"].std()
 
 
 def test_inpainting_overwrites_the_pinned_proprioception_at_every_step():

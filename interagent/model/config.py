@@ -43,6 +43,8 @@ class InterDiTConfig:
     cfg_dropout: float = 0.1
     """Fraction of text embeddings zeroed in training (classifier-free guidance)."""
     guidance: float = 3.5
+    guidance_rescale: float = 0.0
+    """phi of the guidance rescale at sampling (diffusion.guidance_rescale; 0: plain guidance)."""
     train_timesteps: int = 1000
     sample_steps: int = 5
     """DDIM steps at sampling."""
