@@ -49,7 +49,6 @@ def diffusion_loss(model, sched: CosineSchedule, x0: dict, text: torch.Tensor, h
     return loss, {f"loss/{k}": v.item() for k, v in per.items()}
 
 
-@torch.no_grad()
 def guidance_rescale(guided: torch.Tensor, cond: torch.Tensor, phi: float) -> torch.Tensor:
     """Guidance rescale (Lin et al. 2024, "Common diffusion noise schedules and sample steps
     are flawed", Eqs. 15-16), on each sample's clean window of one stream: a large guidance
@@ -61,6 +60,7 @@ def guidance_rescale(guided: torch.Tensor, cond: torch.Tensor, phi: float) -> to
     return phi * guided * ratio + (1 - phi) * guided
 
 
+@torch.no_grad()
 def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes: dict[str, tuple], steps: int = 5,
            guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None,
            rescale: float = 0.0) -> dict:

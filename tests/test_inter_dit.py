@@ -217,6 +217,7 @@ def test_guidance_rescale_restores_the_conditional_spread():
     calmer = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0), rescale=1.0)
     torch.testing.assert_close(same["a"], plain["a"])
     assert calmer["a"].std() < plain["a"].std()
+    assert not any(v.requires_grad for out in (plain, calmer) for v in out.values())  # sampling keeps no graph
 
 
 def test_inpainting_overwrites_the_pinned_proprioception_at_every_step():
