@@ -59,6 +59,7 @@ class StudioGui:
     compare: viser.GuiCheckboxHandle
     variant_b: viser.GuiDropdownHandle
     prompt: viser.GuiTextHandle
+    guidance: viser.GuiSliderHandle
     run: viser.GuiButtonHandle
     examples: viser.GuiDropdownHandle
     recent: viser.GuiDropdownHandle
@@ -191,6 +192,9 @@ class StudioApp:
             compare = g.add_checkbox("Side by side", initial_value=False, hint="run variant B next to A: same prompt, same seed, in sync")
             variant_b = g.add_dropdown("Variant B", names or [none], initial_value=(names[1] if len(names) > 1 else (names or [none])[0]))
             prompt = g.add_text("Prompt", initial_value="", hint="what the two people do, e.g. 'two people shake hands.'")
+            own = self.variants.guidance(names[0]) if names else 7.0
+            guidance = g.add_slider("Guidance", min=1.0, max=12.0, step=0.5, initial_value=own,
+                                    hint="classifier-free guidance: higher acts the prompt out more and falls more often, lower stands steadier")  # fmt: skip
             run = g.add_button("Run", icon=viser.Icon.PLAYER_PLAY, color="green")
             examples_dd = g.add_dropdown("Examples", ["(pick one)"] + examples[:200], initial_value="(pick one)")
             recent = g.add_dropdown("Recent", ["(none yet)"], initial_value="(none yet)")
@@ -233,7 +237,7 @@ class StudioApp:
             info = g.add_markdown("")
             texts = g.add_markdown("")
             g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED).on_click(lambda _: self.frame_all_cameras())
-        gui = StudioGui(variant, compare, variant_b, prompt, run, examples_dd, recent, status, loading, figures,
+        gui = StudioGui(variant, compare, variant_b, prompt, guidance, run, examples_dd, recent, status, loading, figures,
                         play, step, reset, frame, speed, push0, push1, save, episode_file, load,
                         pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                         kind, clip, info, texts)  # fmt: skip
@@ -265,6 +269,7 @@ class StudioApp:
         gui.frame.on_update(on_frame)
         gui.play.on_click(lambda _: self.set_playing(not self.playing))
         gui.speed.on_update(lambda e: self.set_speed(e.target.value))
+        gui.guidance.on_update(lambda e: self.set_guidance(e.target.value))
         gui.run.on_click(lambda _: self.run_prompt(gui.prompt.value))
         gui.examples.on_update(on_pick)
         gui.recent.on_update(on_pick)
@@ -475,7 +480,14 @@ class StudioApp:
             bar.visible = False
             self._loading = False
 
+    def set_guidance(self, value: float) -> None:
+        """The guidance scale every live run samples with from its next sampling on."""
+        if self.session is not None:
+            for r in self.session.runs:
+                r.controller.guidance = float(value)
+
     def _go_live(self, text: str) -> None:
+        self.set_guidance(self.gui.guidance.value)
         with self._lock:
             self.mode = "live"
             self.session.set_prompt(text)

@@ -44,6 +44,14 @@ class VariantStore:
         meta = self.path(variant).with_suffix(".json")
         return json.loads(meta.read_text()) if meta.is_file() else {}
 
+    def guidance(self, variant: str, default: float = 7.0) -> float:
+        """The guidance scale the variant's checkpoint samples with (its metadata), or `default`
+        where the metadata is missing or unreadable (loading the model then says why)."""
+        try:
+            return float(self.describe(variant.partition("@")[0]).get("model_config", {}).get("guidance", default))
+        except (OSError, ValueError, TypeError, AttributeError):
+            return default
+
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None):
         """A fresh Controller for `variant`; FileNotFoundError names the command that makes it."""
         from interagent.control import DEFAULT_EXECUTE, Controller
