@@ -248,10 +248,8 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     data = meta.get("data") or {}
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
-    if args.guidance is not None:  # the sampling defaults the shipped model is used with
-        meta = dict(meta, model_config=dict(meta["model_config"], guidance=args.guidance))
-    if args.rescale is not None:
-        meta = dict(meta, model_config=dict(meta["model_config"], guidance_rescale=args.rescale))
+    sampling = {"guidance": args.guidance, "guidance_rescale": args.rescale}  # the defaults the shipped model samples with
+    meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run), weights=args.weights))
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
 

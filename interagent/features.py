@@ -52,7 +52,7 @@ def heading_inverse(state: BodyState) -> torch.Tensor:
     return R.yaw_matrix(-R.heading(state.rot[..., 0, :, :]))
 
 
-def _to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
+def to_frame(h_inv: torch.Tensor, vecs: torch.Tensor) -> torch.Tensor:
     """Rotate (..., N, 3) vectors by (..., 3, 3)."""
     return torch.einsum("...ab,...nb->...na", h_inv, vecs)
 
@@ -66,7 +66,7 @@ def _in_frame(me: BodyState, s: BodyState, first: int, h_inv: torch.Tensor | Non
     h_inv = heading_inverse(me) if h_inv is None else h_inv
     n = s.pos.shape[-2] - first
     vecs = torch.cat([s.pos[..., first:, :] - me.pos[..., :1, :], s.rot[..., 0], s.rot[..., 1], s.linvel, s.angvel], dim=-2)
-    p, c0, c1, v, w = _to_frame(h_inv, vecs).split([n, J, J, J, J], dim=-2)
+    p, c0, c1, v, w = to_frame(h_inv, vecs).split([n, J, J, J, J], dim=-2)
     lead = me.pos.shape[:-2]
     r = torch.cat([c0, c1], dim=-1)
     return torch.cat([s.pos[..., 0, 2:3], *(x.reshape(lead + (-1,)) for x in (p, r, v, w))], dim=-1)
@@ -88,7 +88,7 @@ def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True, 
     same as differencing then rotating, and 15x cheaper."""
     h_inv = heading_inverse(me) if h_inv is None else h_inv
     vecs = [other.pos, me.pos] + ([other.linvel, me.linvel] if velocities else [])
-    turned = _to_frame(h_inv, torch.cat(vecs, dim=-2)).split(J, dim=-2)  # one product for all
+    turned = to_frame(h_inv, torch.cat(vecs, dim=-2)).split(J, dim=-2)  # one product for all
     edges = lambda o, m: o[..., None, :, :] - m[..., :, None, :]  # noqa: E731
     return edges(turned[0], turned[1]), (edges(turned[2], turned[3]) if velocities else None)
 

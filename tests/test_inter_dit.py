@@ -26,6 +26,15 @@ def _batch(cfg, b=2, seed=0):
     return x, hist, torch.randn(b, cfg.text_dim, generator=g)
 
 
+def _sampling_case(name: str = "fig3"):
+    """A perturbed model in eval mode with a batch's history, text and window shapes."""
+    cfg = _cfg(name)
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    x, hist, text = _batch(cfg)
+    return cfg, model, hist, text, {k: v.shape[1:] for k, v in x.items()}
+
+
 def _perturb(model):
     """Give the zero-initialised layers weights, so outputs depend on the inputs."""
     torch.manual_seed(1)
@@ -173,11 +182,7 @@ def test_agents_share_weights_and_swapping_them_swaps_the_outputs():
 
 
 def test_guidance_one_equals_the_conditional_model():
-    cfg = _cfg("fig3")
-    model = InterDiT(cfg).eval()
-    _perturb(model)
-    x, hist, text = _batch(cfg)
-    shapes = {k: v.shape[1:] for k, v in x.items()}
+    _, model, hist, text, shapes = _sampling_case()
     a = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=1.0, generator=torch.Generator().manual_seed(0))
     # The same sampler written out with the conditional model only.
     sched, g = CosineSchedule(), torch.Generator().manual_seed(0)
@@ -207,24 +212,16 @@ def test_guidance_rescale_restores_the_conditional_spread():
     torch.testing.assert_close(unit(full), unit(guided))  # a rescale, not a new direction
     torch.testing.assert_close(guidance_rescale(guided, cond, 0.0), guided)
     torch.testing.assert_close(guidance_rescale(guided, cond, 0.7), 0.7 * full + 0.3 * guided)
-    cfg = _cfg("fig3")
-    model = InterDiT(cfg).eval()
-    _perturb(model)
-    x, hist, text = _batch(cfg)
-    shapes = {k: v.shape[1:] for k, v in x.items()}
-    plain = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0))
-    same = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0), rescale=0.0)
-    calmer = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0), rescale=1.0)
+    _, model, hist, text, shapes = _sampling_case()
+    guided7 = lambda **kw: sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0, generator=torch.Generator().manual_seed(0), **kw)  # noqa: E731
+    plain, same, calmer = guided7(), guided7(rescale=0.0), guided7(rescale=1.0)
     torch.testing.assert_close(same["a"], plain["a"])
     assert calmer["a"].std() < plain["a"].std()
     assert not any(v.requires_grad for out in (plain, calmer) for v in out.values())  # sampling keeps no graph
 
 
 def test_inpainting_overwrites_the_pinned_proprioception_at_every_step():
-    cfg = _cfg("fig3")
-    model = InterDiT(cfg).eval()
-    _perturb(model)
-    x, hist, text = _batch(cfg)
+    cfg, model, hist, text, shapes = _sampling_case()
     pinned = torch.randn(2, cfg.horizon, 223)
     seen = []
 
@@ -235,7 +232,7 @@ def test_inpainting_overwrites_the_pinned_proprioception_at_every_step():
         x0["p"][:, 0] = pinned  # agent 0 replays its clip
         return x0
 
-    out = sample(model, CosineSchedule(), text, hist, {k: v.shape[1:] for k, v in x.items()}, steps=4, inpaint=inpaint)
+    out = sample(model, CosineSchedule(), text, hist, shapes, steps=4, inpaint=inpaint)
     assert len(seen) == 4
     torch.testing.assert_close(out["p"][:, 0], pinned)
     assert not torch.allclose(out["p"][:, 1], pinned)

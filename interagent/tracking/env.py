@@ -167,7 +167,7 @@ class TrackingEnv:
         other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
         fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
         offsets = torch.cat([ref.pos - me.pos, ref.linvel - me.linvel, ref.pos.flip(1) - me.pos[:, :, :1]], dim=-2)
-        d_pos, d_vel, other_ref = torch.einsum("...ab,...nb->...na", h_inv, offsets).split(C.N_BODIES, dim=-2)
+        d_pos, d_vel, other_ref = F.to_frame(h_inv, offsets).split(C.N_BODIES, dim=-2)
         d_rot = (me.rot.transpose(-1, -2) @ ref.rot[..., :2]).transpose(-1, -2)  # 6D: the first two columns only
         obs = torch.cat(
             [proprio, fig.reshape(n, 2, -1), d_pos.reshape(n, 2, -1), d_rot.reshape(n, 2, -1),
