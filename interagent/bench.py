@@ -41,12 +41,13 @@ def bench_physics(seconds: float = 3.0) -> dict:
     return out
 
 
-def bench_env(num_envs: int = 128, seconds: float = 5.0, rounds: int = 10) -> dict:
+def bench_env(num_envs: int = 128, seconds: float = 5.0, rounds: int = 10, compile: bool = True) -> dict:
     """Control steps per second of the whole tracking env (physics, features, reward, resets;
     zero actions, no policy) against a bare batched mj_step loop over the same worlds: the
     states, controls and solver warm starts the env stepped through, replayed (loading a state
     is not timed). The two alternate in `rounds` slices of `seconds` each in all, so that a
-    change in the machine's speed hits both alike."""
+    change in the machine's speed hits both alike. `compile=False` runs the env's tensor
+    work op by op (see `EnvConfig.compile`)."""
     import mujoco.batch
     import torch
 
@@ -62,7 +63,7 @@ def bench_env(num_envs: int = 128, seconds: float = 5.0, rounds: int = 10) -> di
     except FileNotFoundError:
         lib = PreviewLibrary(per_kind=3)
         clips = [lib.get(c) for c in lib.clip_ids()]
-    env = TrackingEnv(ReferenceBank.from_clips(clips), EnvConfig(num_envs=num_envs))
+    env = TrackingEnv(ReferenceBank.from_clips(clips), EnvConfig(num_envs=num_envs, compile=compile))
     action = np.zeros((num_envs, 2, C.N_DOF))
     fields = ("qpos", "qvel", "ctrl", "qacc_warmstart")
     env_fields = dict(zip(fields, (env.qpos, env.qvel, env.ctrl, env.batch.bind("qacc_warmstart"))))
@@ -96,7 +97,7 @@ def bench_env(num_envs: int = 128, seconds: float = 5.0, rounds: int = 10) -> di
             raw_steps += num_envs
         raw_time += busy
     env_rate, raw_rate = env_steps / env_time, raw_steps / raw_time
-    return {"env_steps_per_s": round(env_rate), "raw_steps_per_s": round(raw_rate), "ratio": round(env_rate / raw_rate, 3), "num_envs": num_envs}
+    return {"env_steps_per_s": round(env_rate), "raw_steps_per_s": round(raw_rate), "ratio": round(env_rate / raw_rate, 3), "num_envs": num_envs, "compiled": compile}
 
 
 def bench_attention(base: str = "cpu", repeats: int = 30, ratio: float = 0.5) -> dict:

@@ -71,12 +71,17 @@ def cmd_motions_show(args: argparse.Namespace) -> dict:
             "seconds": round(clip.seconds, 3), "params": clip.params}  # fmt: skip
 
 
-def _bank(split: str, limit: int | None = None, path: str | None = None):
+def _bank(split: str, limit: int | None = None, path: str | None = None, kinds: list[str] | None = None):
     from interagent.motion.dataset import MotionLibrary
     from interagent.tracking.reference import ReferenceBank
 
     lib = MotionLibrary.open(path) if path else MotionLibrary.open_default()
     ids = lib.clip_ids(split)
+    if kinds:
+        by_kind = {k: lib.clip_ids(split, kind=k) for k in kinds}
+        if unknown := [k for k, v in by_kind.items() if not v]:
+            raise ValueError(f"no {split} clips of kind(s) {', '.join(unknown)} in the motion library")
+        ids = [c for v in by_kind.values() for c in v]
     if limit and limit < len(ids):  # spread evenly over the split (and so over the kinds)
         import numpy as np
 
@@ -94,7 +99,7 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
     from interagent.tracking.ppo import KIND, PPOConfig, Trainer, config_from_dict
 
     torch.set_num_threads(args.threads)
-    bank, version = _bank("train", args.clips, args.motions)
+    bank, version = _bank("train", args.clips, args.motions, args.kinds)
     last = Path(args.run) / "last.safetensors"
     if last.is_file():  # resuming keeps the run's own settings; only the step budget is new
         _, meta = checkpoint.load(last, KIND)
@@ -402,7 +407,7 @@ def cmd_bench_studio(args: argparse.Namespace) -> dict:
 def cmd_bench_env(args: argparse.Namespace) -> dict:
     from interagent.bench import bench_env
 
-    return bench_env(num_envs=args.envs, seconds=args.seconds)
+    return bench_env(num_envs=args.envs, seconds=args.seconds, compile=not args.eager)
 
 
 def _control_args(sp) -> None:
@@ -435,6 +440,7 @@ def _parser() -> argparse.ArgumentParser:
     sp = add(bench, "env", cmd_bench_env, "tracking env throughput (physics, features, reward) against bare mj_step")
     sp.add_argument("--envs", type=int, default=128)
     sp.add_argument("--seconds", type=float, default=5.0)
+    sp.add_argument("--eager", action="store_true", help="run the env's tensor work op by op, without torch.compile")
 
     track = sub.add_parser("track", help="the interaction tracking policy").add_subparsers(dest="what", required=True)
     sp = add(track, "train", cmd_track_train, "train (or resume) the tracker with PPO")
@@ -444,6 +450,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--envs", type=int, default=128, help="simulated pairs")
     sp.add_argument("--clips", type=int, default=None, help="train on a subset of N clips")
+    sp.add_argument("--kinds", nargs="+", default=None, metavar="KIND",
+                    help="train on these interaction kinds only (e.g. a warm-started run on the kinds that still fail)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--motions", default=None, help="motion library folder")

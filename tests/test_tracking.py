@@ -354,3 +354,39 @@ def test_a_truncated_episode_reports_its_last_observation(bank):
     rows = np.searchsorted(before_reset["ids"], trunc)
     torch.testing.assert_close(info["final_obs"], before_reset["obs"][rows])
     torch.testing.assert_close(obs, env.observe())
+
+
+def test_the_compiled_env_steps_like_the_eager_one(bank):
+    """torch.compile fuses the state reading, observation and reward; episodes, observations
+    (also the truncated ones' last ones) and rewards stay those of the op-by-op env."""
+    cfg = EnvConfig(num_envs=3, max_drift=0.15, threads=1)
+    eager, fused = TrackingEnv(bank, replace(cfg, compile=False), seed=4), TrackingEnv(bank, cfg, seed=4)
+    rng = np.random.default_rng(1)
+    ended = truncated_seen = 0
+    for _ in range(60):
+        action = 0.5 * rng.standard_normal((3, 2, 28))
+        (o0, r0, te0, tr0, i0), (o1, r1, te1, tr1, i1) = eager.step(action), fused.step(action)
+        assert (te0 == te1).all() and (tr0 == tr1).all()
+        torch.testing.assert_close(o1, o0, rtol=0, atol=1e-5)
+        torch.testing.assert_close(r1, r0, rtol=0, atol=1e-6)
+        if "final_obs" in i0:
+            torch.testing.assert_close(i1["final_obs"], i0["final_obs"], rtol=0, atol=1e-5)
+            truncated_seen += 1
+        ended += int((te0 | tr0).sum())
+    assert ended > 3 and truncated_seen > 0  # resets and bootstrap rows were compared too
+    assert not any(k.failed for k in fused._kernels), "torch.compile fell back to eager"
+
+
+def test_without_a_compiler_the_env_warns_and_runs_eagerly(bank, monkeypatch):
+    def no_compiler(fn, **kw):
+        def broken(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return broken
+
+    monkeypatch.setattr(torch, "compile", no_compiler)
+    env = TrackingEnv(bank, EnvConfig(num_envs=2, threads=1), seed=0)
+    with pytest.warns(RuntimeWarning, match="torch.compile failed"):
+        obs, *_ = env.step(np.zeros((2, 2, 28)))
+    assert obs.shape == (2, 2, OBS_DIM) and torch.isfinite(obs).all()
+    assert all(k.failed for k in env._kernels)

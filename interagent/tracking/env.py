@@ -15,12 +15,20 @@ driven by one shared policy, so the policy sees 2 * num_envs samples per step.
 * Termination: a pelvis below 0.45 m or a head below 0.7 m (a fall), or a mean body position
   error above `max_drift` (lost track), or a non-finite state (a blow-up); reaching the clip's
   last frame truncates the episode. Both agents end together, as they share one world.
+
+Reading the stepped states, the observation and the reward are a few hundred small tensor
+ops; with `compile` on (the default) torch.compile fuses each of the three into a few loops
+(about 2x faster on 128 pairs), and the env falls back to running them op by op, with a
+warning, where no C++ compiler is available.
 """
 
 from __future__ import annotations
 
 from contextlib import contextmanager
 from dataclasses import dataclass
+
+import logging
+import warnings
 
 import mujoco
 import mujoco.batch
@@ -53,6 +61,27 @@ class EnvConfig:
     curriculum_floor: float = 0.1
     """Every clip keeps at least this sampling weight next to its failure rate."""
     reward: RewardConfig = RewardConfig()
+    compile: bool = True
+    """Fuse the state reading, observation and reward with torch.compile (same results)."""
+
+
+class _Fused:
+    """`fn` through torch.compile, for any batch size; `fn` itself where compiling fails."""
+
+    def __init__(self, fn):
+        self.fn, self.compiled, self.failed = fn, None, False
+
+    def __call__(self, *args):
+        if not self.failed:
+            try:
+                if self.compiled is None:
+                    logging.getLogger("torch.utils.cpp_extension").setLevel(logging.ERROR)  # a CPU build's CUDA_HOME notice
+                    self.compiled = torch.compile(self.fn, dynamic=True)
+                return self.compiled(*args)
+            except Exception as e:  # no compiler: the same ops, one by one
+                self.failed = True
+                warnings.warn(f"torch.compile failed ({type(e).__name__}); the tracking env runs eagerly", RuntimeWarning)
+        return self.fn(*args)
 
 
 @contextmanager
@@ -78,6 +107,44 @@ def _cat(a: BodyState, b: BodyState) -> BodyState:
     return BodyState(*(torch.cat([x, y]) for x, y in zip((a.pos, a.rot, a.linvel, a.angvel), (b.pos, b.rot, b.linvel, b.angvel))))
 
 
+def observation(me: BodyState, ref: BodyState) -> torch.Tensor:
+    """(N, 2, 1124) observations of body states `me` against their next reference frames `ref`."""
+    h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
+    n = me.pos.shape[0]
+    proprio = F.proprioception(me, h_inv)
+    other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
+    fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
+    offsets = torch.cat([ref.pos - me.pos, ref.linvel - me.linvel, ref.pos.flip(1) - me.pos[:, :, :1]], dim=-2)
+    d_pos, d_vel, other_ref = F.to_frame(h_inv, offsets).split(C.N_BODIES, dim=-2)
+    d_rot = (me.rot.transpose(-1, -2) @ ref.rot[..., :2]).transpose(-1, -2)  # 6D: the first two columns only
+    obs = torch.cat(
+        [proprio, fig.reshape(n, 2, -1), d_pos.reshape(n, 2, -1), d_rot.reshape(n, 2, -1),
+         d_vel.reshape(n, 2, -1), other_ref.reshape(n, 2, -1), ref.pos[:, :, 0, 2:3]],
+        dim=-1,
+    )  # fmt: skip
+    return obs.float()
+
+
+def body_states(xpos, xmat, cvel, com, body, root) -> tuple[torch.Tensor, ...]:
+    """Body frames (pos, rot, linvel, angvel), (N, 2, 15, ·) float32, from MuJoCo's outputs
+    (N, nbody, ·) for body indices `body` (2, 15) and their tree roots `root`. cvel is an
+    (angular, linear) velocity at the subtree centre of mass; moved to the body origin:
+    v(x) = v(c) + w x (x - c)."""
+    pos, cv = xpos[:, body], cvel[:, body]
+    ang = cv[..., :3]
+    lin = cv[..., 3:] + torch.linalg.cross(ang, pos - com[:, root])
+    rot = xmat[:, body].reshape(pos.shape[:3] + (3, 3))
+    return tuple(x.float() for x in (pos, rot, lin, ang))
+
+
+def assess(sim: BodyState, ref: BodyState, cfg: RewardConfig) -> tuple[dict, torch.Tensor, torch.Tensor]:
+    """Reward terms, mean body position error (N, 2) in m and fall flags (N,) of stepped
+    states against their reference frames."""
+    err = (sim.pos - ref.pos).norm(dim=-1).mean(-1)
+    fell = (sim.pos[:, :, 0, 2] < 0.45).any(1) | (sim.pos[:, :, HEAD, 2] < 0.7).any(1)
+    return tracking_reward(sim, ref, cfg), err, fell
+
+
 class TrackingEnv:
     def __init__(self, bank: ReferenceBank, cfg: EnvConfig = EnvConfig(), seed: int = 0):
         self.bank, self.cfg = bank, cfg
@@ -90,6 +157,12 @@ class TrackingEnv:
         self.xpos, self.xmat, self.cvel, self.subtree_com = (self.batch.bind(n) for n in ("xpos", "xmat", "cvel", "subtree_com"))
         self.body_idx = np.stack([a.body_ids for a in self.world.agents])  # (2, 15)
         self.root_of = m.body_rootid[self.body_idx]  # (2, 15)
+        self._body_idx_t, self._root_of_t = torch.from_numpy(self.body_idx), torch.from_numpy(self.root_of)
+        with warnings.catch_warnings():  # read-only views of MuJoCo's outputs, never written through
+            warnings.simplefilter("ignore", UserWarning)
+            self._raw = [torch.from_numpy(x) for x in (self.xpos, self.xmat, self.cvel, self.subtree_com)]
+        kernels = (body_states, observation, assess)
+        self._kernels = tuple(_Fused(k) for k in kernels) if cfg.compile else kernels
         self.qpos_idx = np.stack([np.r_[a.qpos] for a in self.world.agents])  # (2, 35)
         self.qvel_idx = np.stack([np.r_[a.qvel] for a in self.world.agents])
         self.ctrl_idx = np.stack([np.r_[a.ctrl] for a in self.world.agents])
@@ -110,16 +183,9 @@ class TrackingEnv:
     def sim_state(self, ids: np.ndarray | None = None) -> BodyState:
         """Body states of both agents in every env (or in envs `ids`), (N, 2, 15, ·), float32,
         from MuJoCo's own outputs (stepping ends with the velocity stage, so they describe the
-        current state). cvel is a (angular, linear) velocity at the subtree centre of mass;
-        moved to the body origin: v(x) = v(c) + w x (x - c)."""
-        e = slice(None) if ids is None else ids[:, None, None]
-        pos = self.xpos[e, self.body_idx]
-        rot = self.xmat[e, self.body_idx].reshape(pos.shape[:3] + (3, 3))
-        cvel = self.cvel[e, self.body_idx]
-        com = self.subtree_com[e, self.root_of]
-        ang = cvel[..., :3]
-        lin = cvel[..., 3:] + np.cross(ang, pos - com)
-        return BodyState(*(torch.from_numpy(x.astype(np.float32)) for x in (pos, rot, lin, ang)))
+        current state); see `body_states`."""
+        raw = self._raw if ids is None else [x[torch.from_numpy(ids)] for x in self._raw]
+        return BodyState(*self._kernels[0](*raw, self._body_idx_t, self._root_of_t))
 
     def ref_state(self, offset: int = 0, ids: np.ndarray | None = None) -> BodyState:
         e = slice(None) if ids is None else ids
@@ -160,21 +226,7 @@ class TrackingEnv:
             return self._observe(self.sim_state(ids) if sim is None else sim, self.ref_state(1, ids))
 
     def _observe(self, me: BodyState, ref: BodyState) -> torch.Tensor:
-        """Observations of body states `me` against their next reference frames `ref`."""
-        h_inv = F.heading_inverse(me)  # (N, 2, 3, 3)
-        n = me.pos.shape[0]
-        proprio = F.proprioception(me, h_inv)
-        other = BodyState(*(x.flip(1) for x in (me.pos, me.rot, me.linvel, me.angvel)))
-        fig, _ = F.interaction_graph(me, other, velocities=False, h_inv=h_inv)
-        offsets = torch.cat([ref.pos - me.pos, ref.linvel - me.linvel, ref.pos.flip(1) - me.pos[:, :, :1]], dim=-2)
-        d_pos, d_vel, other_ref = F.to_frame(h_inv, offsets).split(C.N_BODIES, dim=-2)
-        d_rot = (me.rot.transpose(-1, -2) @ ref.rot[..., :2]).transpose(-1, -2)  # 6D: the first two columns only
-        obs = torch.cat(
-            [proprio, fig.reshape(n, 2, -1), d_pos.reshape(n, 2, -1), d_rot.reshape(n, 2, -1),
-             d_vel.reshape(n, 2, -1), other_ref.reshape(n, 2, -1), ref.pos[:, :, 0, 2:3]],
-            dim=-1,
-        )  # fmt: skip
-        return obs.float()
+        return self._kernels[1](me, ref)
 
     # ---- stepping ------------------------------------------------------------------------
     def targets(self, action: np.ndarray) -> np.ndarray:
@@ -205,9 +257,8 @@ class TrackingEnv:
             self.qpos[bad, 3] = self.qpos[bad, 38] = 1.0
         sim = self.sim_state()
         ref = self.ref_state(0)
-        terms = tracking_reward(sim, ref, self.cfg.reward)
-        err = (sim.pos - ref.pos).norm(dim=-1).mean(-1).numpy()  # (N, 2) mean body error, m
-        fell = (sim.pos[:, :, 0, 2] < 0.45).any(1) | (sim.pos[:, :, HEAD, 2] < 0.7).any(1)
+        terms, err, fell = self._kernels[2](sim, ref, self.cfg.reward)
+        err = err.numpy()
         terminated = fell.numpy() | (err.max(1) > self.cfg.max_drift) | ~finite
         truncated = ~terminated & (self.t >= self.bank.length[self.clip] - 1)
         reward = terms["reward"].float() * torch.from_numpy(finite[:, None]).float()

@@ -174,10 +174,11 @@ class Trainer:
 
     def warm_start(self, path: str | Path) -> None:
         """Start a new run from a shipped policy (actor, observation statistics, action spread;
-        the critic learns afresh). Refuses a policy trained on other clips."""
+        the critic learns afresh). The clips may differ (a run on some kinds only starts from a
+        policy of all of them); a policy of another motion library version is refused."""
         tensors, meta = checkpoint.load(path, KIND, hint="interagent track train")
-        if meta.get("clip_ids") != self.env.bank.clip_ids:
-            raise checkpoint.CheckpointError(f"{path} was trained on other clips (data version {meta.get('data_version')!r})")
+        if self.data_version and meta.get("data_version") != self.data_version:
+            raise checkpoint.CheckpointError(f"{path} was trained on motion library {meta.get('data_version')!r}, this run uses {self.data_version!r}")
         state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
         self.model.load_state_dict(state, strict=False)
         self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
