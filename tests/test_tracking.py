@@ -301,6 +301,32 @@ def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
     obs = torch.randn(2, 2, OBS_DIM)
     torch.testing.assert_close(fresh.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
     assert fresh.env_steps == first.env_steps and fresh.iteration == 0
+    # a run on other clips of the same library (track train --kinds) starts from it too ...
+    other = Trainer(ReferenceBank.from_clips(_clips(("wave",))), _tiny_cfg(), tmp_path / "run3")
+    other.warm_start(tmp_path / "p.safetensors")
+    torch.testing.assert_close(other.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
+    # ... but not a run on another version of the library
+    checkpoint.save(tmp_path / "v0.safetensors", *_with_meta(tmp_path / "p.safetensors", data_version="v0"))
+    with pytest.raises(checkpoint.CheckpointError, match="motion library 'v0'"):
+        Trainer(bank, _tiny_cfg(), tmp_path / "run4", data_version="v1").warm_start(tmp_path / "v0.safetensors")
+
+
+def _with_meta(path, **changes):
+    from interagent.tracking.ppo import KIND
+
+    tensors, meta = checkpoint.load(path, KIND)
+    return tensors, {**meta, **changes}
+
+
+def test_track_train_takes_some_kinds_only(tmp_path):
+    from interagent.cli import _bank
+    from interagent.motion.dataset import build_dataset
+
+    lib = build_dataset(tmp_path / "v1", n_clips=3 * len(L.KINDS), seed=0, workers=1, progress=False)["path"]
+    bank, version = _bank("train", path=lib, kinds=["hug", "kick"])
+    assert set(bank.kinds) == {"hug", "kick"} and version == "v1"
+    with pytest.raises(ValueError, match="no train clips of kind.*moonwalk"):
+        _bank("train", path=lib, kinds=["hug", "moonwalk"])
 
 
 def test_pairwise_distances_match_the_broadcast_norm():
