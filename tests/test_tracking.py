@@ -385,6 +385,10 @@ def test_a_truncated_episode_reports_its_last_observation(bank):
 def test_the_compiled_env_steps_like_the_eager_one(bank):
     """torch.compile fuses the state reading, observation and reward; episodes, observations
     (also the truncated ones' last ones) and rewards stay those of the op-by-op env."""
+    import shutil
+
+    if not (shutil.which("g++") or shutil.which("c++")):
+        pytest.skip("no C++ compiler for torch.compile")
     cfg = EnvConfig(num_envs=3, max_drift=0.15, threads=1)
     eager, fused = TrackingEnv(bank, replace(cfg, compile=False), seed=4), TrackingEnv(bank, cfg, seed=4)
     rng = np.random.default_rng(1)
