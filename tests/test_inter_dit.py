@@ -47,11 +47,16 @@ def _perturb(model):
 def test_sig_keeps_exactly_k_edges_per_query_row(ratio):
     attn = SparseIGAttention(32, heads=4, ratio=ratio).eval()
     attn.record = True
-    attn(torch.randn(3, 4, 32), torch.randn(3, 4, 15, 15, 3))
-    kept = (attn.last_attention > 0).flatten(2).sum(-1)  # (B, Lq)
-    k = 225 if ratio == 1 else attn.keep_count(225)
-    assert torch.all(kept == 4 * k)  # four heads, one frame each
-    assert attn.last_attention.shape == (3, 4, 4, 15, 15)
+    f, edges = torch.randn(3, 4, 32), torch.randn(3, 4, 15, 15, 3)
+    out = {}
+    for grad in (True, False):  # with autograd (training's path) and without (sampling's)
+        with torch.set_grad_enabled(grad):
+            out[grad] = attn(f, edges)
+        kept = (attn.last_attention > 0).flatten(2).sum(-1)  # (B, Lq)
+        k = 225 if ratio == 1 else attn.keep_count(225)
+        assert torch.all(kept == 4 * k)  # four heads, one frame each
+        assert attn.last_attention.shape == (3, 4, 4, 15, 15)
+    torch.testing.assert_close(out[False], out[True].detach(), rtol=0, atol=1e-6)
 
 
 def test_sig_in_training_keeps_k_edges_of_gumbel_perturbed_scores():

@@ -66,7 +66,7 @@ class SparseIGAttention(nn.Module):
             if self.tau != 1:
                 logits = logits / self.tau
         attn = logits.softmax(-1)
-        kept = attn if self.ratio >= 1 else attn * self._mask(attn, j2)
+        kept = attn if self.ratio >= 1 else self._keep(attn, j2)
         out = (kept @ x1) @ wv.transpose(-1, -2)  # (B, H, Lq, dh)
         if self.record:
             self.last_attention = kept.detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
@@ -74,6 +74,15 @@ class SparseIGAttention(nn.Module):
 
     def keep_count(self, per_head: int, group: int = 1) -> int:
         return max(1, int(round(self.ratio * per_head / group)))
+
+    def _keep(self, attn: torch.Tensor, j_other: int) -> torch.Tensor:
+        """M o A. Sampling (no autograd, CPU, edge mode) takes numpy's threshold and masks in
+        one numpy product, without the 0/1 mask as a tensor: the mask is what SIG adds to FIG's
+        step, and numpy's per-call overhead is a fraction of torch's on these small arrays."""
+        if attn.requires_grad or attn.device.type != "cpu" or self.mode != "edge" or attn.dtype != torch.float32:
+            return attn * self._mask(attn, j_other)
+        a = attn.numpy()
+        return torch.from_numpy(a * (a >= kth_largest(a, self.keep_count(a.shape[-1]))))
 
     def _mask(self, attn: torch.Tensor, j_other: int) -> torch.Tensor:
         """Top-k mask per query row (Eq. logits mask), 0/1 in attn's dtype, without gradient
@@ -107,9 +116,13 @@ def top_k_mask(x: torch.Tensor, k: int) -> torch.Tensor:
     threshold, of probability zero with continuous scores, keep all tied). On the CPU the k-th
     largest value comes from numpy's introselect (np.partition), several times faster than
     torch.topk or torch.kthvalue on these small rows."""
-    n = x.shape[-1]
     if x.device.type != "cpu":
         return (x >= x.topk(k, dim=-1, sorted=False).values.amin(-1, keepdim=True)).to(x.dtype)
     a = x.detach().float().numpy()
-    threshold = np.partition(a, n - k, axis=-1)[..., n - k : n - k + 1]
-    return torch.from_numpy((a >= threshold).astype(np.float32)).to(x.dtype)
+    return torch.from_numpy((a >= kth_largest(a, k)).astype(np.float32)).to(x.dtype)
+
+
+def kth_largest(a: np.ndarray, k: int) -> np.ndarray:
+    """The k-th largest value of each row of a (..., n), as (..., 1)."""
+    n = a.shape[-1]
+    return np.partition(a, n - k, axis=-1)[..., n - k : n - k + 1]
