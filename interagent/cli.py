@@ -148,7 +148,7 @@ def cmd_track_export(args: argparse.Namespace) -> dict:
     tensors, meta = checkpoint.load(Path(args.run) / "last.safetensors", KIND, hint="interagent track train")
     keep = {k: v for k, v in tensors.items() if k.startswith(("model.actor.", "model.norm.", "model.log_std"))}
     quality = json.loads(Path(args.quality).read_text()) if args.quality else {}
-    out_meta = {k: meta[k] for k in ("kind", "config", "data_version", "iteration", "env_steps", "lr") if k in meta}
+    out_meta = {k: meta[k] for k in ("kind", "config", "data_version", "iteration", "env_steps", "lr", "warm_start_from") if k in meta}
     out_meta.update(clip_ids=meta["clip_ids"], quality=quality, source_run=str(args.run))
     checkpoint.save(args.out, keep, out_meta)
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "env_steps": meta["env_steps"], "iteration": meta["iteration"]}
@@ -534,7 +534,8 @@ def _parser() -> argparse.ArgumentParser:
     from interagent.tracking.collect import CollectConfig
 
     dc = CollectConfig()
-    sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
+    sp.add_argument("--checkpoint", default="checkpoints/tracker_rollouts_v2.safetensors",
+                    help="tracker (default: the one that collected data/rollouts/v2, what the shipped Inter-DiT models learnt from)")
     sp.add_argument("--out", default=None, help="output folder (default: data/rollouts/v2)")
     sp.add_argument("--rollouts", type=int, default=dc.rollouts, help="successful rollouts kept per clip")
     sp.add_argument("--max-tries", type=int, default=dc.max_tries, help="attempts per clip")

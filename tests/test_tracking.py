@@ -301,6 +301,9 @@ def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
     obs = torch.randn(2, 2, OBS_DIM)
     torch.testing.assert_close(fresh.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
     assert fresh.env_steps == first.env_steps and fresh.iteration == 0
+    assert fresh.warm_start_from == {"path": str(tmp_path / "p.safetensors"), "env_steps": first.env_steps, "clips": 1, "before": None}
+    fresh.save()  # the lineage stays with the run, for its export
+    assert Trainer(bank, _tiny_cfg(), tmp_path / "run2").warm_start_from["env_steps"] == first.env_steps
     # a run on other clips of the same library (track train --kinds) starts from it too ...
     other = Trainer(ReferenceBank.from_clips(_clips(("wave",))), _tiny_cfg(), tmp_path / "run3")
     other.warm_start(tmp_path / "p.safetensors")

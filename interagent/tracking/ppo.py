@@ -158,6 +158,7 @@ class Trainer:
         self.iteration, self.env_steps = 0, 0
         self.lr = cfg.lr
         self.history: list[dict] = []
+        self.warm_start_from: dict | None = None  # the policy a warm-started run began from
         if (self.run_dir / "last.safetensors").is_file():
             self._resume()
 
@@ -169,6 +170,7 @@ class Trainer:
             "kind": KIND, "config": _jsonable(asdict(self.cfg)), "data_version": self.data_version,
             "iteration": self.iteration, "env_steps": self.env_steps, "lr": self.lr, "clip_ids": self.env.bank.clip_ids,
             "rng": _jsonable(self.env.rng.bit_generator.state), "history_tail": self.history[-20:],
+            "warm_start_from": self.warm_start_from,
         }  # fmt: skip
         return tensors, meta
 
@@ -182,6 +184,8 @@ class Trainer:
         state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
         self.model.load_state_dict(state, strict=False)
         self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
+        self.warm_start_from = {"path": str(path), "env_steps": self.env_steps, "clips": len(meta.get("clip_ids", [])),
+                                "before": meta.get("warm_start_from")}  # fmt: skip
 
     def set_lr(self, lr: float) -> None:
         self.lr = lr
@@ -205,6 +209,7 @@ class Trainer:
         self.iteration, self.env_steps = meta["iteration"], meta["env_steps"]
         self.set_lr(meta.get("lr", self.cfg.lr))
         self.history = list(meta.get("history_tail", []))
+        self.warm_start_from = meta.get("warm_start_from")
 
     # ---- training ------------------------------------------------------------------------
     def collect(self) -> dict[str, torch.Tensor]:
