@@ -423,3 +423,20 @@ def test_without_a_compiler_the_env_warns_and_runs_eagerly(bank, monkeypatch):
         obs, *_ = env.step(np.zeros((2, 2, 28)))
     assert obs.shape == (2, 2, OBS_DIM) and torch.isfinite(obs).all()
     assert all(k.failed for k in env._kernels)
+
+
+def test_a_blown_up_simulation_ends_its_episode_with_finite_numbers(bank):
+    """A blow-up (here non-finite velocities, which MuJoCo answers by resetting that simulation
+    to the model's default pose) ends its episode, flagged unstable, with reward 0; the
+    observation returned (after its reset) is finite, and the other envs go on."""
+    env = TrackingEnv(bank, EnvConfig(num_envs=3, threads=1, max_drift=10.0), seed=6)
+    env.step(np.zeros((3, 2, 28)))
+    env.pop_finished()
+    qvel = env.qvel.copy()
+    qvel[1, :] = np.nan
+    env.qvel[:] = qvel
+    obs, reward, terminated, truncated, info = env.step(np.zeros((3, 2, 28)))
+    assert list(info["unstable_ids"]) == [1] and terminated[1] and not terminated[[0, 2]].any()
+    assert (reward[1] == 0).all() and (reward[[0, 2]] > 0).all()
+    assert torch.isfinite(obs).all()
+    assert [e["unstable"] for e in env.pop_finished()] == [True]

@@ -19,6 +19,7 @@ import shutil
 import sys
 import tempfile
 import time
+from contextlib import nullcontext
 from multiprocessing import Pool
 from pathlib import Path
 
@@ -91,8 +92,10 @@ def build_dataset(out: str | Path | None = None, n_clips: int = 1200, seed: int 
     tasks = _tasks(n_clips, seed)
     start = time.time()
     results = []
-    with Pool(max(1, workers)) as pool:
-        for k, res in enumerate(pool.imap(_build_clip, tasks, chunksize=4)):
+    # One worker builds in this process: no fork, which could deadlock a process whose other
+    # threads (torch.compile's, OpenMP's) hold locks at the moment of forking.
+    with Pool(workers) if workers > 1 else nullcontext() as pool:
+        for k, res in enumerate(pool.imap(_build_clip, tasks, chunksize=4) if pool else map(_build_clip, tasks)):
             results.append(res)
             if progress and (k + 1) % 50 == 0 or k + 1 == len(tasks):
                 if progress:

@@ -13,8 +13,9 @@ driven by one shared policy, so the policy sees 2 * num_envs samples per step.
   offsets of its own bodies (45 + 90 + 45), the other agent's reference bodies relative to its
   pelvis (45) and its reference pelvis height (1): 1124 numbers.
 * Termination: a pelvis below 0.45 m or a head below 0.7 m (a fall), or a mean body position
-  error above `max_drift` (lost track), or a non-finite state (a blow-up); reaching the clip's
-  last frame truncates the episode. Both agents end together, as they share one world.
+  error above `max_drift` (lost track), or a blow-up (a non-finite state, or one MuJoCo
+  reset as unstable); reaching the clip's last frame truncates the episode. Both agents end
+  together, as they share one world.
 
 Reading the stepped states, the observation and the reward are a few hundred small tensor
 ops; with `compile` on (the default) torch.compile fuses each of the three into a few loops
@@ -152,7 +153,8 @@ class TrackingEnv:
         self.world = build_world()
         m = self.world.model
         self.batch = mujoco.batch.Batch(m, cfg.num_envs, nthread=cfg.threads, persistent=True)
-        self.qpos, self.qvel, self.ctrl = (self.batch.bind(n) for n in ("qpos", "qvel", "ctrl"))
+        self.qpos, self.qvel, self.ctrl, self.time = (self.batch.bind(n) for n in ("qpos", "qvel", "ctrl", "time"))
+        self._control_dt = C.SUBSTEPS * m.opt.timestep
         # Outputs of every call: MuJoCo's own body frames and com-based velocities.
         self.xpos, self.xmat, self.cvel, self.subtree_com = (self.batch.bind(n) for n in ("xpos", "xmat", "cvel", "subtree_com"))
         self.body_idx = np.stack([a.body_ids for a in self.world.agents])  # (2, 15)
@@ -248,20 +250,27 @@ class TrackingEnv:
         ctrl = self.ctrl.copy()
         ctrl[:, self.ctrl_idx] = self.targets(action)
         self.ctrl[:] = ctrl
+        start = self.time.copy()
         self.batch.step(nstep=C.SUBSTEPS, stage=mujoco.mjtStage.mjSTAGE_VEL)
         self.t += 1
-        finite = np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1)
-        if not finite.all():  # a blown-up simulation: park it at its reference before reading it
-            bad = np.flatnonzero(~finite)
-            self.qpos[bad], self.qvel[bad] = 0.0, 0.0
-            self.qpos[bad, 3] = self.qpos[bad, 38] = 1.0
+        # A blow-up: MuJoCo resets a simulation whose state turns non-finite or huge to the
+        # model's default pose (with a warning on stderr), so its clock restarts; or a state
+        # is left non-finite. Such an env is parked in a finite pose before it is read, gets
+        # reward 0, and its episode ends, flagged `unstable`.
+        stable = (self.time > start + 0.5 * self._control_dt) & np.isfinite(self.qpos).all(1) & np.isfinite(self.qvel).all(1)
+        if not stable.all():
+            bad = np.flatnonzero(~stable)
+            qpos, qvel = self.qpos[bad], self.qvel[bad]
+            qpos[~np.isfinite(qpos).all(1)], qvel[:] = self.world.model.qpos0, 0.0
+            self.qpos[bad], self.qvel[bad] = qpos, qvel
+            self.batch.forward(bad, stage=mujoco.mjtStage.mjSTAGE_VEL)
         sim = self.sim_state()
         ref = self.ref_state(0)
         terms, err, fell = self._kernels[2](sim, ref, self.cfg.reward)
         err = err.numpy()
-        terminated = fell.numpy() | (err.max(1) > self.cfg.max_drift) | ~finite
+        terminated = fell.numpy() | (err.max(1) > self.cfg.max_drift) | ~stable
         truncated = ~terminated & (self.t >= self.bank.length[self.clip] - 1)
-        reward = terms["reward"].float() * torch.from_numpy(finite[:, None]).float()
+        reward = terms["reward"].float() * torch.from_numpy(stable[:, None]).float()
         self.ep_return += reward.numpy().mean(1)
         self.ep_err += err.mean(1)
         self.ep_len += 1
@@ -276,7 +285,9 @@ class TrackingEnv:
         ids, trunc = np.flatnonzero(done), np.flatnonzero(truncated)
         last, last_ref = _rows(sim, trunc), self.ref_state(1, trunc)
         info["done_ids"] = ids
-        self._record(ids, terminated[ids])
+        if not stable.all():
+            info["unstable_ids"] = np.flatnonzero(~stable)
+        self._record(ids, terminated[ids], ~stable[ids])
         self.reset_envs(ids)
         fresh = self.sim_state(ids)  # only the reset envs have moved since `sim`
         for x, y in zip((sim.pos, sim.rot, sim.linvel, sim.angvel), (fresh.pos, fresh.rot, fresh.linvel, fresh.angvel)):
@@ -287,13 +298,14 @@ class TrackingEnv:
         info["final_obs"], info["trunc_ids"] = obs[self.cfg.num_envs :], trunc
         return obs[: self.cfg.num_envs], reward, terminated, truncated, info
 
-    def _record(self, ids: np.ndarray, failed: np.ndarray) -> None:
-        for i, f in zip(ids, failed):
+    def _record(self, ids: np.ndarray, failed: np.ndarray, unstable: np.ndarray) -> None:
+        for i, f, u in zip(ids, failed, unstable):
             c = self.clip[i]
             self.fail_rate[c] = 0.9 * self.fail_rate[c] + 0.1 * float(f)
             self.finished.append({
                 "clip": int(c), "failed": bool(f), "start": int(self.t0[i]), "length": int(self.ep_len[i]),
                 "return": float(self.ep_return[i]), "mpjpe_m": float(self.ep_err[i] / max(self.ep_len[i], 1)),
+                "unstable": bool(u),
             })  # fmt: skip
 
     def pop_finished(self) -> list[dict]:
