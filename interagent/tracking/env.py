@@ -25,11 +25,10 @@ warning, where no C++ compiler is available.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-from dataclasses import dataclass
-
 import logging
 import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 import mujoco
 import mujoco.batch
