@@ -156,9 +156,8 @@ class TrackingEnv:
         self._control_dt = C.SUBSTEPS * m.opt.timestep
         # Outputs of every call: MuJoCo's own body frames and com-based velocities.
         self.xpos, self.xmat, self.cvel, self.subtree_com = (self.batch.bind(n) for n in ("xpos", "xmat", "cvel", "subtree_com"))
-        self.body_idx = np.stack([a.body_ids for a in self.world.agents])  # (2, 15)
-        self.root_of = m.body_rootid[self.body_idx]  # (2, 15)
-        self._body_idx_t, self._root_of_t = torch.from_numpy(self.body_idx), torch.from_numpy(self.root_of)
+        body_idx = np.stack([a.body_ids for a in self.world.agents])  # (2, 15)
+        self.body_idx, self.root_of = torch.from_numpy(body_idx), torch.from_numpy(m.body_rootid[body_idx])  # (2, 15) each
         with warnings.catch_warnings():  # read-only views of MuJoCo's outputs, never written through
             warnings.simplefilter("ignore", UserWarning)
             self._raw = [torch.from_numpy(x) for x in (self.xpos, self.xmat, self.cvel, self.subtree_com)]
@@ -186,7 +185,7 @@ class TrackingEnv:
         from MuJoCo's own outputs (stepping ends with the velocity stage, so they describe the
         current state); see `body_states`."""
         raw = self._raw if ids is None else [x[torch.from_numpy(ids)] for x in self._raw]
-        return BodyState(*self._kernels[0](*raw, self._body_idx_t, self._root_of_t))
+        return BodyState(*self._kernels[0](*raw, self.body_idx, self.root_of))
 
     def ref_state(self, offset: int = 0, ids: np.ndarray | None = None) -> BodyState:
         e = slice(None) if ids is None else ids
@@ -260,7 +259,8 @@ class TrackingEnv:
         if not stable.all():
             bad = np.flatnonzero(~stable)
             qpos, qvel = self.qpos[bad], self.qvel[bad]
-            qpos[~np.isfinite(qpos).all(1)], qvel[:] = self.world.model.qpos0, 0.0
+            qpos[~np.isfinite(qpos).all(1)] = self.world.model.qpos0
+            qvel[:] = 0.0
             self.qpos[bad], self.qvel[bad] = qpos, qvel
             self.batch.forward(bad, stage=mujoco.mjtStage.mjSTAGE_VEL)
         sim = self.sim_state()
