@@ -84,6 +84,22 @@ def test_gumbel_noise_has_the_gumbel_moments():
     assert float(g.var()) == pytest.approx(np.pi**2 / 6, abs=0.02)
 
 
+def test_sig_sampling_follows_weights_changed_after_a_call():
+    """Sampling keeps the edge projections' derived weights between calls; loading or editing
+    the weights must still take effect at the next call."""
+    torch.manual_seed(0)
+    m, fresh = SparseIGAttention(32, heads=4, ratio=0.5).eval(), SparseIGAttention(32, heads=4, ratio=0.5).eval()
+    f, edges = torch.randn(3, 4, 32), torch.randn(3, 4, 15, 15, 3)
+    with torch.no_grad():
+        before = m(f, edges)
+        m.load_state_dict(fresh.state_dict())  # copies in place
+        torch.testing.assert_close(m(f, edges), fresh(f, edges))
+        m.v.bias.add_(0.5)
+        fresh.v.bias = torch.nn.Parameter(fresh.v.bias + 0.5)  # replaced, not edited
+        torch.testing.assert_close(m(f, edges), fresh(f, edges))
+    assert not torch.allclose(before, m(f, edges).detach())
+
+
 @pytest.mark.parametrize("ratio", [1.0, 0.5])
 def test_sig_equals_the_textbook_attention_with_materialised_keys_and_values(ratio):
     """Eqs. (logits), (logits mask), (sparse attn) computed literally: K and V projected from

@@ -57,8 +57,7 @@ class SparseIGAttention(nn.Module):
         # x~ = [x, 1] and W~ = [W, b]: Q K^T = (Q W~^K) x~^T and (M o A) V = ((M o A) x~) W~^V^T.
         # Exact, never materialises the (B, H, edges, dh) keys and values, and takes three
         # matrix products per call.
-        wk = torch.cat([self.k.weight.view(self.heads, dh, 3), self.k.bias.view(self.heads, dh, 1)], -1) / math.sqrt(dh)
-        wv = torch.cat([self.v.weight.view(self.heads, dh, 3), self.v.bias.view(self.heads, dh, 1)], -1)
+        wk, wv = self._edge_weights()
         x1 = torch.cat([x, x.new_ones(b, self.heads, per, 1)], -1)  # (B, H, per, 4)
         logits = (q @ wk) @ x1.transpose(-1, -2)  # (B, H, Lq, per)
         if self.training and self.ratio < 1:  # dense IG attention is a plain softmax
@@ -72,6 +71,22 @@ class SparseIGAttention(nn.Module):
             self.last_attention = kept.detach().permute(0, 2, 1, 3).reshape(b, lq, le, j, j2)
         return self.out(out.transpose(1, 2).reshape(b, lq, self.dim))
 
+    def _edge_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """W~^K / sqrt(d_h) and W~^V, (H, d_h, 4) each. Without autograd (sampling) they are
+        kept until a parameter changes (in place, or replaced): building them is a quarter of
+        the layer's time on the CPU."""
+        params = (self.k.weight, self.k.bias, self.v.weight, self.v.bias)
+        key = tuple((p, p.data_ptr(), p._version) for p in params)
+        cached = getattr(self, "_weights_cache", None)
+        if cached is not None and not torch.is_grad_enabled() and all(a[0] is b[0] and a[1:] == b[1:] for a, b in zip(cached[0], key)):
+            return cached[1]
+        h, dh = self.heads, self.dim // self.heads
+        wk = torch.cat([self.k.weight.view(h, dh, 3), self.k.bias.view(h, dh, 1)], -1) / math.sqrt(dh)
+        wv = torch.cat([self.v.weight.view(h, dh, 3), self.v.bias.view(h, dh, 1)], -1)
+        if not torch.is_grad_enabled():
+            self._weights_cache = (key, (wk, wv))
+        return wk, wv
+
     def keep_count(self, per_head: int, group: int = 1) -> int:
         return max(1, int(round(self.ratio * per_head / group)))
 
@@ -81,8 +96,9 @@ class SparseIGAttention(nn.Module):
         step, and numpy's per-call overhead is a fraction of torch's on these small arrays."""
         if attn.requires_grad or attn.device.type != "cpu" or self.mode != "edge" or attn.dtype != torch.float32:
             return attn * self._mask(attn, j_other)
-        a = attn.numpy()
-        return torch.from_numpy(a * (a >= kth_largest(a, self.keep_count(a.shape[-1]))))
+        a = attn.numpy()  # attn is this call's own softmax: masked in place
+        np.multiply(a, a >= kth_largest(a, self.keep_count(a.shape[-1])), out=a)
+        return attn
 
     def _mask(self, attn: torch.Tensor, j_other: int) -> torch.Tensor:
         """Top-k mask per query row (Eq. logits mask), 0/1 in attn's dtype, without gradient
