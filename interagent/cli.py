@@ -253,7 +253,7 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     data = meta.get("data") or {}
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
-    sampling = {"guidance": args.guidance, "guidance_rescale": args.rescale}  # the defaults the shipped model samples with
+    sampling = {"guidance": args.guidance, "guidance_rescale": args.rescale, "guidance_interval": args.guidance_interval}  # the defaults the shipped model samples with
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     checkpoint.save(args.out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=quality, source_run=str(args.run), weights=args.weights))
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
@@ -269,7 +269,8 @@ def _controller(args):
     except FileNotFoundError as err:
         raise FileNotFoundError(f"{err} --variant {args.variant}") from err
     encoder = make_text_encoder(model.cfg.text_encoder)
-    return Controller(model, norms, encoder, steps=args.steps, guidance=args.guidance, execute=args.execute, seed=args.seed, rescale=args.rescale), meta
+    return Controller(model, norms, encoder, steps=args.steps, guidance=args.guidance, execute=args.execute, seed=args.seed, rescale=args.rescale,
+                      guidance_interval=args.guidance_interval), meta
 
 
 def cmd_generate(args: argparse.Namespace) -> dict:
@@ -335,7 +336,7 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     mean = lambda key: round(float(np.mean([p[key] for p in per])), 3)  # noqa: E731
     fall_times = [p["fell_at_s"] for p in per if p["fell_at_s"] is not None]
     return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "episodes": len(per), "seconds": args.seconds,
-            "guidance": controller.guidance, "rescale": controller.rescale, "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
+            "guidance": controller.guidance, "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
             "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
             **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
             "episodes_detail": per}  # fmt: skip
@@ -416,6 +417,8 @@ def _control_args(sp) -> None:
     sp.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     sp.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default: the model's own, 7 for the v2 models, else 3.5)")
     sp.add_argument("--rescale", type=float, default=None, help="guidance rescale phi in [0, 1] (default: the model's own, else 0)")
+    sp.add_argument("--guidance-interval", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="guide only the sampling steps of noise level t/T in [LO, HI] (default: the model's own, else 0 1: every step)")
     sp.add_argument("--execute", type=int, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
@@ -521,6 +524,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
     sp.add_argument("--guidance", type=float, default=None, help="the guidance scale the shipped model samples with by default (else the run's)")
     sp.add_argument("--rescale", type=float, default=None, help="the guidance rescale phi it samples with by default (else the run's, 0)")
+    sp.add_argument("--guidance-interval", type=float, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")
 
     sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")
     sp.add_argument("--prompt", required=True)

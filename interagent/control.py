@@ -16,7 +16,7 @@ import functools
 import json
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import mujoco
@@ -91,7 +91,7 @@ class Episode:
 class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
-                 rescale: float | None = None):  # fmt: skip
+                 rescale: float | None = None, guidance_interval: tuple[float, float] | None = None):  # fmt: skip
         self.model, self.norms, self.text_encoder = model, norms, text_encoder
         cfg = model.cfg
         self.cfg, self.steps = cfg, steps or cfg.sample_steps
@@ -99,6 +99,7 @@ class Controller:
         self.rescale = cfg.guidance_rescale if rescale is None else rescale
         if not 0.0 <= self.rescale <= 1.0:
             raise ValueError(f"the guidance rescale must be in [0, 1], got {self.rescale}")
+        self.guidance_interval = cfg.guidance_interval if guidance_interval is None else replace(cfg, guidance_interval=guidance_interval).guidance_interval
         self.execute = max(1, min(execute, cfg.horizon))
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.seed = seed
@@ -195,7 +196,8 @@ class Controller:
         t1 = time.perf_counter()
         shapes = {"p": (2, self.cfg.horizon, C.PROPRIO_DIM), "e": (2, self.cfg.horizon, self.cfg.extero_dim), "a": (2, self.cfg.horizon, C.ACTION_DIM)}
         x0 = sample(self.model, self.sched, self.text, hist, shapes, steps=self.steps, guidance=self.guidance,
-                    inpaint=self._inpaint(), generator=self.generator, rescale=self.rescale)  # fmt: skip
+                    inpaint=self._inpaint(), generator=self.generator, rescale=self.rescale,
+                    guidance_interval=self.guidance_interval)  # fmt: skip
         t2 = time.perf_counter()
         actions = self.norms["a"].denormalize(x0["a"][0]).numpy()  # (2, m, 28)
         if self.cfg.action == "residual":  # relative to the joint angles of the current state

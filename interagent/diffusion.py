@@ -63,14 +63,17 @@ def guidance_rescale(guided: torch.Tensor, cond: torch.Tensor, phi: float) -> to
 @torch.no_grad()
 def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes: dict[str, tuple], steps: int = 5,
            guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None,
-           rescale: float = 0.0) -> dict:
+           rescale: float = 0.0, guidance_interval: tuple[float, float] = (0.0, 1.0)) -> dict:
     """DDIM (eta = 0) from pure noise in `steps` steps.
 
     Classifier-free guidance: x0 = x0(empty text) + guidance * (x0(text) - x0(empty text));
     guidance 1 is the conditional model alone (one forward pass). `rescale` (phi) blends in the
     guided window rescaled to the conditional one's spread (`guidance_rescale`). `inpaint(x0)
     -> x0` runs on every predicted clean window before the next step (reactive mode overwrites
-    the pinned agent's proprioception there)."""
+    the pinned agent's proprioception there). `guidance_interval` (lo, hi) limits guidance to
+    the steps whose noise level t / (T - 1) lies in [lo, hi] (Kynkaanniemi et al. 2024,
+    "Applying guidance in a limited interval"); the other steps take the conditional model
+    alone, in one forward pass of half the batch."""
     b = text.shape[0]
     x = {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
     ts = torch.linspace(sched.timesteps - 1, 0, steps).round().long()
@@ -81,7 +84,8 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
         hist2 = {k: torch.cat([v, v]) for k, v in hist.items()}
     for i, t in enumerate(ts):
         tt = t.repeat(b)
-        if guidance == 1.0:
+        level = float(t) / max(sched.timesteps - 1, 1)
+        if guidance == 1.0 or not guidance_interval[0] <= level <= guidance_interval[1]:
             x0 = model(x, tt, text, hist)
         else:
             both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), torch.cat([text, torch.zeros_like(text)]), hist2)

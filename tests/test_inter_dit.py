@@ -1,11 +1,14 @@
 """Inter-DiT: sparse IG attention, streams, weight sharing and symmetry, diffusion sampling."""
 
+import json
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 import torch
 
 from interagent.diffusion import CosineSchedule, diffusion_loss, guidance_rescale, sample
-from interagent.model.config import config_names, named_config
+from interagent.model.config import InterDiTConfig, config_names, named_config
 from interagent.model.inter_dit import InterDiT
 from interagent.model.sig_attention import SparseIGAttention
 
@@ -218,6 +221,30 @@ def test_guidance_one_equals_the_conditional_model():
         torch.testing.assert_close(a[k], x0[k])
     b = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=3.5, generator=torch.Generator().manual_seed(0))
     assert (b["a"] - a["a"]).abs().max() > 1e-4
+
+
+def test_a_guidance_interval_guides_only_the_steps_of_its_noise_levels():
+    """Steps outside the interval take the conditional model alone (one pass of the batch);
+    an interval that holds no step equals guidance 1, and (0, 1) is plain guidance."""
+    _, model, hist, text, shapes = _sampling_case()
+    batches = []
+    model.register_forward_pre_hook(lambda m, args: batches.append(args[1].shape[0]))
+    run = lambda g, iv: sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=g,  # noqa: E731
+                               generator=torch.Generator().manual_seed(0), guidance_interval=iv)
+    cond = run(1.0, (0.0, 1.0))
+    for k, v in run(7.0, (0.2, 0.4)).items():  # levels 1, 0.5, 0: none inside
+        torch.testing.assert_close(v, cond[k])
+    batches.clear()
+    late = run(7.0, (0.0, 0.6))
+    assert batches == [2, 4, 4]  # level 1 conditional only; 0.5 and 0 guided (doubled batch)
+    full = run(7.0, (0.0, 1.0))
+    torch.testing.assert_close(full["a"], sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=7.0,
+                                                 generator=torch.Generator().manual_seed(0))["a"])  # fmt: skip
+    assert (late["a"] - full["a"]).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="guidance interval"):
+        _cfg(guidance_interval=(0.8, 0.2))
+    cfg = _cfg(guidance_interval=(0.2, 1.0))
+    assert InterDiTConfig(**json.loads(json.dumps(asdict(cfg)))) == cfg  # as a checkpoint's metadata stores it
 
 
 def test_guidance_rescale_restores_the_conditional_spread():

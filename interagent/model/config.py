@@ -45,6 +45,9 @@ class InterDiTConfig:
     guidance: float = 3.5
     guidance_rescale: float = 0.0
     """phi of the guidance rescale at sampling (diffusion.guidance_rescale; 0: plain guidance)."""
+    guidance_interval: tuple[float, float] = (0.0, 1.0)
+    """Noise levels t / T (lo, hi) of the sampling steps that are guided; the others take the
+    conditional model alone (diffusion.sample)."""
     train_timesteps: int = 1000
     sample_steps: int = 5
     """DDIM steps at sampling."""
@@ -56,6 +59,10 @@ class InterDiTConfig:
             raise ValueError(f"streams must be 1, 2 or 3, not {self.streams}")
         if self.action not in ("residual", "absolute"):
             raise ValueError(f"action must be residual or absolute, not {self.action!r}")
+        lo, hi = (float(v) for v in self.guidance_interval)  # a list, as read back from JSON
+        if not 0.0 <= lo <= hi <= 1.0:
+            raise ValueError(f"the guidance interval must be 0 <= lo <= hi <= 1, got {self.guidance_interval}")
+        object.__setattr__(self, "guidance_interval", (lo, hi))
 
     @property
     def extero_dim(self) -> int:
