@@ -156,8 +156,10 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     for name, a in model.state_dict().items():
         torch.testing.assert_close(a, trainer.ema[name], msg=name)
     # The sampling default can be set for the shipped model.
-    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--guidance", "7", "--json"]) == 0
-    assert load_inter_dit(out)[0].cfg.guidance == 7.0
+    args = ["--guidance", "7", "--guidance-interval", "0.2", "1"]
+    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), *args, "--json"]) == 0
+    shipped = load_inter_dit(out)[0].cfg
+    assert shipped.guidance == 7.0 and shipped.guidance_interval == (0.2, 1.0)
 
 
 def test_the_weights_moving_average_follows_the_weights_and_resumes(tmp_path):
