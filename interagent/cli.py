@@ -415,7 +415,7 @@ def _control_args(sp) -> None:
     sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>)")
     sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
     sp.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
-    sp.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default: the model's own, 7 for the v2 models, else 3.5)")
+    sp.add_argument("--guidance", type=float, default=None, help="classifier-free guidance scale (default: the model's own: 9 for the main model, 7 for the other shipped ones, else 3.5)")
     sp.add_argument("--rescale", type=float, default=None, help="guidance rescale phi in [0, 1] (default: the model's own, else 0)")
     sp.add_argument("--guidance-interval", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                     help="guide only the sampling steps of noise level t/T in [LO, HI] (default: the model's own, else 0 1: every step)")
