@@ -73,7 +73,7 @@ class SparseIGAttention(nn.Module):
 
     def _edge_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
         """W~^K / sqrt(d_h) and W~^V, (H, d_h, 4) each. Without autograd (sampling) they are
-        kept until a parameter changes (in place, or replaced): building them is a quarter of
+        kept until a parameter changes (in place, or replaced): building them is a tenth of
         the layer's time on the CPU."""
         params = (self.k.weight, self.k.bias, self.v.weight, self.v.bias)
         key = tuple((p, p.data_ptr(), p._version) for p in params)
