@@ -39,6 +39,7 @@ class Skeleton:
     local_rot: np.ndarray  # (15, 3, 3) body orientation in its parent frame
     hinges: tuple[tuple[tuple[int, np.ndarray], ...], ...]  # per body: (dof index, axis)
     dof_range: np.ndarray  # (28, 2) radians
+    hinge_axes: np.ndarray  # (28, 3): each DoF's hinge axis, in DOF_NAMES order
 
 
 @lru_cache(maxsize=1)
@@ -60,7 +61,10 @@ def skeleton() -> Skeleton:
                 body_hinges.append((C.DOF_INDEX[model.joint(j).name], model.jnt_axis[j].copy()))
         hinges.append(tuple(body_hinges))
     dof_range = np.array([model.joint(n).range for n in C.DOF_NAMES])
-    return Skeleton(tuple(parent), np.array(offset), np.array(local_rot), tuple(hinges), dof_range)
+    hinge_axes = np.zeros((C.N_DOF, 3))
+    for d, axis in (h for body in hinges for h in body):
+        hinge_axes[d] = axis
+    return Skeleton(tuple(parent), np.array(offset), np.array(local_rot), tuple(hinges), dof_range, hinge_axes)
 
 
 def forward(qpos, qvel=None) -> BodyState:
@@ -72,6 +76,10 @@ def forward(qpos, qvel=None) -> BodyState:
     offset = torch.as_tensor(sk.offset, dtype=dtype)
     local_rot = torch.as_tensor(sk.local_rot, dtype=dtype)
     dof, dof_vel = qpos[..., 7:], qvel[..., 6:]
+    # Every hinge's rotation in one Rodrigues call (..., 28, 3, 3): a call per hinge was most
+    # of this function's time on small batches.
+    axes = torch.as_tensor(sk.hinge_axes, dtype=dtype)
+    hinge_rot = R.axis_angle_to_matrix(axes.expand(dof.shape + (3,)), dof)
     pos, rot, lin, ang = [], [], [], []
     for b, p in enumerate(sk.parent):
         if p < 0:
@@ -83,10 +91,9 @@ def forward(qpos, qvel=None) -> BodyState:
             vb = lin[p] + torch.linalg.cross(ang[p], pb - pos[p], dim=-1)
             rb = rot[p] @ local_rot[b]
             wb = ang[p]
-            for d, axis in sk.hinges[b]:
-                axis_t = torch.as_tensor(axis, dtype=dtype)
-                wb = wb + (rb @ axis_t) * dof_vel[..., d, None]
-                rb = rb @ R.axis_angle_to_matrix(axis_t.expand(dof.shape[:-1] + (3,)), dof[..., d])
+            for d, _ in sk.hinges[b]:
+                wb = wb + (rb @ axes[d]) * dof_vel[..., d, None]
+                rb = rb @ hinge_rot[..., d, :, :]
         pos.append(pb)
         rot.append(rb)
         lin.append(vb)
