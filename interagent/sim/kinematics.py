@@ -37,7 +37,7 @@ class Skeleton:
     parent: tuple[int, ...]  # parent body index, -1 for the pelvis
     offset: np.ndarray  # (15, 3) body position in its parent frame
     local_rot: np.ndarray  # (15, 3, 3) body orientation in its parent frame
-    hinges: tuple[tuple[tuple[int, np.ndarray], ...], ...]  # per body: (dof index, axis)
+    hinges: tuple[tuple[int, ...], ...]  # per body: the DoF indices of its hinges, innermost last
     dof_range: np.ndarray  # (28, 2) radians
     hinge_axes: np.ndarray  # (28, 3): each DoF's hinge axis, in DOF_NAMES order
 
@@ -47,6 +47,7 @@ def skeleton() -> Skeleton:
     model = mujoco.MjModel.from_xml_path(str(C.HUMANOID_XML))
     ids = [model.body(n).id for n in C.BODY_NAMES]
     parent, offset, local_rot, hinges = [], [], [], []
+    hinge_axes = np.zeros((C.N_DOF, 3))
     for bid in ids:
         pid = int(model.body_parentid[bid])
         parent.append(ids.index(pid) if pid in ids else -1)
@@ -58,12 +59,11 @@ def skeleton() -> Skeleton:
         for j in range(model.body_jntadr[bid], model.body_jntadr[bid] + model.body_jntnum[bid]):
             if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
                 assert np.allclose(model.jnt_pos[j], 0), "hinges must sit at the body origin"
-                body_hinges.append((C.DOF_INDEX[model.joint(j).name], model.jnt_axis[j].copy()))
+                d = C.DOF_INDEX[model.joint(j).name]
+                body_hinges.append(d)
+                hinge_axes[d] = model.jnt_axis[j]
         hinges.append(tuple(body_hinges))
     dof_range = np.array([model.joint(n).range for n in C.DOF_NAMES])
-    hinge_axes = np.zeros((C.N_DOF, 3))
-    for d, axis in (h for body in hinges for h in body):
-        hinge_axes[d] = axis
     return Skeleton(tuple(parent), np.array(offset), np.array(local_rot), tuple(hinges), dof_range, hinge_axes)
 
 
@@ -91,7 +91,7 @@ def forward(qpos, qvel=None) -> BodyState:
             vb = lin[p] + torch.linalg.cross(ang[p], pb - pos[p], dim=-1)
             rb = rot[p] @ local_rot[b]
             wb = ang[p]
-            for d, _ in sk.hinges[b]:
+            for d in sk.hinges[b]:
                 wb = wb + (rb @ axes[d]) * dof_vel[..., d, None]
                 rb = rb @ hinge_rot[..., d, :, :]
         pos.append(pb)
