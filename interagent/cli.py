@@ -52,7 +52,8 @@ def cmd_bench_physics(args: argparse.Namespace) -> dict:
 def cmd_motions_build(args: argparse.Namespace) -> dict:
     from interagent.motion.dataset import build_dataset
 
-    return build_dataset(args.out, n_clips=args.clips, seed=args.seed, workers=args.workers, progress=not args.json)
+    return build_dataset(args.out, n_clips=args.clips, seed=args.seed, workers=args.workers, progress=not args.json,
+                         **({"version": args.version} if args.version else {}))  # fmt: skip
 
 
 def cmd_motions_list(args: argparse.Namespace) -> dict:
@@ -112,7 +113,7 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
     if args.lr is not None:
         trainer.set_lr(args.lr)
     if args.init and not trainer.iteration:
-        trainer.warm_start(args.init)
+        trainer.warm_start(args.init, other_library=args.init_other_library)
         print(f"warm start from {args.init} ({trainer.env_steps} env steps of experience)")
     if trainer.iteration:
         print(f"resuming {args.run} at iteration {trainer.iteration} ({trainer.env_steps} env steps)")
@@ -449,6 +450,7 @@ def _parser() -> argparse.ArgumentParser:
     sp = add(track, "train", cmd_track_train, "train (or resume) the tracker with PPO")
     sp.add_argument("--run", default="runs/tracker", help="run folder; an existing one is resumed")
     sp.add_argument("--init", default=None, help="start a new run from a shipped policy, e.g. checkpoints/tracker.safetensors")
+    sp.add_argument("--init-other-library", action="store_true", help="let --init take a policy of another motion library version")
     sp.add_argument("--steps", type=int, default=40_000_000, help="total env steps")
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--envs", type=int, default=128, help="simulated pairs")
@@ -560,6 +562,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--clips", type=int, default=1200, help="number of clips")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--workers", type=int, default=2, help="processes")
+    sp.add_argument("--version", type=int, default=None,
+                    help="generator version (default: the newest; 1 is the library the shipped Inter-DiT rollouts came from)")
     for name, fn, text in [("list", cmd_motions_list, "counts per kind and split"),
                            ("show", cmd_motions_show, "one clip's texts and parameters")]:  # fmt: skip
         sp = add(motions, name, fn, text)

@@ -108,6 +108,30 @@ def test_interactions_really_interact():
     assert d[-1] > d[0] + 0.2
 
 
+def test_generator_version_2_changes_the_approach_walk_only():
+    """Version 2 walks with double support, sway and at walking pace; every other kind is the
+    same clip as in version 1 (the library the shipped Inter-DiT rollouts came from)."""
+    for kind in ("handshake", "circle", "kick"):
+        p = L.sample_params(kind, np.random.default_rng(4))
+        old, new = (L.generate(kind, p, "c", [], version=v)[0] for v in (1, 2))
+        np.testing.assert_array_equal(old.dof, new.dof)
+        np.testing.assert_array_equal(old.root_pos, new.root_pos)
+    p = L.sample_params("approach", np.random.default_rng(4))
+    gait = {}
+    for v in (1, 2):
+        clip, diag = L.generate("approach", p, "a", [], version=v)
+        planted = diag["planted"][:, 0]  # (T, 2 feet) of agent 0
+        speed = np.linalg.norm(np.diff(clip.root_pos[:, 0, :2], axis=0), axis=-1) * clip.fps
+        swings = np.flatnonzero(np.diff((~planted).any(1).astype(int)) == 1)  # frames a swing starts
+        walked = np.linalg.norm(clip.root_pos[-1, 0, :2] - clip.root_pos[0, 0, :2])
+        gait[v] = dict(peak=speed.max(), swings=len(swings), walked=walked, both=planted.all(1)[swings[0] : swings[-1]].sum())
+    assert gait[1]["both"] == 0 and gait[2]["both"] >= (gait[2]["swings"] - 1) * 4  # 0.15 s = 4.5 frames each
+    assert gait[2]["peak"] < 1.0 < gait[1]["peak"]
+    assert 0.4 < gait[2]["walked"] < gait[1]["walked"]
+    with pytest.raises(ValueError, match="generator version 7"):
+        L.generate("approach", p, "a", [], version=7)
+
+
 def test_unknown_kind_and_clip_are_named():
     with pytest.raises(KeyError, match="dragon_dance"):
         L.sample_params("dragon_dance", np.random.default_rng(0))

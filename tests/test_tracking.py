@@ -310,8 +310,13 @@ def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
     torch.testing.assert_close(other.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
     # ... but not a run on another version of the library
     checkpoint.save(tmp_path / "v0.safetensors", *_with_meta(tmp_path / "p.safetensors", data_version="v0"))
-    with pytest.raises(checkpoint.CheckpointError, match="motion library 'v0'"):
+    with pytest.raises(checkpoint.CheckpointError, match="motion library 'v0'.*--init-other-library"):
         Trainer(bank, _tiny_cfg(), tmp_path / "run4", data_version="v1").warm_start(tmp_path / "v0.safetensors")
+    # unless asked to fine-tune it onto the new library, which the lineage then records
+    moved = Trainer(bank, _tiny_cfg(), tmp_path / "run5", data_version="v1")
+    moved.warm_start(tmp_path / "v0.safetensors", other_library=True)
+    torch.testing.assert_close(moved.model.act(obs, deterministic=True), first.model.act(obs, deterministic=True))
+    assert moved.warm_start_from["data_version"] == "v0"
 
 
 def _with_meta(path, **changes):
@@ -327,7 +332,7 @@ def test_track_train_takes_some_kinds_only(tmp_path):
 
     lib = build_dataset(tmp_path / "v1", n_clips=3 * len(L.KINDS), seed=0, workers=1, progress=False)["path"]
     bank, version = _bank("train", path=lib, kinds=["hug", "kick"])
-    assert set(bank.kinds) == {"hug", "kick"} and version == "v1"
+    assert set(bank.kinds) == {"hug", "kick"} and version == f"v{L.GENERATOR_VERSION}"
     with pytest.raises(ValueError, match="no train clips of kind.*moonwalk"):
         _bank("train", path=lib, kinds=["hug", "moonwalk"])
 
@@ -440,3 +445,20 @@ def test_a_blown_up_simulation_ends_its_episode_with_finite_numbers(bank):
     assert (reward[1] == 0).all() and (reward[[0, 2]] > 0).all()
     assert torch.isfinite(obs).all()
     assert [e["unstable"] for e in env.pop_finished()] == [True]
+
+
+def test_collection_defaults_to_the_library_its_tracker_learnt(tmp_path, monkeypatch):
+    from interagent.motion.dataset import build_dataset
+    from interagent.tracking.collect import tracker_library
+    from interagent.tracking.ppo import KIND
+
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path))
+    for v in (1, 2):
+        build_dataset(tmp_path / "motions" / f"v{v}", n_clips=len(L.KINDS), seed=0, workers=1, progress=False, version=v)
+    ckpt = tmp_path / "t.safetensors"
+    for version, expected in (("v1", "v1"), ("", "v2")):  # no version recorded: the newest library
+        checkpoint.save(ckpt, {"x": torch.zeros(1)}, {"kind": KIND, "data_version": version})
+        assert tracker_library(ckpt).path == tmp_path / "motions" / expected
+    checkpoint.save(ckpt, {"x": torch.zeros(1)}, {"kind": KIND, "data_version": "v9"})
+    with pytest.raises(FileNotFoundError, match="no motion library v9.*motions build --version 9"):
+        tracker_library(ckpt)

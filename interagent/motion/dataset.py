@@ -1,6 +1,6 @@
 """The versioned motion library on disk: build it, list it, load clips.
 
-Layout of `data/motions/v<GENERATOR_VERSION>/`:
+Layout of `data/motions/v<version>/` (the generator's newest version by default):
   manifest.json     version, seed, clip count, counts per kind and split, quality statistics
   <split>.npz       the clips of one split, concatenated: root_pos, root_quat, dof, offsets, meta
   paraphrases.json  held-out paraphrased texts per kind, and one per test clip
@@ -38,15 +38,15 @@ def split_of(index: int) -> str:
     return "test" if index % 10 == 0 else "val" if index % 10 == 1 else "train"
 
 
-def version_name() -> str:
-    return f"v{L.GENERATOR_VERSION}"
+def version_name(version: int = L.GENERATOR_VERSION) -> str:
+    return f"v{version}"
 
 
-def _build_clip(task: tuple[int, str, int]) -> tuple[MotionClip, dict]:
+def _build_clip(task: tuple[int, str, int, int]) -> tuple[MotionClip, dict]:
     """Generate one clip and push the agents apart until they no longer interpenetrate."""
     from interagent.motion.validate import PENETRATION_TOL
 
-    seed, kind, index = task
+    seed, kind, index, version = task
     rng = np.random.default_rng([seed, list(L.KINDS).index(kind), index])
     params = L.sample_params(kind, rng)
     texts = L.pick_texts(kind, params["hand"], rng)
@@ -54,7 +54,7 @@ def _build_clip(task: tuple[int, str, int]) -> tuple[MotionClip, dict]:
     checker = _checker()
     found = 0
     for attempt in range(MAX_FIX_TRIES):
-        clip, diag = L.generate(kind, params, clip_id, texts)
+        clip, diag = L.generate(kind, params, clip_id, texts, version)
         report = checker.check(clip, diag["planted"])
         if report["penetration_m"] <= PENETRATION_TOL:
             break
@@ -78,18 +78,21 @@ def _checker():
     return _CHECKER
 
 
-def _tasks(n_clips: int, seed: int) -> list[tuple[int, str, int]]:
+def _tasks(n_clips: int, seed: int, version: int = L.GENERATOR_VERSION) -> list[tuple[int, str, int, int]]:
     kinds = list(L.KINDS)
     per = [n_clips // len(kinds) + (1 if k < n_clips % len(kinds) else 0) for k in range(len(kinds))]
-    return [(seed, kind, i) for kind, n in zip(kinds, per) for i in range(n)]
+    return [(seed, kind, i, version) for kind, n in zip(kinds, per) for i in range(n)]
 
 
-def build_dataset(out: str | Path | None = None, n_clips: int = 1200, seed: int = 0, workers: int = 2, progress: bool = True) -> dict:
-    """Generate, check and write the library; returns the manifest."""
+def build_dataset(out: str | Path | None = None, n_clips: int = 1200, seed: int = 0, workers: int = 2, progress: bool = True,
+                  version: int = L.GENERATOR_VERSION) -> dict:  # fmt: skip
+    """Generate, check and write the library of generator `version`; returns the manifest."""
     if n_clips < len(L.KINDS):
         raise ValueError(f"--clips must be at least {len(L.KINDS)} (one per kind), got {n_clips}")
-    out = Path(out) if out else paths.data_dir() / "motions" / version_name()
-    tasks = _tasks(n_clips, seed)
+    if version not in L.VERSIONS:
+        raise ValueError(f"unknown motion generator version {version}; known: {', '.join(map(str, L.VERSIONS))}")
+    out = Path(out) if out else paths.data_dir() / "motions" / version_name(version)
+    tasks = _tasks(n_clips, seed, version)
     start = time.time()
     results = []
     # One worker builds in this process: no fork, which could deadlock a process whose other
@@ -104,10 +107,10 @@ def build_dataset(out: str | Path | None = None, n_clips: int = 1200, seed: int 
         print(file=sys.stderr)
     by_split: dict[str, list[MotionClip]] = {s: [] for s in SPLITS}
     reports: dict[str, dict] = {}
-    for (_, kind, index), (clip, report) in zip(tasks, results):
+    for (_, kind, index, _), (clip, report) in zip(tasks, results):
         by_split[split_of(index)].append(clip)
         reports[clip.clip_id] = report
-    manifest = _manifest(by_split, reports, n_clips, seed, time.time() - start)
+    manifest = _manifest(by_split, reports, n_clips, seed, time.time() - start, version)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
     try:
@@ -124,7 +127,7 @@ def build_dataset(out: str | Path | None = None, n_clips: int = 1200, seed: int 
     return dict(manifest, path=str(out))
 
 
-def _manifest(by_split, reports, n_clips, seed, seconds) -> dict:
+def _manifest(by_split, reports, n_clips, seed, seconds, version) -> dict:
     counts = {kind: {s: 0 for s in SPLITS} for kind in L.KINDS}
     frames = {kind: [] for kind in L.KINDS}
     for split, clips in by_split.items():
@@ -134,8 +137,8 @@ def _manifest(by_split, reports, n_clips, seed, seconds) -> dict:
     rep = list(reports.values())
     stat = lambda key, fn=np.mean: round(float(fn([r[key] for r in rep])), 4)  # noqa: E731
     return {
-        "version": version_name(),
-        "generator_version": L.GENERATOR_VERSION,
+        "version": version_name(version),
+        "generator_version": version,
         "seed": seed,
         "clips": n_clips,
         "fps": L.FPS,
@@ -210,6 +213,15 @@ class MotionLibrary:
         return cls(path, manifest, splits, paraphrases)
 
     @classmethod
+    def open_version(cls, version: str) -> MotionLibrary:
+        """The library of one generator version under data/motions (e.g. the one a tracker learnt)."""
+        path = paths.data_dir() / "motions" / version
+        if not (path / "manifest.json").is_file():
+            number = version[1:] if version[1:].isdigit() else "N"
+            raise FileNotFoundError(f"no motion library {version} at {path}; build it with `interagent motions build --version {number}`")
+        return cls.open(path)
+
+    @classmethod
     def open_default(cls) -> MotionLibrary:
         root = paths.data_dir() / "motions"
         versions = sorted((p for p in root.glob("v*") if (p / "manifest.json").is_file()), key=lambda p: int(p.name[1:]) if p.name[1:].isdigit() else -1)
@@ -261,8 +273,8 @@ class PreviewLibrary:
 
     def __init__(self, per_kind: int = 1, seed: int = 0):
         self._clips = {}
-        for seed_, kind, index in _tasks(per_kind * len(L.KINDS), seed):
-            clip, _ = _build_clip((seed_, kind, index))
+        for task in _tasks(per_kind * len(L.KINDS), seed):
+            clip, _ = _build_clip(task)
             self._clips[clip.clip_id] = clip
 
     def clip_ids(self, split: str | None = None) -> list[str]:

@@ -23,7 +23,11 @@ from interagent.motion.texts import TRAIN, fill
 from interagent.sim import constants as C
 
 env = rig.envelope
-GENERATOR_VERSION = 1
+# Version 2 gave `approach` a walk a tracker can follow (below); every other kind is the same
+# clip for clip. Version 1 still builds (`motions build --version 1`): it is the library the
+# shipped Inter-DiT models' rollouts were collected on.
+GENERATOR_VERSION = 2
+VERSIONS = (1, 2)
 FPS = C.CONTROL_HZ
 FACE = np.array([0.0, 0.0, 0.44])  # the face, in the torso frame (head pivot 0.34 + 0.1)
 GUARD = {"right": np.array([0.24, -0.11, 0.34]), "left": np.array([0.24, 0.11, 0.34])}  # fists, torso frame
@@ -229,18 +233,28 @@ def dance(t, p):
     return a, b
 
 
+# version -> (start gap over the final distance, its growth with amp, mean walking speed m/s,
+# seconds per swing, double support s, sideways sway). Version 1 walked 1-1.75 m per agent at
+# 0.9 m/s (1.35 at the peak) in 0.38 s swings with no double support and no sway: 158 steps a
+# minute with both feet never planted together, which no tracker learnt in 10M steps (0 % of
+# the clips). Version 2 walks 0.5-0.9 m at 0.45 m/s in 0.45 s swings, both feet planted for
+# 0.15 s between them, the pelvis swaying over the stance foot.
+_APPROACH_GAIT = {1: (2.0, 1.5, 0.9, 0.38, 0.0, 0.0), 2: (1.0, 0.8, 0.45, 0.45, 0.15, 0.8)}
+
+
 def approach(t, p):
-    d_far = p["distance"] + 2.0 + 1.5 * p["amp"]
+    gap, gap_amp, speed, step_time, double_support, sway = _APPROACH_GAIT[p["version"]]
+    d_far = p["distance"] + gap + gap_amp * p["amp"]
     a, b = _pair(t, d_far, p["height"] - 0.02)
     dist = (d_far - p["distance"]) / 2
     for perf, delay in ((a, 0.0), (b, p["delay"])):
-        walk_time = dist / 0.9
+        walk_time = dist / speed
         s = rig.smoothstep((t - 0.3 - delay) / walk_time)
         _move(perf, dist * s)
         phase = 2 * np.pi * dist * s / 1.1
         for side in ("right", "left"):
             perf.arm[side][:, 0] += 0.3 * SIGN[side] * np.sin(phase)
-        perf.step_time = 0.38
+        perf.step_time, perf.double_support, perf.sway = step_time, double_support, sway
     _look_at_each_other(a, b)
     return a, b
 
@@ -401,13 +415,15 @@ def pick_texts(kind: str, hand: str, rng: np.random.Generator, n: int = 3) -> li
     return [fill(pool[i], hand) for i in sorted(idx)]
 
 
-def generate(kind: str, params: dict, clip_id: str, texts: list[str]) -> tuple[MotionClip, dict]:
-    """Solve one clip. Returns the clip and its authoring diagnostics."""
+def generate(kind: str, params: dict, clip_id: str, texts: list[str], version: int = GENERATOR_VERSION) -> tuple[MotionClip, dict]:
+    """Solve one clip as generator `version` authors it. Returns the clip and its diagnostics."""
+    if version not in VERSIONS:
+        raise ValueError(f"unknown motion generator version {version}; known: {', '.join(map(str, VERSIONS))}")
     fn, duration, _ = KINDS[kind]
     speed = params["speed"]
     n = int(round(duration / speed * FPS)) + 1
     t_nominal = np.arange(n) / FPS * speed
-    perfs = fn(t_nominal, params)
+    perfs = fn(t_nominal, dict(params, version=version))
     solved = [perf.solve() for perf in perfs]
     if params["actor"] == 1:
         solved = solved[::-1]

@@ -46,6 +46,8 @@ class Performer:
         self.foot_override: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # side -> (ankle targets, weight)
         self.step_time = 0.4  # seconds per swing
         self.step_height = 0.07
+        self.double_support = 0.0  # seconds both feet stay planted between two swings
+        self.sway = 0.0  # share of the way the pelvis shifts sideways over the supporting foot
 
     # ---- authoring helpers -------------------------------------------------------------
     @property
@@ -95,9 +97,11 @@ class Performer:
         fyaw = np.zeros((n, 2))
         planted = np.ones((n, 2), dtype=bool)
         swing = None  # (side, start frame, from xy, to xy, from yaw, to yaw)
+        rest = max(int(round(self.double_support / dt)), 0)
+        free_from = 0  # the first frame a new swing may start
         f = 0
         while f < n:
-            if swing is None:
+            if swing is None and f >= free_from:
                 ahead = f + swing_frames
                 err = [np.linalg.norm(nominal(ahead, s) - plant[s]) + 0.25 * abs(_wrap(self.yaw[min(ahead, n - 1)] - plant_yaw[s])) for s in range(2)]
                 s = int(np.argmax(err))
@@ -117,6 +121,7 @@ class Performer:
                 if u >= 1.0:
                     plant[s], plant_yaw[s] = b, yb
                     swing = None
+                    free_from = f + 1 + rest
             f += 1
         pos[..., 2] += rig.ANKLE_HEIGHT
         return pos, fyaw, planted
@@ -125,6 +130,9 @@ class Performer:
         """-> dict(root_pos (T, 3), root_quat (T, 4), dof (T, 28), planted (T, 2), reach_error (T,))."""
         n = self.n
         dof = np.zeros((n, C.N_DOF))
+        feet, foot_yaw, planted = self.plan_feet()
+        if self.sway:
+            self.xy = self.xy + self.sway * _support_shift(self.xy, self.yaw, feet, planted, float(self.t[1] - self.t[0]))
         root_pos, root_rot, torso_pos, torso_rot = self.frames()
         dof[:, _idx(["abdomen_y", "abdomen_x", "abdomen_z"])] = self.spine
         neck = self.neck.copy()
@@ -156,7 +164,6 @@ class Performer:
                 angles = base + beta * (ik - base)
                 reach_error = np.maximum(reach_error, err * (weight_max > 0.99))
             dof[:, _idx(_ARM_DOFS[side])] = angles
-        feet, foot_yaw, planted = self.plan_feet()
         for k, side in enumerate(SIDES):
             ankle = feet[:, k]
             if side in self.foot_override:
@@ -172,6 +179,23 @@ class Performer:
         root_pos = root_pos.copy()
         root_pos[:, 2] -= lowest
         return {"root_pos": root_pos, "root_quat": root_quat, "dof": dof, "planted": planted, "reach_error": reach_error}
+
+
+def _support_shift(xy, yaw, feet, planted, dt: float, lead_s: float = 0.08) -> np.ndarray:
+    """Sideways offset (T, 2) from the pelvis to the centre of support: the planted foot in
+    single support, the feet's midpoint in double support. Smoothed over `lead_s` so the weight
+    moves over the stance foot just before the other one lifts, as in walking; only the part
+    across the heading is kept, so the pelvis sways and does not surge."""
+    w = planted.astype(np.float64)
+    w[w.sum(1) == 0] = 1.0
+    centre = (feet[..., :2] * w[..., None]).sum(1) / w.sum(1)[:, None]
+    k = np.arange(-3 * int(round(lead_s / dt)), 3 * int(round(lead_s / dt)) + 1)
+    kernel = np.exp(-0.5 * (k * dt / lead_s) ** 2)
+    kernel /= kernel.sum()
+    pad = np.pad(centre - xy, ((len(k) // 2, len(k) // 2), (0, 0)), mode="edge")
+    offset = np.stack([np.convolve(pad[:, i], kernel, mode="valid") for i in range(2)], -1)
+    side = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
+    return (offset * side).sum(-1, keepdims=True) * side
 
 
 def _blend_about(centre: np.ndarray, p0: np.ndarray, p1: np.ndarray, w: np.ndarray) -> np.ndarray:

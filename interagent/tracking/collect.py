@@ -187,11 +187,23 @@ def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summ
     tmp.rename(path)
 
 
+def tracker_library(checkpoint_path: str | Path):
+    """The motion library a tracker learnt (its data version under data/motions), whichever
+    version is newest: a collection's default, so a tracker rolls out the clips it tracks."""
+    from interagent import checkpoint
+    from interagent.motion.dataset import MotionLibrary
+    from interagent.tracking.ppo import KIND
+
+    version = checkpoint.load(checkpoint_path, KIND, hint="interagent track train")[1].get("data_version")
+    return MotionLibrary.open_version(version) if version else MotionLibrary.open_default()
+
+
 def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = CollectConfig(), splits=("train", "val", "test"),
             motions: str | None = None, workers: int = 2, limit: int | None = None, progress: bool = True) -> dict:
     from interagent.motion.dataset import MotionLibrary
 
-    lib = MotionLibrary.open(motions) if motions else MotionLibrary.open_default()
+    lib = MotionLibrary.open(motions) if motions else tracker_library(checkpoint_path)
+    motions = str(lib.path)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ids, split_of = [], {}

@@ -174,18 +174,22 @@ class Trainer:
         }  # fmt: skip
         return tensors, meta
 
-    def warm_start(self, path: str | Path) -> None:
+    def warm_start(self, path: str | Path, other_library: bool = False) -> None:
         """Start a new run from a shipped policy (actor, observation statistics, action spread;
         the critic learns afresh). The clips may differ (a run on some kinds only starts from a
-        policy of all of them); a policy of another motion library version is refused."""
+        policy of all of them); a policy of another motion library version is refused unless
+        `other_library` (fine-tuning a policy onto a new library: its inputs are the same)."""
         tensors, meta = checkpoint.load(path, KIND, hint="interagent track train")
-        if self.data_version and meta.get("data_version") != self.data_version:
-            raise checkpoint.CheckpointError(f"{path} was trained on motion library {meta.get('data_version')!r}, this run uses {self.data_version!r}")
+        if not other_library and self.data_version and meta.get("data_version") != self.data_version:
+            raise checkpoint.CheckpointError(f"{path} was trained on motion library {meta.get('data_version')!r}, this run uses {self.data_version!r}"
+                                             " (--init-other-library fine-tunes it onto this one)")  # fmt: skip
         state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
         self.model.load_state_dict(state, strict=False)
         self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
         self.warm_start_from = {"path": str(path), "env_steps": self.env_steps, "clips": len(meta.get("clip_ids", [])),
                                 "before": meta.get("warm_start_from")}  # fmt: skip
+        if meta.get("data_version") != self.data_version:
+            self.warm_start_from["data_version"] = meta.get("data_version")
 
     def set_lr(self, lr: float) -> None:
         self.lr = lr
