@@ -16,7 +16,7 @@ import functools
 import json
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from interagent.diffusion import CosineSchedule, sample
+from interagent.model.config import checked_interval
 from interagent.model.data import state_features
 from interagent.motion.clip import MotionClip
 from interagent.sim import constants as C
@@ -99,7 +100,7 @@ class Controller:
         self.rescale = cfg.guidance_rescale if rescale is None else rescale
         if not 0.0 <= self.rescale <= 1.0:
             raise ValueError(f"the guidance rescale must be in [0, 1], got {self.rescale}")
-        self.guidance_interval = cfg.guidance_interval if guidance_interval is None else replace(cfg, guidance_interval=guidance_interval).guidance_interval
+        self.guidance_interval = cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval)
         self.execute = max(1, min(execute, cfg.horizon))
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.seed = seed

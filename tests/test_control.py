@@ -102,6 +102,9 @@ def test_prompt_errors_are_named():
         c.set_prompt(42)
     with pytest.raises(ValueError, match="guidance rescale"):
         Controller(c.model, c.norms, c.text_encoder, rescale=1.5)
+    with pytest.raises(ValueError, match="guidance interval"):
+        Controller(c.model, c.norms, c.text_encoder, guidance_interval=(0.9, 0.1))
+    assert Controller(c.model, c.norms, c.text_encoder, guidance_interval=[0, 1]).guidance_interval == (0.0, 1.0)
 
 
 def test_episode_round_trip_and_corrupt_file(tmp_path):

@@ -9,6 +9,15 @@ from interagent.features import RS_DIM
 from interagent.sim import constants as C
 
 
+def checked_interval(interval) -> tuple[float, float]:
+    """A guidance interval (lo, hi) of noise levels as floats (a list, as read back from JSON,
+    is fine); refused unless 0 <= lo <= hi <= 1."""
+    lo, hi = (float(v) for v in interval)
+    if not 0.0 <= lo <= hi <= 1.0:
+        raise ValueError(f"the guidance interval must be 0 <= lo <= hi <= 1, got {tuple(interval)}")
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class InterDiTConfig:
     extero: str = "sig"
@@ -59,10 +68,7 @@ class InterDiTConfig:
             raise ValueError(f"streams must be 1, 2 or 3, not {self.streams}")
         if self.action not in ("residual", "absolute"):
             raise ValueError(f"action must be residual or absolute, not {self.action!r}")
-        lo, hi = (float(v) for v in self.guidance_interval)  # a list, as read back from JSON
-        if not 0.0 <= lo <= hi <= 1.0:
-            raise ValueError(f"the guidance interval must be 0 <= lo <= hi <= 1, got {self.guidance_interval}")
-        object.__setattr__(self, "guidance_interval", (lo, hi))
+        object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
 
     @property
     def extero_dim(self) -> int:
