@@ -3,9 +3,10 @@
 A `Performer` holds per-frame intentions in the world frame (where the pelvis goes and faces,
 how the spine bends, where each hand should be, where to look) and turns them into MuJoCo
 coordinates with the rig's IK. Feet come from a footstep planner that keeps each foot planted
-until the pelvis has moved away from it, then swings it to its new place, one foot at a time;
-a planted foot does not slide. The root height is finally shifted so that the lowest sole
-corner touches the floor in every frame.
+until the pelvis has moved away from it, then swings it to its new place, one foot at a time
+(with `double_support` seconds of both feet planted between swings, if set); a planted foot
+does not slide. With `sway` set, the pelvis shifts sideways over the supporting foot. The root
+height is finally shifted so that the lowest sole corner touches the floor in every frame.
 """
 
 from __future__ import annotations
