@@ -100,6 +100,9 @@ def _ddp_worker(rank, world, folder, init_file, out):
     losses.append(trainer.train_step()["loss"])
     if rank == 0:
         torch.save({"losses": losses, "grads": grads}, out / "ddp.pt")
+    # Both ranks reach here before either tears gloo down: a rank that closes its connections
+    # while the other still uses them aborts it (seen once under heavy load).
+    torch.distributed.barrier()
     torch.distributed.destroy_process_group()
 
 
