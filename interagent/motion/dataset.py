@@ -15,12 +15,12 @@ build never damages the library that was there.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import shutil
 import sys
 import tempfile
 import time
 from contextlib import nullcontext
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,12 @@ def _build_clip(task: tuple[int, str, int, int]) -> tuple[MotionClip, dict]:
 _CHECKER = None
 
 
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one per worker process: the workers are the parallelism
+
+
 def _checker():
     global _CHECKER  # one MuJoCo world per worker process
     if _CHECKER is None:
@@ -89,15 +95,14 @@ def build_dataset(out: str | Path | None = None, n_clips: int = 1200, seed: int 
     """Generate, check and write the library of generator `version`; returns the manifest."""
     if n_clips < len(L.KINDS):
         raise ValueError(f"--clips must be at least {len(L.KINDS)} (one per kind), got {n_clips}")
-    if version not in L.VERSIONS:
-        raise ValueError(f"unknown motion generator version {version}; known: {', '.join(map(str, L.VERSIONS))}")
+    L.check_version(version)
     out = Path(out) if out else paths.data_dir() / "motions" / version_name(version)
     tasks = _tasks(n_clips, seed, version)
     start = time.time()
     results = []
-    # One worker builds in this process: no fork, which could deadlock a process whose other
-    # threads (torch.compile's, OpenMP's) hold locks at the moment of forking.
-    with Pool(workers) if workers > 1 else nullcontext() as pool:
+    # Workers are spawned, never forked: a fork copies a process whose other threads (OpenMP's,
+    # torch.compile's) may hold locks, and the child's first parallel op then waits forever.
+    with multiprocessing.get_context("spawn").Pool(workers, _one_thread) if workers > 1 else nullcontext() as pool:
         for k, res in enumerate(pool.imap(_build_clip, tasks, chunksize=4) if pool else map(_build_clip, tasks)):
             results.append(res)
             if progress and (k + 1) % 50 == 0 or k + 1 == len(tasks):

@@ -415,10 +415,15 @@ def pick_texts(kind: str, hand: str, rng: np.random.Generator, n: int = 3) -> li
     return [fill(pool[i], hand) for i in sorted(idx)]
 
 
-def generate(kind: str, params: dict, clip_id: str, texts: list[str], version: int = GENERATOR_VERSION) -> tuple[MotionClip, dict]:
-    """Solve one clip as generator `version` authors it. Returns the clip and its diagnostics."""
+def check_version(version: int) -> None:
+    """Refuse a generator version that does not exist, naming those that do."""
     if version not in VERSIONS:
         raise ValueError(f"unknown motion generator version {version}; known: {', '.join(map(str, VERSIONS))}")
+
+
+def generate(kind: str, params: dict, clip_id: str, texts: list[str], version: int = GENERATOR_VERSION) -> tuple[MotionClip, dict]:
+    """Solve one clip as generator `version` authors it. Returns the clip and its diagnostics."""
+    check_version(version)
     fn, duration, _ = KINDS[kind]
     speed = params["speed"]
     n = int(round(duration / speed * FPS)) + 1

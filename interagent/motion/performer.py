@@ -64,10 +64,11 @@ class Performer:
         weight = np.broadcast_to(np.asarray(weight, dtype=np.float64), (self.n,)).copy()
         (self.reach_world if frame == "world" else self.reach_torso)[side] = (target, weight)
 
-    def frames(self):
-        """World pose of the pelvis and the torso per frame: (root_pos, R_root, torso_pos, R_torso)."""
+    def frames(self, xy: np.ndarray | None = None):
+        """World pose of the pelvis and the torso per frame: (root_pos, R_root, torso_pos, R_torso),
+        with the pelvis at `xy` (T, 2) if given, else at the planned `self.xy`."""
         root_rot = rig.rot_z(self.yaw) @ rig.rot_y(self.pitch)
-        root_pos = np.concatenate([self.xy, self.height[:, None]], -1)
+        root_pos = np.concatenate([self.xy if xy is None else xy, self.height[:, None]], -1)
         torso_rot = root_rot @ rig.euler_yxz(self.spine[:, 0], self.spine[:, 1], self.spine[:, 2])
         torso_pos = root_pos + root_rot @ rig.TORSO_OFFSET
         return root_pos, root_rot, torso_pos, torso_rot
@@ -132,9 +133,8 @@ class Performer:
         n = self.n
         dof = np.zeros((n, C.N_DOF))
         feet, foot_yaw, planted = self.plan_feet()
-        if self.sway:
-            self.xy = self.xy + self.sway * _support_shift(self.xy, self.yaw, feet, planted, float(self.t[1] - self.t[0]))
-        root_pos, root_rot, torso_pos, torso_rot = self.frames()
+        xy = self.xy + self.sway * _support_shift(self.xy, self.yaw, feet, planted, float(self.t[1] - self.t[0])) if self.sway else None
+        root_pos, root_rot, torso_pos, torso_rot = self.frames(xy)
         dof[:, _idx(["abdomen_y", "abdomen_x", "abdomen_z"])] = self.spine
         neck = self.neck.copy()
         if self.look_at is not None:
@@ -190,7 +190,8 @@ def _support_shift(xy, yaw, feet, planted, dt: float, lead_s: float = 0.08) -> n
     w = planted.astype(np.float64)
     w[w.sum(1) == 0] = 1.0
     centre = (feet[..., :2] * w[..., None]).sum(1) / w.sum(1)[:, None]
-    k = np.arange(-3 * int(round(lead_s / dt)), 3 * int(round(lead_s / dt)) + 1)
+    half = 3 * int(round(lead_s / dt))
+    k = np.arange(-half, half + 1)
     kernel = np.exp(-0.5 * (k * dt / lead_s) ** 2)
     kernel /= kernel.sum()
     pad = np.pad(centre - xy, ((len(k) // 2, len(k) // 2), (0, 0)), mode="edge")

@@ -30,10 +30,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
-from multiprocessing import Pool
 from pathlib import Path
 
 import numpy as np
@@ -225,7 +225,7 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     jobs = [(k, ids[i : i + cfg.clips_per_shard], split_of, str(checkpoint_path), motions, cfg, str(out_dir))
             for k, i in enumerate(range(0, len(ids), cfg.clips_per_shard))]  # fmt: skip
     start, summaries = time.time(), []
-    with Pool(max(1, workers)) as pool:
+    with multiprocessing.get_context("spawn").Pool(max(1, workers)) as pool:  # spawned: see motion.dataset.build_dataset
         for k, s in enumerate(pool.imap(_shard_job, jobs)):
             summaries.append(s)
             if progress:

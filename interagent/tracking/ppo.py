@@ -180,16 +180,17 @@ class Trainer:
         policy of all of them); a policy of another motion library version is refused unless
         `other_library` (fine-tuning a policy onto a new library: its inputs are the same)."""
         tensors, meta = checkpoint.load(path, KIND, hint="interagent track train")
-        if not other_library and self.data_version and meta.get("data_version") != self.data_version:
-            raise checkpoint.CheckpointError(f"{path} was trained on motion library {meta.get('data_version')!r}, this run uses {self.data_version!r}"
+        version = meta.get("data_version")
+        if not other_library and self.data_version and version != self.data_version:
+            raise checkpoint.CheckpointError(f"{path} was trained on motion library {version!r}, this run uses {self.data_version!r}"
                                              " (--init-other-library fine-tunes it onto this one)")  # fmt: skip
         state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
         self.model.load_state_dict(state, strict=False)
         self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
         self.warm_start_from = {"path": str(path), "env_steps": self.env_steps, "clips": len(meta.get("clip_ids", [])),
                                 "before": meta.get("warm_start_from")}  # fmt: skip
-        if meta.get("data_version") != self.data_version:
-            self.warm_start_from["data_version"] = meta.get("data_version")
+        if version != self.data_version:
+            self.warm_start_from["data_version"] = version
 
     def set_lr(self, lr: float) -> None:
         self.lr = lr
