@@ -109,6 +109,8 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
         cfg = PPOConfig(env=EnvConfig(num_envs=args.envs, threads=args.threads), total_env_steps=args.steps, seed=args.seed)
     if args.lr is not None or args.target_kl is not None:  # new settings, also for a resumed run
         cfg = replace(cfg, lr=args.lr if args.lr is not None else cfg.lr, target_kl=args.target_kl if args.target_kl is not None else cfg.target_kl)
+    if args.curriculum_floor is not None:
+        cfg = replace(cfg, env=replace(cfg.env, curriculum_floor=args.curriculum_floor))
     trainer = Trainer(bank, cfg, args.run, data_version=version)
     if args.lr is not None:
         trainer.set_lr(args.lr)
@@ -462,6 +464,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--motions", default=None, help="motion library folder")
     sp.add_argument("--lr", type=float, default=None, help="learning rate (also replaces a resumed run's)")
     sp.add_argument("--target-kl", type=float, default=None, help="adaptive learning rate around this KL per minibatch")
+    sp.add_argument("--curriculum-floor", type=float, default=None, metavar="W",
+                    help="sampling weight every clip keeps next to its failure rate (default 0.1; lower samples the failing clips more; also for a resumed run)")
     sp = add(track, "export", cmd_track_export, "write a run's policy (no critic, no optimiser) for shipping")
     sp.add_argument("--run", default="runs/tracker")
     sp.add_argument("--out", default="checkpoints/tracker.safetensors")

@@ -284,7 +284,7 @@ def test_a_stored_config_rebuilds_exactly():
 
     from interagent.tracking.ppo import _jsonable, config_from_dict
 
-    cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3), lr=1e-4, hidden=(32, 16))
+    cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3, curriculum_floor=0.05), lr=1e-4, hidden=(32, 16))
     assert config_from_dict(json.loads(json.dumps(_jsonable(asdict(cfg))))) == cfg
 
 
@@ -326,15 +326,37 @@ def _with_meta(path, **changes):
     return tensors, {**meta, **changes}
 
 
-def test_track_train_takes_some_kinds_only(tmp_path):
-    from interagent.cli import _bank
+@pytest.fixture(scope="module")
+def tiny_lib(tmp_path_factory):
     from interagent.motion.dataset import build_dataset
 
-    lib = build_dataset(tmp_path / "v1", n_clips=3 * len(L.KINDS), seed=0, workers=1, progress=False)["path"]
+    return build_dataset(tmp_path_factory.mktemp("motions") / "v1", n_clips=3 * len(L.KINDS), seed=0, workers=1, progress=False)["path"]
+
+
+def test_track_train_takes_some_kinds_only(tiny_lib):
+    from interagent.cli import _bank
+
+    lib = tiny_lib
     bank, version = _bank("train", path=lib, kinds=["hug", "kick"])
     assert set(bank.kinds) == {"hug", "kick"} and version == f"v{L.GENERATOR_VERSION}"
     with pytest.raises(ValueError, match="no train clips of kind.*moonwalk"):
         _bank("train", path=lib, kinds=["hug", "moonwalk"])
+
+
+def test_a_resumed_run_takes_a_new_curriculum_floor(tiny_lib, tmp_path, capsys):
+    from interagent.cli import main
+    from interagent.tracking.ppo import KIND
+
+    run = str(tmp_path / "run")
+    args = ["track", "train", "--run", run, "--motions", tiny_lib, "--clips", "3", "--envs", "4", "--threads", "1", "--json"]
+    assert main([*args, "--steps", "128"]) == 0
+    assert checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)[1]["config"]["env"]["curriculum_floor"] == 0.1
+    assert main([*args, "--steps", "256", "--curriculum-floor", "0.05"]) == 0
+    _, meta = checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)
+    assert meta["config"]["env"]["curriculum_floor"] == 0.05 and meta["env_steps"] == 256
+    capsys.readouterr()
+    with pytest.raises(ValueError, match="curriculum floor must be > 0"):
+        EnvConfig(curriculum_floor=0.0)
 
 
 def test_pairwise_distances_match_the_broadcast_norm():

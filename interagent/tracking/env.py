@@ -64,6 +64,10 @@ class EnvConfig:
     compile: bool = True
     """Fuse the state reading, observation and reward with torch.compile (same results)."""
 
+    def __post_init__(self):
+        if not self.curriculum_floor > 0:
+            raise ValueError(f"the curriculum floor must be > 0 (every clip keeps some chance of being drawn), got {self.curriculum_floor}")
+
 
 class _Fused:
     """`fn` through torch.compile, for any batch size; `fn` itself where compiling fails."""
