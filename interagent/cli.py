@@ -165,14 +165,15 @@ def cmd_track_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     model, env_cfg, meta = load_tracker(args.checkpoint)
     out = {"checkpoint": args.checkpoint, "env_steps": meta.get("env_steps")}
-    for split in ("train", "test"):
+    for split in args.splits:
         bank, _ = _bank(split, args.clips, args.motions)
         res = evaluate(model, bank, env_cfg)
         out[f"success_rate_{split}"] = round(res["success_rate"], 4)
         out[f"mpjpe_mm_{split}"] = round(res["mpjpe_mm"], 1)
         out[f"clips_{split}"] = res["clips"]
         out[f"success_by_kind_{split}"] = success_by_kind(bank, res)
-    out["mpjpe_mm"] = out["mpjpe_mm_test"]
+    if "test" in args.splits:
+        out["mpjpe_mm"] = out["mpjpe_mm_test"]
     return out
 
 
@@ -473,6 +474,8 @@ def _parser() -> argparse.ArgumentParser:
     sp = add(track, "eval", cmd_track_eval, "success rates and MPJPE on train and test clips")
     sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")
+    sp.add_argument("--splits", nargs="+", default=["train", "test"], choices=["train", "val", "test"],
+                    help="splits to evaluate (val: to choose among a run's snapshots without looking at test)")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--motions", default=None, help="motion library folder")
 

@@ -1,5 +1,6 @@
 """Tracking: reward terms, GAE, the batched env, PPO learning, checkpoints and resuming."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -260,7 +261,6 @@ def test_ar1_noise_keeps_unit_variance_with_the_asked_correlation():
 
 
 def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
-    import json
 
     from interagent.cli import load_tracker, main
 
@@ -279,7 +279,6 @@ def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
 
 
 def test_a_stored_config_rebuilds_exactly():
-    import json
     from dataclasses import asdict
 
     from interagent.tracking.ppo import _jsonable, config_from_dict
@@ -343,7 +342,7 @@ def test_track_train_takes_some_kinds_only(tiny_lib):
         _bank("train", path=lib, kinds=["hug", "moonwalk"])
 
 
-def test_a_resumed_run_takes_a_new_curriculum_floor(tiny_lib, tmp_path, capsys):
+def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_splits(tiny_lib, tmp_path, capsys):
     from interagent.cli import main
     from interagent.tracking.ppo import KIND
 
@@ -357,6 +356,13 @@ def test_a_resumed_run_takes_a_new_curriculum_floor(tiny_lib, tmp_path, capsys):
     capsys.readouterr()
     with pytest.raises(ValueError, match="curriculum floor must be > 0"):
         EnvConfig(curriculum_floor=0.0)
+    ev = ["track", "eval", "--checkpoint", f"{run}/last.safetensors", "--motions", tiny_lib, "--clips", "2", "--threads", "1", "--json"]
+    assert main([*ev, "--splits", "val"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["clips_val"] == 2 and 0 <= out["success_rate_val"] <= 1 and "success_rate_train" not in out and out["env_steps"] == 256
+    assert main(ev) == 0  # train and test by default, with the test MPJPE as the headline
+    out = json.loads(capsys.readouterr().out)
+    assert {"success_rate_train", "success_rate_test", "mpjpe_mm"} <= out.keys() and "clips_val" not in out
 
 
 def test_pairwise_distances_match_the_broadcast_norm():
