@@ -69,12 +69,6 @@ def _build_clip(task: tuple[int, str, int, int]) -> tuple[MotionClip, dict]:
 _CHECKER = None
 
 
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)  # one per worker process: the workers are the parallelism
-
-
 def _checker():
     global _CHECKER  # one MuJoCo world per worker process
     if _CHECKER is None:
@@ -82,6 +76,12 @@ def _checker():
 
         _CHECKER = ClipChecker()
     return _CHECKER
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one per worker process: the workers are the parallelism
 
 
 def _tasks(n_clips: int, seed: int, version: int = L.GENERATOR_VERSION) -> list[tuple[int, str, int, int]]:
