@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 
 
 class CliError(Exception):
@@ -91,9 +91,9 @@ def _bank(split: str, limit: int | None = None, path: str | None = None, kinds: 
 
 
 def cmd_track_train(args: argparse.Namespace) -> dict:
-    import torch
-
     from dataclasses import replace
+
+    import torch
 
     from interagent import checkpoint
     from interagent.tracking.env import EnvConfig

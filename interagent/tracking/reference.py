@@ -15,7 +15,6 @@ import torch
 
 from interagent import rotations as R
 from interagent.motion.clip import MotionClip
-from interagent.sim import constants as C
 from interagent.sim.kinematics import forward
 
 
