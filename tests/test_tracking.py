@@ -261,7 +261,6 @@ def test_ar1_noise_keeps_unit_variance_with_the_asked_correlation():
 
 
 def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
-
     from interagent.cli import load_tracker, main
 
     bank = ReferenceBank.from_clips(_clips(("bow",)))
@@ -335,11 +334,10 @@ def tiny_lib(tmp_path_factory):
 def test_track_train_takes_some_kinds_only(tiny_lib):
     from interagent.cli import _bank
 
-    lib = tiny_lib
-    bank, version = _bank("train", path=lib, kinds=["hug", "kick"])
+    bank, version = _bank("train", path=tiny_lib, kinds=["hug", "kick"])
     assert set(bank.kinds) == {"hug", "kick"} and version == f"v{L.GENERATOR_VERSION}"
     with pytest.raises(ValueError, match="no train clips of kind.*moonwalk"):
-        _bank("train", path=lib, kinds=["hug", "moonwalk"])
+        _bank("train", path=tiny_lib, kinds=["hug", "moonwalk"])
 
 
 def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_splits(tiny_lib, tmp_path, capsys):

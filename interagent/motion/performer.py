@@ -194,7 +194,7 @@ def _support_shift(xy, yaw, feet, planted, dt: float, lead_s: float = 0.08) -> n
     k = np.arange(-half, half + 1)
     kernel = np.exp(-0.5 * (k * dt / lead_s) ** 2)
     kernel /= kernel.sum()
-    pad = np.pad(centre - xy, ((len(k) // 2, len(k) // 2), (0, 0)), mode="edge")
+    pad = np.pad(centre - xy, ((half, half), (0, 0)), mode="edge")
     offset = np.stack([np.convolve(pad[:, i], kernel, mode="valid") for i in range(2)], -1)
     side = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
     return (offset * side).sum(-1, keepdims=True) * side
