@@ -283,7 +283,25 @@ def test_a_stored_config_rebuilds_exactly():
     from interagent.tracking.ppo import _jsonable, config_from_dict
 
     cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3, curriculum_floor=0.05), lr=1e-4, hidden=(32, 16))
-    assert config_from_dict(json.loads(json.dumps(_jsonable(asdict(cfg))))) == cfg
+    stored = json.loads(json.dumps(_jsonable(asdict(cfg))))
+    assert config_from_dict(stored) == cfg
+    stored["env"]["velocity_lead"] = 0.0  # a setting of an older or newer version
+    with pytest.raises(checkpoint.CheckpointError, match="env settings velocity_lead=0.0 are unknown"):
+        config_from_dict(stored)
+
+
+def test_every_shipped_tracker_config_rebuilds():
+    """`track train --run` on a copy of a shipped run state (or `--init` of a shipped policy)
+    reads these configs: a stale setting in them would stop the documented resume."""
+    from pathlib import Path
+
+    from interagent.tracking.ppo import config_from_dict
+
+    metas = [json.loads(p.read_text()) for p in Path(__file__).parents[1].glob("checkpoints/**/*.json")]
+    trackers = [m for m in metas if m.get("kind") == "tracker"]
+    assert len(trackers) >= 4
+    for meta in trackers:
+        config_from_dict(meta["config"])
 
 
 def test_warm_start_from_a_shipped_policy(tmp_path, capsys):

@@ -321,13 +321,20 @@ class Trainer:
 
 
 def config_from_dict(d: dict) -> PPOConfig:
-    """Rebuild a PPOConfig stored in a checkpoint's metadata (resuming keeps a run's settings)."""
+    """Rebuild a PPOConfig stored in a checkpoint's metadata (resuming keeps a run's settings).
+    A setting this version does not know is refused by name: dropping it could change what
+    the resumed run does."""
     from interagent.tracking.rewards import RewardConfig
 
-    env = dict(d["env"])
-    env["reward"] = RewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env["reward"].items()})
-    known = {f for f in PPOConfig.__dataclass_fields__}
-    out = {k: v for k, v in d.items() if k in known and k != "env"}
+    def known(cls, values: dict, where: str) -> dict:
+        if unknown := sorted(set(values) - set(cls.__dataclass_fields__)):
+            raise checkpoint.CheckpointError(f"the checkpoint's {where} settings {', '.join(f'{k}={values[k]!r}' for k in unknown)} are unknown to this version")
+        return values
+
+    env = dict(known(EnvConfig, d["env"], "env"))
+    reward = known(RewardConfig, env["reward"], "reward")
+    env["reward"] = RewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in reward.items()})
+    out = {k: v for k, v in known(PPOConfig, d, "training").items() if k != "env"}
     out["hidden"] = tuple(out.get("hidden", (512, 256)))
     return PPOConfig(env=EnvConfig(**env), **out)
 
