@@ -6,7 +6,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 HOST ?= 127.0.0.1
 PORT ?= 8080
-MOTIONS := data/motions/v2/manifest.json
+MOTIONS := data/motions/v3/manifest.json
 
 .PHONY: studio test install motions clean-venv
 

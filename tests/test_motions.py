@@ -132,6 +132,30 @@ def test_generator_version_2_changes_the_approach_walk_only():
         L.generate("approach", p, "a", [], version=7)
 
 
+def test_generator_version_3_sways_as_a_balanced_pendulum_can():
+    """The centre of pressure a linear inverted pendulum of the pelvis height needs for the
+    pelvis's sideways path, p = x - x'' h / g (in the clip's own seconds), must lie under the
+    feet. Version 3's approach walk keeps it within the stance ankle; version 2's sway (0.8 of
+    the way over the stance foot) needs it 0.4 m out. Every other kind is the same clip as in
+    version 2."""
+    p = L.sample_params("approach", np.random.default_rng(4))
+    need = {}
+    for v in (2, 3):
+        clip, diag = L.generate("approach", p, "a", [], version=v)
+        xy, dt = clip.root_pos[:, 0, :2], 1.0 / clip.fps
+        heading = (xy[-1] - xy[0]) / np.linalg.norm(xy[-1] - xy[0])
+        across = np.array([-heading[1], heading[0]])
+        x = (xy - xy[0]) @ across
+        cop = x[1:-1] - (x[2:] - 2 * x[1:-1] + x[:-2]) / dt**2 * clip.root_pos[:, 0, 2].mean() / 9.81
+        need[v] = np.abs(cop).max()
+        assert np.ptp(x) > 0.03  # both sway
+    assert need[3] < 0.101 < 0.2 < need[2]  # the stance ankle is 0.1 m out from the path
+    for kind in ("handshake", "dance"):
+        q = L.sample_params(kind, np.random.default_rng(5))
+        old, new = (L.generate(kind, q, "c", [], version=v)[0] for v in (2, 3))
+        np.testing.assert_array_equal(old.dof, new.dof)
+
+
 def test_unknown_kind_and_clip_are_named():
     with pytest.raises(KeyError, match="dragon_dance"):
         L.sample_params("dragon_dance", np.random.default_rng(0))

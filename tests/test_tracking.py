@@ -304,6 +304,24 @@ def test_every_shipped_tracker_config_rebuilds():
         config_from_dict(meta["config"])
 
 
+def test_warm_start_from_a_run_state_keeps_its_critic_and_curriculum(tmp_path):
+    """`--init runs/x/last.safetensors`: the critic and, for the clips both banks hold by id,
+    the failure rates carry over (a new clip starts at the prior rate), so the curriculum does
+    not spend its first episodes relearning which clips fail."""
+    clips = _clips(("bow", "wave"))
+    first = Trainer(ReferenceBank.from_clips(clips), _tiny_cfg(total_env_steps=8 * 16), tmp_path / "run")
+    first.run(log=lambda *_: None)
+    first.env.fail_rate[:] = [0.9, 0.2]
+    first.save()
+    bank = ReferenceBank.from_clips([clips[1], *_clips(("hug",))])  # wave, and a clip it never saw
+    fresh = Trainer(bank, _tiny_cfg(), tmp_path / "run2")
+    prior = fresh.env.fail_rate[1]
+    fresh.warm_start(tmp_path / "run" / "last.safetensors")
+    np.testing.assert_array_equal(fresh.env.fail_rate, [0.2, prior])
+    obs = torch.randn(2, 2, OBS_DIM)
+    torch.testing.assert_close(fresh.model.value(obs), first.model.value(obs))
+
+
 def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
     from interagent.cli import main
 
@@ -497,10 +515,11 @@ def test_collection_defaults_to_the_library_its_tracker_learnt(tmp_path, monkeyp
     from interagent.tracking.ppo import KIND
 
     monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path))
-    for v in (1, 2):
+    newest = f"v{L.GENERATOR_VERSION}"
+    for v in (1, L.GENERATOR_VERSION):
         build_dataset(tmp_path / "motions" / f"v{v}", n_clips=len(L.KINDS), seed=0, workers=1, progress=False, version=v)
     ckpt = tmp_path / "t.safetensors"
-    for version, expected in (("v1", "v1"), ("", "v2")):  # no version recorded: the newest library
+    for version, expected in (("v1", "v1"), ("", newest)):  # no version recorded: the newest library
         checkpoint.save(ckpt, {"x": torch.zeros(1)}, {"kind": KIND, "data_version": version})
         assert tracker_library(ckpt).path == tmp_path / "motions" / expected
     checkpoint.save(ckpt, {"x": torch.zeros(1)}, {"kind": KIND, "data_version": "v9"})

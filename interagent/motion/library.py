@@ -23,11 +23,11 @@ from interagent.motion.texts import TRAIN, fill
 from interagent.sim import constants as C
 
 env = rig.envelope
-# Version 2 gave `approach` a walk a tracker can follow (below); every other kind is the same
-# clip for clip. Version 1 still builds (`motions build --version 1`): it is the library the
-# shipped Inter-DiT models' rollouts were collected on.
-GENERATOR_VERSION = 2
-VERSIONS = (1, 2)
+# Versions 2 and 3 changed only the `approach` walk (below); every other kind is the same clip
+# for clip. Older versions still build (`motions build --version 1`): version 1 is the library
+# the shipped Inter-DiT models' rollouts were collected on.
+GENERATOR_VERSION = 3
+VERSIONS = (1, 2, 3)
 FPS = C.CONTROL_HZ
 FACE = np.array([0.0, 0.0, 0.44])  # the face, in the torso frame (head pivot 0.34 + 0.1)
 GUARD = {"right": np.array([0.24, -0.11, 0.34]), "left": np.array([0.24, 0.11, 0.34])}  # fists, torso frame
@@ -238,8 +238,11 @@ def dance(t, p):
 # 0.9 m/s (1.35 at the peak) in 0.38 s swings with no double support and no sway: 158 steps a
 # minute with both feet never planted together, which no tracker learnt in 10M steps (0 % of
 # the clips). Version 2 walks 0.5-0.9 m at 0.45 m/s in 0.45 s swings, both feet planted for
-# 0.15 s between them, the pelvis swaying over the stance foot.
-_APPROACH_GAIT = {1: (2.0, 1.5, 0.9, 0.38, 0.0, 0.0), 2: (1.0, 0.8, 0.45, 0.45, 0.15, 0.8)}
+# 0.15 s between them, the pelvis swaying 0.8 of the way over the stance foot: +-8 cm at up to
+# 0.58 m/s, which no support can balance (an inverted pendulum over a foot 10 cm out can swing
+# it +-3 cm at this cadence), and no tracker learnt it either. Version 3 walks the same steps
+# with the pendulum's sway (`balance="lipm"`).
+_APPROACH_GAIT = {1: (2.0, 1.5, 0.9, 0.38, 0.0, 0.0), 2: (1.0, 0.8, 0.45, 0.45, 0.15, 0.8), 3: (1.0, 0.8, 0.45, 0.45, 0.15, 1.0)}
 
 
 def approach(t, p):
@@ -255,6 +258,7 @@ def approach(t, p):
         for side in ("right", "left"):
             perf.arm[side][:, 0] += 0.3 * SIGN[side] * np.sin(phase)
         perf.step_time, perf.double_support, perf.sway = step_time, double_support, sway
+        perf.balance = "lipm" if p["version"] >= 3 else "share"
     _look_at_each_other(a, b)
     return a, b
 
@@ -429,6 +433,8 @@ def generate(kind: str, params: dict, clip_id: str, texts: list[str], version: i
     n = int(round(duration / speed * FPS)) + 1
     t_nominal = np.arange(n) / FPS * speed
     perfs = fn(t_nominal, dict(params, version=version))
+    for perf in perfs:
+        perf.playback = speed
     solved = [perf.solve() for perf in perfs]
     if params["actor"] == 1:
         solved = solved[::-1]

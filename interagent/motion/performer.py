@@ -5,8 +5,10 @@ how the spine bends, where each hand should be, where to look) and turns them in
 coordinates with the rig's IK. Feet come from a footstep planner that keeps each foot planted
 until the pelvis has moved away from it, then swings it to its new place, one foot at a time
 (with `double_support` seconds of both feet planted between swings, if set); a planted foot
-does not slide. With `sway` set, the pelvis shifts sideways over the supporting foot. The root
-height is finally shifted so that the lowest sole corner touches the floor in every frame.
+does not slide. With `sway` set, the pelvis shifts sideways over the supporting foot: by a
+share of the way (`balance="share"`), or as much as an inverted pendulum balanced over the
+planned support must (`balance="lipm"`). The root height is finally shifted so that the
+lowest sole corner touches the floor in every frame.
 """
 
 from __future__ import annotations
@@ -48,7 +50,9 @@ class Performer:
         self.step_time = 0.4  # seconds per swing
         self.step_height = 0.07
         self.double_support = 0.0  # seconds both feet stay planted between two swings
-        self.sway = 0.0  # share of the way the pelvis shifts sideways over the supporting foot
+        self.sway = 0.0  # how far the pelvis shifts sideways over the supporting foot (see `balance`)
+        self.balance = "share"  # "share": sway is the share of the way; "lipm": sway scales the pendulum's shift
+        self.playback = 1.0  # the clip plays `t` this many times faster (its seconds are t / playback)
 
     # ---- authoring helpers -------------------------------------------------------------
     @property
@@ -133,7 +137,7 @@ class Performer:
         n = self.n
         dof = np.zeros((n, C.N_DOF))
         feet, foot_yaw, planted = self.plan_feet()
-        xy = self.xy + self.sway * _support_shift(self.xy, self.yaw, feet, planted, float(self.t[1] - self.t[0])) if self.sway else None
+        xy = self.xy + self.sway * self._sideways(feet, planted) if self.sway else None
         root_pos, root_rot, torso_pos, torso_rot = self.frames(xy)
         dof[:, _idx(["abdomen_y", "abdomen_x", "abdomen_z"])] = self.spine
         neck = self.neck.copy()
@@ -182,22 +186,54 @@ class Performer:
         return {"root_pos": root_pos, "root_quat": root_quat, "dof": dof, "planted": planted, "reach_error": reach_error}
 
 
+    def _sideways(self, feet, planted) -> np.ndarray:
+        dt = float(self.t[1] - self.t[0])
+        if self.balance == "lipm":
+            return _pendulum_shift(self.xy, self.yaw, feet, planted, dt / self.playback, float(np.mean(self.height)))
+        return _support_shift(self.xy, self.yaw, feet, planted, dt)
+
+
+def _support_centre(feet, planted) -> np.ndarray:
+    """(T, 2): the planted foot in single support, the feet's midpoint in double support."""
+    w = planted.astype(np.float64)
+    w[w.sum(1) == 0] = 1.0
+    return (feet[..., :2] * w[..., None]).sum(1) / w.sum(1)[:, None]
+
+
+def _across(offset, yaw) -> np.ndarray:
+    """The part of offsets (T, 2) across the heading."""
+    side = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
+    return (offset * side).sum(-1, keepdims=True) * side
+
+
+def _pendulum_shift(xy, yaw, feet, planted, dt: float, height: float, g: float = 9.81) -> np.ndarray:
+    """Sideways offset (T, 2) of a linear inverted pendulum (Kajita et al. 2003) of the pelvis
+    height whose centre of pressure p is the planted foot in single support and the feet's
+    midpoint in double support: the offset x with x - x'' h / g = p, at rest on p at both
+    ends (one banded solve). x'' = (g / h)(x - p) is then the sideways acceleration the
+    support can make, so the sway is one a simulated body can follow: about +-3 cm over feet
+    10 cm apart at 0.6 s a step, where a share of the way ignores how fast it must swing."""
+    p = _across(_support_centre(feet, planted) - xy, yaw)
+    n, c = len(p), height / (g * dt * dt)
+    a = np.diag(np.full(n, 1 + 2 * c)) - c * (np.eye(n, k=1) + np.eye(n, k=-1))
+    a[0, :], a[-1, :] = 0.0, 0.0  # ends: on the centre of pressure
+    a[0, 0] = a[-1, -1] = 1.0
+    return _across(np.linalg.solve(a, p), yaw)
+
+
 def _support_shift(xy, yaw, feet, planted, dt: float, lead_s: float = 0.08) -> np.ndarray:
     """Sideways offset (T, 2) from the pelvis to the centre of support: the planted foot in
     single support, the feet's midpoint in double support. Smoothed over `lead_s` so the weight
     moves over the stance foot just before the other one lifts, as in walking; only the part
     across the heading is kept, so the pelvis sways and does not surge."""
-    w = planted.astype(np.float64)
-    w[w.sum(1) == 0] = 1.0
-    centre = (feet[..., :2] * w[..., None]).sum(1) / w.sum(1)[:, None]
+    centre = _support_centre(feet, planted)
     half = 3 * int(round(lead_s / dt))
     k = np.arange(-half, half + 1)
     kernel = np.exp(-0.5 * (k * dt / lead_s) ** 2)
     kernel /= kernel.sum()
     pad = np.pad(centre - xy, ((half, half), (0, 0)), mode="edge")
     offset = np.stack([np.convolve(pad[:, i], kernel, mode="valid") for i in range(2)], -1)
-    side = np.stack([-np.sin(yaw), np.cos(yaw)], -1)
-    return (offset * side).sum(-1, keepdims=True) * side
+    return _across(offset, yaw)
 
 
 def _blend_about(centre: np.ndarray, p0: np.ndarray, p1: np.ndarray, w: np.ndarray) -> np.ndarray:

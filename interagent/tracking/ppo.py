@@ -176,9 +176,11 @@ class Trainer:
 
     def warm_start(self, path: str | Path, other_library: bool = False) -> None:
         """Start a new run from a shipped policy (actor, observation statistics, action spread;
-        the critic learns afresh). The clips may differ (a run on some kinds only starts from a
-        policy of all of them); a policy of another motion library version is refused unless
-        `other_library` (fine-tuning a policy onto a new library: its inputs are the same)."""
+        the critic learns afresh), or from a run's full state (`last.safetensors`: its critic
+        and, for the clips the two share by id, its curriculum too). The clips may differ (a
+        run on some kinds only starts from a policy of all of them); a policy of another motion
+        library version is refused unless `other_library` (fine-tuning a policy onto a new
+        library: its inputs are the same)."""
         tensors, meta = checkpoint.load(path, KIND, hint="interagent track train")
         version = meta.get("data_version")
         if not other_library and self.data_version and version != self.data_version:
@@ -186,6 +188,9 @@ class Trainer:
                                              " (--init-other-library fine-tunes it onto this one)")  # fmt: skip
         state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
         self.model.load_state_dict(state, strict=False)
+        if "env.fail_rate" in tensors:  # a run's full state: its curriculum carries over, clip by clip
+            rates = dict(zip(meta["clip_ids"], tensors["env.fail_rate"].double().numpy()))
+            self.env.fail_rate[:] = [rates.get(c, r) for c, r in zip(self.env.bank.clip_ids, self.env.fail_rate)]
         self.env_steps = int(meta.get("env_steps", 0))  # the policy's experience, for the logs
         self.warm_start_from = {"path": str(path), "env_steps": self.env_steps, "clips": len(meta.get("clip_ids", [])),
                                 "before": meta.get("warm_start_from")}  # fmt: skip
