@@ -132,24 +132,33 @@ def test_generator_version_2_changes_the_approach_walk_only():
         L.generate("approach", p, "a", [], version=7)
 
 
-def test_generator_version_3_sways_as_a_balanced_pendulum_can():
-    """The centre of pressure a linear inverted pendulum of the pelvis height needs for the
-    pelvis's sideways path, p = x - x'' h / g (in the clip's own seconds), must lie under the
-    feet. Version 3's approach walk keeps it within the stance ankle; version 2's sway (0.8 of
-    the way over the stance foot) needs it 0.4 m out. Every other kind is the same clip as in
-    version 2."""
+def test_generator_version_3_walks_as_a_balanced_pendulum_can():
+    """The centre of pressure that a linear inverted pendulum of the pelvis height needs for
+    the pelvis's path, p = x - x'' h / g (in the clip's own seconds), must lie under the feet.
+    Version 3's approach walk keeps it between the rearmost and the foremost planted ankle
+    along the walk and within the stance ankle across it. Version 2's path needs it up to
+    0.15 m behind the rear heel (to start walking at once) and 0.4 m out to the side (its
+    sway). Every other kind is the same clip as in version 2."""
+    from interagent.sim import constants as C
+    from interagent.tracking.reference import ReferenceBank
+
     p = L.sample_params("approach", np.random.default_rng(4))
-    need = {}
+    outside = {}
     for v in (2, 3):
-        clip, diag = L.generate("approach", p, "a", [], version=v)
-        xy, dt = clip.root_pos[:, 0, :2], 1.0 / clip.fps
-        heading = (xy[-1] - xy[0]) / np.linalg.norm(xy[-1] - xy[0])
-        across = np.array([-heading[1], heading[0]])
-        x = (xy - xy[0]) @ across
-        cop = x[1:-1] - (x[2:] - 2 * x[1:-1] + x[:-2]) / dt**2 * clip.root_pos[:, 0, 2].mean() / 9.81
-        need[v] = np.abs(cop).max()
-        assert np.ptp(x) > 0.03  # both sway
-    assert need[3] < 0.101 < 0.2 < need[2]  # the stance ankle is 0.1 m out from the path
+        clip, _ = L.generate("approach", p, "a", [], version=v)
+        bank = ReferenceBank.from_clips([clip])
+        pelvis = bank.body_pos[:, 0, 0, :2].astype(float)
+        ankles = bank.body_pos[:, 0, [C.BODY_INDEX["right_foot"], C.BODY_INDEX["left_foot"]], :2].astype(float)
+        along = (pelvis[-1] - pelvis[0]) / np.linalg.norm(pelvis[-1] - pelvis[0])
+        across = np.array([-along[1], along[0]])
+        x = pelvis - pelvis[0]
+        cop = x[1:-1] - (x[2:] - 2 * x[1:-1] + x[:-2]) * clip.fps**2 * clip.root_pos[:, 0, 2].mean() / 9.81
+        feet = ((ankles - pelvis[0]) @ along)[1:-1]
+        behind, ahead = feet.min(1) - cop @ along, cop @ along - feet.max(1)
+        outside[v] = (behind.max(), ahead.max(), np.abs(cop @ across).max())
+        assert np.ptp(x @ across) > 0.05 and (x @ along)[-1] > 0.4  # both sway and walk
+    assert max(outside[3][:2]) < 0.005 and outside[3][2] < 0.101  # the stance ankle is 0.1 m out from the path
+    assert outside[2][0] > 0.1 and outside[2][2] > 0.3
     for kind in ("handshake", "dance"):
         q = L.sample_params(kind, np.random.default_rng(5))
         old, new = (L.generate(kind, q, "c", [], version=v)[0] for v in (2, 3))

@@ -238,10 +238,12 @@ def dance(t, p):
 # 0.9 m/s (1.35 at the peak) in 0.38 s swings with no double support and no sway: 158 steps a
 # minute with both feet never planted together, which no tracker learnt in 10M steps (0 % of
 # the clips). Version 2 walks 0.5-0.9 m at 0.45 m/s in 0.45 s swings, both feet planted for
-# 0.15 s between them, the pelvis swaying 0.8 of the way over the stance foot: +-8 cm at up to
-# 0.58 m/s, which no support can balance (an inverted pendulum over a foot 10 cm out can swing
-# it +-3 cm at this cadence), and no tracker learnt it either. Version 3 walks the same steps
-# with the pendulum's sway (`balance="lipm"`).
+# 0.15 s between them, the pelvis swaying 0.8 of the way over the stance foot; no tracker
+# learnt it either. No support can balance that pelvis path: as an inverted pendulum it needs
+# its centre of pressure 0.4 m out to the side (the sway, +-8 cm at up to 0.58 m/s) and
+# 0.1-0.15 m behind the rear heel (it sets off at once). Version 3 walks the same steps with
+# the pelvis path of a pendulum balanced over them (`balance="lipm"`): +-3-4 cm of sway, up to
+# 0.6-0.7 m/s, the centre of pressure never off the planted ankles.
 _APPROACH_GAIT = {1: (2.0, 1.5, 0.9, 0.38, 0.0, 0.0), 2: (1.0, 0.8, 0.45, 0.45, 0.15, 0.8), 3: (1.0, 0.8, 0.45, 0.45, 0.15, 1.0)}
 
 

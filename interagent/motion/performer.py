@@ -5,10 +5,10 @@ how the spine bends, where each hand should be, where to look) and turns them in
 coordinates with the rig's IK. Feet come from a footstep planner that keeps each foot planted
 until the pelvis has moved away from it, then swings it to its new place, one foot at a time
 (with `double_support` seconds of both feet planted between swings, if set); a planted foot
-does not slide. With `sway` set, the pelvis shifts sideways over the supporting foot: by a
-share of the way (`balance="share"`), or as much as an inverted pendulum balanced over the
-planned support must (`balance="lipm"`). The root height is finally shifted so that the
-lowest sole corner touches the floor in every frame.
+does not slide. With `sway` set, the pelvis shifts over the supporting foot: sideways by a
+share of the way (`balance="share"`), or onto the path of an inverted pendulum balanced over
+the planned support (`balance="lipm"`, sideways and along the walk). The root height is
+finally shifted so that the lowest sole corner touches the floor in every frame.
 """
 
 from __future__ import annotations
@@ -50,8 +50,8 @@ class Performer:
         self.step_time = 0.4  # seconds per swing
         self.step_height = 0.07
         self.double_support = 0.0  # seconds both feet stay planted between two swings
-        self.sway = 0.0  # how far the pelvis shifts sideways over the supporting foot (see `balance`)
-        self.balance = "share"  # "share": sway is the share of the way; "lipm": sway scales the pendulum's shift
+        self.sway = 0.0  # how far the pelvis shifts over the supporting foot (see `balance`)
+        self.balance = "share"  # "share": sway is the share of the way; "lipm": sway scales the pendulum's offset
         self.playback = 1.0  # the clip plays `t` this many times faster (its seconds are t / playback)
 
     # ---- authoring helpers -------------------------------------------------------------
@@ -137,7 +137,7 @@ class Performer:
         n = self.n
         dof = np.zeros((n, C.N_DOF))
         feet, foot_yaw, planted = self.plan_feet()
-        xy = self.xy + self.sway * self._sideways(feet, planted) if self.sway else None
+        xy = self.xy + self.sway * self._balance_offset(feet, planted) if self.sway else None
         root_pos, root_rot, torso_pos, torso_rot = self.frames(xy)
         dof[:, _idx(["abdomen_y", "abdomen_x", "abdomen_z"])] = self.spine
         neck = self.neck.copy()
@@ -185,11 +185,10 @@ class Performer:
         root_pos[:, 2] -= lowest
         return {"root_pos": root_pos, "root_quat": root_quat, "dof": dof, "planted": planted, "reach_error": reach_error}
 
-
-    def _sideways(self, feet, planted) -> np.ndarray:
+    def _balance_offset(self, feet, planted) -> np.ndarray:
         dt = float(self.t[1] - self.t[0])
         if self.balance == "lipm":
-            return _pendulum_shift(self.xy, self.yaw, feet, planted, dt / self.playback, float(np.mean(self.height)))
+            return _pendulum_offset(self.xy, feet, planted, dt / self.playback, float(np.mean(self.height)))
         return _support_shift(self.xy, self.yaw, feet, planted, dt)
 
 
@@ -206,19 +205,21 @@ def _across(offset, yaw) -> np.ndarray:
     return (offset * side).sum(-1, keepdims=True) * side
 
 
-def _pendulum_shift(xy, yaw, feet, planted, dt: float, height: float, g: float = 9.81) -> np.ndarray:
-    """Sideways offset (T, 2) of a linear inverted pendulum (Kajita et al. 2003) of the pelvis
-    height whose centre of pressure p is the planted foot in single support and the feet's
-    midpoint in double support: the offset x with x - x'' h / g = p, at rest on p at both
-    ends (one banded solve). x'' = (g / h)(x - p) is then the sideways acceleration the
-    support can make, so the sway is one a simulated body can follow: about +-3 cm over feet
-    10 cm apart at 0.6 s a step, where a share of the way ignores how fast it must swing."""
-    p = _across(_support_centre(feet, planted) - xy, yaw)
+def _pendulum_offset(xy, feet, planted, dt: float, height: float, g: float = 9.81) -> np.ndarray:
+    """Offset (T, 2) from the authored path to the pelvis path of a linear inverted pendulum
+    (Kajita et al. 2003) of the pelvis height whose centre of pressure p is the planted ankle
+    in single support and the ankles' midpoint in double support: x with x - x'' h / g = p,
+    at rest on p at both ends (one banded solve). x'' = (g / h)(x - p) is then an
+    acceleration the support can make, sideways and along the walk alike: the pelvis sways
+    +-3-4 cm over feet 10 cm apart at 0.6 s a step, starts by falling towards the first
+    step and stops over the last ones, where the authored path (a smoothstep at up to
+    0.8 m/s) would need the centre of pressure far outside the feet."""
+    p = _support_centre(feet, planted)
     n, c = len(p), height / (g * dt * dt)
     a = np.diag(np.full(n, 1 + 2 * c)) - c * (np.eye(n, k=1) + np.eye(n, k=-1))
     a[0, :], a[-1, :] = 0.0, 0.0  # ends: on the centre of pressure
     a[0, 0] = a[-1, -1] = 1.0
-    return _across(np.linalg.solve(a, p), yaw)
+    return np.linalg.solve(a, p) - xy
 
 
 def _support_shift(xy, yaw, feet, planted, dt: float, lead_s: float = 0.08) -> np.ndarray:
