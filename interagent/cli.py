@@ -160,18 +160,20 @@ def cmd_track_export(args: argparse.Namespace) -> dict:
 def cmd_track_eval(args: argparse.Namespace) -> dict:
     import torch
 
-    from interagent.tracking.evaluate import evaluate, success_by_kind
+    from interagent.tracking.evaluate import by_kind, evaluate
 
     torch.set_num_threads(args.threads)
     model, env_cfg, meta = load_tracker(args.checkpoint)
     out = {"checkpoint": args.checkpoint, "env_steps": meta.get("env_steps")}
     for split in args.splits:
-        bank, _ = _bank(split, args.clips, args.motions)
+        bank, _ = _bank(split, args.clips, args.motions, args.kinds)
         res = evaluate(model, bank, env_cfg)
+        kinds = by_kind(bank, res)
         out[f"success_rate_{split}"] = round(res["success_rate"], 4)
-        out[f"mpjpe_mm_{split}"] = round(res["mpjpe_mm"], 1)
+        out[f"mpjpe_mm_{split}"] = round(res["mpjpe_mm"], 1) if res["mpjpe_mm"] == res["mpjpe_mm"] else None  # null: no success
         out[f"clips_{split}"] = res["clips"]
-        out[f"success_by_kind_{split}"] = success_by_kind(bank, res)
+        out[f"success_by_kind_{split}"] = kinds["success"]
+        out[f"tracked_by_kind_{split}"] = kinds["tracked"]
     if "test" in args.splits:
         out["mpjpe_mm"] = out["mpjpe_mm_test"]
     return out
@@ -476,6 +478,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")
     sp.add_argument("--splits", nargs="+", default=["train", "test"], choices=["train", "val", "test"],
                     help="splits to evaluate (val: to choose among a run's snapshots without looking at test)")
+    sp.add_argument("--kinds", nargs="+", default=None, metavar="KIND", help="evaluate these interaction kinds only")
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--motions", default=None, help="motion library folder")
 

@@ -397,6 +397,21 @@ def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_s
     assert main(ev) == 0  # train and test by default, with the test MPJPE as the headline
     out = json.loads(capsys.readouterr().out)
     assert {"success_rate_train", "success_rate_test", "mpjpe_mm"} <= out.keys() and "clips_val" not in out
+    assert main([*ev, "--splits", "train", "--kinds", "hug"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["success_by_kind_train"]) == set(out["tracked_by_kind_train"]) == {"hug"}
+    assert 0 < out["tracked_by_kind_train"]["hug"] <= 1
+
+
+def test_the_tracked_share_of_a_kind_is_how_far_its_episodes_got(bank):
+    from interagent.tracking.evaluate import by_kind
+
+    n = [int(bank.length[c]) - 1 for c in range(2)]  # the steps of a clip tracked to its end
+    result = {"per_clip": {bank.clip_ids[0]: {"success": True, "length": n[0], "start": 0},
+                           bank.clip_ids[1]: {"success": False, "length": n[1] // 4, "start": 0}}}  # fmt: skip
+    kinds = by_kind(bank, result)  # the bank's first two clips: a handshake and a wave
+    assert kinds["success"] == {"handshake": 1.0, "wave": 0.0} and kinds["tracked"]["handshake"] == 1.0
+    assert kinds["tracked"]["wave"] == pytest.approx((n[1] // 4) / n[1], abs=1e-3)
 
 
 def test_pairwise_distances_match_the_broadcast_norm():

@@ -49,9 +49,15 @@ def evaluate(model, bank: ReferenceBank, env_cfg: EnvConfig, clips: list[int] | 
     }
 
 
-@torch.no_grad()
-def success_by_kind(bank: ReferenceBank, result: dict) -> dict[str, float]:
-    kinds: dict[str, list[bool]] = {}
+def by_kind(bank: ReferenceBank, result: dict) -> dict[str, dict[str, float]]:
+    """Per interaction kind: the success rate and the tracked share of the clips (the steps an
+    episode lasted over the clip's length: 1 for a clip tracked to its end, less for a fall)."""
+    kinds: dict[str, list[tuple[bool, float]]] = {}
     for cid, r in result["per_clip"].items():
-        kinds.setdefault(bank.kinds[bank.clip_ids.index(cid)], []).append(r["success"])
-    return {k: float(np.mean(v)) for k, v in sorted(kinds.items())}
+        c = bank.clip_ids.index(cid)
+        tracked = min(1.0, r["length"] / max(int(bank.length[c]) - 1 - r["start"], 1))
+        kinds.setdefault(bank.kinds[c], []).append((r["success"], tracked))
+    return {
+        "success": {k: float(np.mean([s for s, _ in v])) for k, v in sorted(kinds.items())},
+        "tracked": {k: round(float(np.mean([t for _, t in v])), 3) for k, v in sorted(kinds.items())},
+    }
