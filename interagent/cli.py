@@ -111,6 +111,8 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
         cfg = replace(cfg, lr=args.lr if args.lr is not None else cfg.lr, target_kl=args.target_kl if args.target_kl is not None else cfg.target_kl)
     if args.curriculum_floor is not None:
         cfg = replace(cfg, env=replace(cfg.env, curriculum_floor=args.curriculum_floor))
+    if args.snapshot_every is not None:
+        cfg = replace(cfg, snapshot_every=args.snapshot_every)
     trainer = Trainer(bank, cfg, args.run, data_version=version)
     if args.lr is not None:
         trainer.set_lr(args.lr)
@@ -144,15 +146,24 @@ def load_tracker(path: str):
 
 def cmd_track_export(args: argparse.Namespace) -> dict:
     """Ship a run: the policy (actor, observation statistics, action spread) without the critic
-    and optimiser, with the metadata of the run and, if given, measured quality."""
+    and optimiser, with the metadata of the run and, if given, measured quality. `--run` is a
+    run folder (its last state) or one state file (a snapshot); with `--average`, the policy is
+    the mean of its weights and those of the given snapshots of the same run (stochastic weight
+    averaging, Izmailov et al. 2018)."""
     from interagent import checkpoint
-    from interagent.tracking.ppo import KIND
+    from interagent.tracking.ppo import KIND, POLICY_TENSORS, average_policies
 
-    tensors, meta = checkpoint.load(Path(args.run) / "last.safetensors", KIND, hint="interagent track train")
-    keep = {k: v for k, v in tensors.items() if k.startswith(("model.actor.", "model.norm.", "model.log_std"))}
+    run = Path(args.run)
+    source = run / "last.safetensors" if run.is_dir() else run
+    tensors, meta = checkpoint.load(source, KIND, hint="interagent track train")
+    keep = {k: v for k, v in tensors.items() if k.startswith(POLICY_TENSORS)}
+    if args.average:
+        keep = average_policies([keep, *(checkpoint.load(p, KIND)[0] for p in args.average)])
     quality = json.loads(Path(args.quality).read_text()) if args.quality else {}
     out_meta = {k: meta[k] for k in ("kind", "config", "data_version", "iteration", "env_steps", "lr", "warm_start_from") if k in meta}
     out_meta.update(clip_ids=meta["clip_ids"], quality=quality, source_run=str(args.run))
+    if args.average:
+        out_meta["averaged_with"] = [str(p) for p in args.average]
     checkpoint.save(args.out, keep, out_meta)
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "env_steps": meta["env_steps"], "iteration": meta["iteration"]}
 
@@ -467,12 +478,16 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--motions", default=None, help="motion library folder")
     sp.add_argument("--lr", type=float, default=None, help="learning rate (also replaces a resumed run's)")
     sp.add_argument("--target-kl", type=float, default=None, help="adaptive learning rate around this KL per minibatch")
+    sp.add_argument("--snapshot-every", type=int, default=None, metavar="N",
+                    help="also keep the full state every N iterations under RUN/snapshots/ (to choose among or average)")
     sp.add_argument("--curriculum-floor", type=float, default=None, metavar="W",
                     help="sampling weight every clip keeps next to its failure rate (default 0.1; lower samples the failing clips more; also for a resumed run)")
     sp = add(track, "export", cmd_track_export, "write a run's policy (no critic, no optimiser) for shipping")
-    sp.add_argument("--run", default="runs/tracker")
+    sp.add_argument("--run", default="runs/tracker", help="run folder (its last state) or a snapshot file of one")
     sp.add_argument("--out", default="checkpoints/tracker.safetensors")
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures (track eval --json) to store")
+    sp.add_argument("--average", nargs="+", default=None, metavar="SNAPSHOT",
+                    help="average the policy's weights with these snapshots of the same run (track train --snapshot-every)")
     sp = add(track, "eval", cmd_track_eval, "success rates and MPJPE on train and test clips")
     sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
     sp.add_argument("--clips", type=int, default=None, help="evaluate N clips per split (quick)")

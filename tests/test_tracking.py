@@ -277,6 +277,30 @@ def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
     assert out.stat().st_size < (tmp_path / "run" / "last.safetensors").stat().st_size / 2
 
 
+def test_snapshots_of_a_run_export_as_one_averaged_policy(tmp_path, capsys):
+    from interagent.cli import load_tracker, main
+    from interagent.tracking.ppo import KIND
+
+    bank = ReferenceBank.from_clips(_clips(("bow",)))
+    trainer = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16 * 4, snapshot_every=2), tmp_path / "run")
+    trainer.run(log=lambda *_: None)
+    snaps = sorted((tmp_path / "run" / "snapshots").glob("*.safetensors"), key=lambda p: int(p.stem))
+    assert [int(p.stem) for p in snaps] == [8 * 16 * 2, 8 * 16 * 4]  # named by env steps
+    states = [checkpoint.load(p, KIND)[0] for p in snaps]
+    assert not torch.equal(states[0]["model.actor.0.weight"], states[1]["model.actor.0.weight"])
+    out = tmp_path / "avg.safetensors"
+    assert main(["track", "export", "--run", str(snaps[1]), "--average", str(snaps[0]), "--out", str(out), "--json"]) == 0
+    capsys.readouterr()
+    model, _, meta = load_tracker(str(out))
+    mean = (states[0]["model.actor.0.weight"] + states[1]["model.actor.0.weight"]) / 2
+    torch.testing.assert_close(model.actor[0].weight.detach(), mean)
+    assert meta["env_steps"] == 8 * 16 * 4 and meta["averaged_with"] == [str(snaps[0])]
+    other = Trainer(bank, replace(_tiny_cfg(total_env_steps=8 * 16), hidden=(16,)), tmp_path / "other")
+    other.run(log=lambda *_: None)
+    assert main(["track", "export", "--run", str(snaps[1]), "--average", str(tmp_path / "other" / "last.safetensors"), "--out", str(out)]) == 2
+    assert "snapshot 1 of the average holds a policy of another shape" in capsys.readouterr().err
+
+
 def test_a_stored_config_rebuilds_exactly():
     from dataclasses import asdict
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import torch
 
 from interagent.tracking.env import EnvConfig, TrackingEnv
 from interagent.tracking.reference import ReferenceBank

@@ -52,6 +52,9 @@ class PPOConfig:
     total_env_steps: int = 20_000_000
     save_every: int = 25
     """Iterations between checkpoints."""
+    snapshot_every: int = 0
+    """If set, iterations between snapshots: the full state also kept as
+    `snapshots/<env steps>.safetensors`, to choose among on val or to average."""
     seed: int = 0
 
 
@@ -146,8 +149,8 @@ def ppo_loss(model: ActorCritic, obs, actions, old_logp, advantages, returns, cf
 
 class Trainer:
     """Owns the env, the model and the optimiser; `run` trains until the step budget, saving
-    `run_dir/last.safetensors` every `save_every` iterations; a new Trainer on the same
-    run_dir resumes from it."""
+    `run_dir/last.safetensors` every `save_every` iterations (and, with `snapshot_every`, a
+    copy under `run_dir/snapshots/`); a new Trainer on the same run_dir resumes from it."""
 
     def __init__(self, bank, cfg: PPOConfig, run_dir: str | Path, data_version: str = ""):
         self.cfg, self.run_dir, self.data_version = cfg, Path(run_dir), data_version
@@ -319,10 +322,31 @@ class Trainer:
                     f"fail {rec.get('charts/fail_rate', float('nan')):.2f} sps {rec['charts/sps']} std {rec['charts/action_std']:.3f}")
             if self.iteration % cfg.save_every == 0:
                 self.save()
+            if cfg.snapshot_every and self.iteration % cfg.snapshot_every == 0:
+                self.save(self.run_dir / "snapshots" / f"{self.env_steps}.safetensors")
             if stop_after_s is not None and time.time() - start > stop_after_s:
                 break
         self.save()
         return self.history[-1] if self.history else {}
+
+
+POLICY_TENSORS = ("model.actor.", "model.norm.", "model.log_std")
+"""What a shipped policy keeps of a run's state: no critic, no optimiser."""
+
+
+def average_policies(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The mean, tensor by tensor, of the policies of several snapshots of one run: actor
+    weights, action spread and observation statistics (stochastic weight averaging, Izmailov
+    et al. 2018: the snapshots of one run stay near one another, so their mean is a policy
+    too, often a steadier one). The observation count is the first one's."""
+    policies = [{k: v for k, v in s.items() if k.startswith(POLICY_TENSORS)} for s in states]
+    first = policies[0]
+    for i, p in enumerate(policies[1:], 1):
+        if p.keys() != first.keys() or any(p[k].shape != first[k].shape for k in p):
+            raise checkpoint.CheckpointError(f"snapshot {i} of the average holds a policy of another shape")
+    out = {k: torch.stack([p[k].float() for p in policies]).mean(0).to(first[k].dtype) for k in first}
+    out["model.norm.count"] = first["model.norm.count"]
+    return out
 
 
 def config_from_dict(d: dict) -> PPOConfig:
