@@ -169,6 +169,8 @@ def cmd_track_export(args: argparse.Namespace) -> dict:
 
 
 def cmd_track_eval(args: argparse.Namespace) -> dict:
+    import math
+
     import torch
 
     from interagent.tracking.evaluate import by_kind, evaluate
@@ -181,7 +183,7 @@ def cmd_track_eval(args: argparse.Namespace) -> dict:
         res = evaluate(model, bank, env_cfg)
         kinds = by_kind(bank, res)
         out[f"success_rate_{split}"] = round(res["success_rate"], 4)
-        out[f"mpjpe_mm_{split}"] = round(res["mpjpe_mm"], 1) if res["mpjpe_mm"] == res["mpjpe_mm"] else None  # null: no success
+        out[f"mpjpe_mm_{split}"] = None if math.isnan(res["mpjpe_mm"]) else round(res["mpjpe_mm"], 1)  # null: no success
         out[f"clips_{split}"] = res["clips"]
         out[f"success_by_kind_{split}"] = kinds["success"]
         out[f"tracked_by_kind_{split}"] = kinds["tracked"]

@@ -209,8 +209,8 @@ def _pendulum_offset(xy, feet, planted, dt: float, height: float, g: float = 9.8
     """Offset (T, 2) from the authored path to the pelvis path of a linear inverted pendulum
     (Kajita et al. 2003) of the pelvis height whose centre of pressure p is the planted ankle
     in single support and the ankles' midpoint in double support: x with x - x'' h / g = p,
-    at rest on p at both ends (one banded solve). x'' = (g / h)(x - p) is then an
-    acceleration the support can make, sideways and along the walk alike: the pelvis sways
+    at rest on p at both ends (one dense solve of its tridiagonal system). x'' = (g / h)(x - p)
+    is then an acceleration the support can make, sideways and along the walk alike: the pelvis sways
     +-3-4 cm over feet 10 cm apart at 0.6 s a step, starts by falling towards the first
     step and stops over the last ones, where the authored path (a smoothstep at up to
     0.8 m/s) would need the centre of pressure far outside the feet."""
