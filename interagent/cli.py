@@ -210,6 +210,8 @@ def _dit_checkpoint(args) -> str:
 
 
 def cmd_dit_train(args: argparse.Namespace) -> dict:
+    from dataclasses import replace
+
     import torch
 
     from interagent import paths
@@ -223,21 +225,28 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     folder = args.rollouts or str(paths.rollouts_dir())
     data = Rollouts.load(folder, split="train")
     model_cfg = named_config(args.variant if "-" in args.variant or args.base == "cpu" else f"{args.base}-{args.variant}")
-    encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
-    texts = data.texts
-    table = dict(zip(texts, encoder.encode(texts)))
-    from dataclasses import replace
-
-    model_cfg = replace(model_cfg, text_dim=encoder.dim, **({"action": args.action} if args.action else {}))
+    if args.action:
+        model_cfg = replace(model_cfg, action=args.action)
     run = Path(args.run or f"runs/dit_{args.variant}")
-    if (run / "last.safetensors").is_file():  # resuming keeps the run's own model config
+    resuming = (run / "last.safetensors").is_file()
+    source = run / "last.safetensors" if resuming else args.init
+    saved_train = {}
+    if source:  # resuming keeps the run's own model config; a warm start takes its checkpoint's
         from interagent import checkpoint
         from interagent.model.train import KIND, saved_config
 
-        model_cfg = saved_config(checkpoint.load(run / "last.safetensors", KIND)[1])
+        meta = checkpoint.load(source, KIND, hint="interagent dit train")[1]
+        model_cfg = saved_config(meta)
+        saved_train = meta.get("train_config", {}) if resuming else {}
+    own = {k: getattr(args, k) if getattr(args, k) is not None else saved_train.get(k, default) for k, default in (("lr", 1e-4), ("warmup", 500), ("init", ""))}
+    encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
+    texts = data.texts
+    table = dict(zip(texts, encoder.encode(texts)))
+    model_cfg = replace(model_cfg, text_dim=encoder.dim)
     sampler = WindowSampler(data, model_cfg, table)
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
-                      history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight)
+                      history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight,
+                      lr=own["lr"], warmup=own["warmup"], init=str(own["init"]))
     data_info = {"rollouts": paths.shown(folder), "rollouts_count": len(data.meta), "collection": collection_info(folder)}
     trainer = InterDiTTrainer(sampler, cfg, run, data_info=data_info, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
@@ -528,6 +537,9 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--history-noise", type=float, default=0.0, help="largest std of noise on the history, normalised units")
     sp.add_argument("--snapshot-every", type=int, default=0, help="keep step_<N> copies of the run every N steps")
     sp.add_argument("--action-weight", type=float, default=1.0, help="weight of the action loss against the states'")
+    sp.add_argument("--init", default=None, help="start a new run from a trained Inter-DiT (its weights and normalisers), e.g. checkpoints/inter_dit_sig3.safetensors")
+    sp.add_argument("--lr", type=float, default=None, help="peak learning rate (default 1e-4; a resumed run keeps its own)")
+    sp.add_argument("--warmup", type=int, default=None, help="warm-up steps (default 500; a resumed run keeps its own)")
     sp.add_argument("--action", choices=("residual", "absolute"), default=None,
                     help="PD targets minus the current angles (the default) or absolute PD targets (the paper); a resumed run keeps its own")
     sp.add_argument("--threads", type=int, default=2)

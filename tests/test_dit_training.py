@@ -222,3 +222,50 @@ def test_a_run_saved_before_residual_actions_resumes_as_absolute(tmp_path):
     assert saved_config(meta) == cfg
     again = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=4, iterations=3, warmup=1), tmp_path / "run", model_cfg=cfg)
     assert again.step == 2
+
+
+def test_a_warm_start_takes_the_weights_and_normalisers_and_a_resumed_run_keeps_its_own(tmp_path):
+    from interagent import checkpoint
+
+    cfg = replace(named_config("sig3"), **TINY)
+    first = InterDiTTrainer(_sampler(_rollouts(tmp_path / "a", n=2), cfg), TrainConfig(batch=4, iterations=3, warmup=1, lr=1e-2), tmp_path / "run_a", model_cfg=cfg)
+    first.run(log=lambda *_: None)
+    # Other rollouts (another seed, so other statistics): the new run keeps the old normalisers.
+    other = _sampler(_rollouts(tmp_path / "b", n=3, seed=1), cfg)
+    assert not np.allclose(other.norm["p"].mean, first.sampler.norm["p"].mean)
+    tcfg = TrainConfig(batch=4, iterations=4, warmup=1, init=str(tmp_path / "run_a" / "last.safetensors"))
+    warm = InterDiTTrainer(other, replace(tcfg, iterations=2), tmp_path / "run_b", model_cfg=cfg)
+    assert warm.step == 0 and not warm.opt.state  # a new schedule and a fresh optimiser
+    for k, v in first.model.state_dict().items():
+        torch.testing.assert_close(warm.model.state_dict()[k], v, msg=k)
+        torch.testing.assert_close(warm.ema[k], v, msg=k)
+    for k in "pea":
+        np.testing.assert_array_equal(warm.sampler.norm[k].mean, first.sampler.norm[k].mean)
+    warm.run(log=lambda *_: None)
+    # Resuming on the same data refits nothing: the run's own normalisers come back.
+    again = InterDiTTrainer(_sampler(tmp_path / "b", cfg), tcfg, tmp_path / "run_b", model_cfg=cfg)
+    assert again.step == 2
+    np.testing.assert_array_equal(again.sampler.norm["e"].std, first.sampler.norm["e"].std)
+    # A checkpoint of another model is refused by name.
+    with pytest.raises(checkpoint.CheckpointError, match="width=32"):
+        InterDiTTrainer(other, tcfg, tmp_path / "run_c", model_cfg=replace(cfg, width=64))
+
+
+def test_dit_train_warm_starts_from_a_checkpoint_and_resumes_with_its_own_settings(tmp_path, monkeypatch, capsys):
+    import json as _json
+
+    from interagent.cli import main
+
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "data"))  # the text-embedding cache
+    folder = str(_rollouts(tmp_path / "roll", n=2))
+    common = ["dit", "train", "--variant", "fig3", "--rollouts", folder, "--batch", "2", "--threads", "1", "--json"]
+    assert main([*common, "--run", str(tmp_path / "a"), "--iterations", "1", "--warmup", "1"]) == 0
+    first = str(tmp_path / "a" / "last.safetensors")
+    assert main([*common, "--run", str(tmp_path / "b"), "--iterations", "2", "--until", "1", "--init", first, "--lr", "3e-5", "--warmup", "7"]) == 0
+    assert main([*common, "--run", str(tmp_path / "b"), "--iterations", "2"]) == 0  # resumed without the flags
+    capsys.readouterr()
+    meta = _json.loads((tmp_path / "b" / "last.json").read_text())
+    assert meta["step"] == 2 and meta["train_config"]["lr"] == 3e-5 and meta["train_config"]["warmup"] == 7
+    assert meta["train_config"]["init"] == first
+    assert main([*common, "--run", str(tmp_path / "c"), "--init", str(tmp_path / "missing.safetensors")]) != 0
+    assert "checkpoint not found" in capsys.readouterr().err and not (tmp_path / "c").exists()

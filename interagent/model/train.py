@@ -53,6 +53,9 @@ class TrainConfig:
     each sample draws its std uniformly in [0, history_noise]. It trains the model on states
     a little off the data, as closed-loop drift produces (0: off, the paper's setting)."""
     seed: int = 0
+    init: str = ""
+    """The Inter-DiT checkpoint a new run started from (its weights and normalisers; a fresh
+    optimiser and schedule): "" for a run from scratch."""
 
 
 def lr_at(step: int, cfg: TrainConfig) -> float:
@@ -103,6 +106,8 @@ class InterDiTTrainer:
         self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()} if cfg.ema else None
         if (self.run_dir / "last.safetensors").is_file():
             self._resume()
+        elif cfg.init:
+            self._warm_start(cfg.init)
 
     def train_step(self) -> dict:
         x0, hist, text, t, noise = global_batch(self.sampler, self.cfg, self.model_cfg, self.step, self.sched)
@@ -182,8 +187,29 @@ class InterDiTTrainer:
         if self.ema is not None:  # a run saved without an average starts one from its weights
             self.ema = {k: tensors.get(f"ema.{k}", v).detach().clone() for k, v in self.model.state_dict().items()}
         checkpoint.load_optimizer(self.opt, tensors)
+        self.sampler.norm = normalizers_of(tensors)  # the run's own, even on other rollouts
         self.step = meta["step"]
         self.history = list(meta.get("history_tail", []))
+
+    def _warm_start(self, path: str | Path) -> None:
+        """Start from a trained model's weights (a shipped checkpoint or a run's state) and its
+        normalisers, which the weights were fitted to: new data is normalised as the old was."""
+        tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
+        sampling = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps")
+        theirs, ours = (replace(c, **{k: getattr(self.model_cfg, k) for k in sampling}) for c in (saved_config(meta), self.model_cfg))
+        if theirs != ours:
+            diff = ", ".join(f"{k}={getattr(theirs, k)!r}" for k in asdict(ours) if getattr(theirs, k) != getattr(ours, k))
+            raise checkpoint.CheckpointError(f"{path} holds another model ({diff}); start from a checkpoint of this variant")
+        prefix = "model."
+        self.model.load_state_dict({k[len(prefix):]: v.float() for k, v in tensors.items() if k.startswith(prefix)})
+        if self.ema is not None:
+            self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        self.sampler.norm = normalizers_of(tensors)
+
+
+def normalizers_of(tensors: dict) -> dict[str, Normalizer]:
+    """The normalisers stored in an Inter-DiT checkpoint."""
+    return {k: Normalizer(tensors[f"norm.{k}.mean"].float().numpy(), tensors[f"norm.{k}.std"].float().numpy()) for k in ("p", "e", "a")}
 
 
 def saved_config(meta: dict) -> InterDiTConfig:
@@ -198,8 +224,7 @@ def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], d
     cfg = saved_config(meta)
     model = InterDiT(cfg)
     model.load_state_dict({k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")})
-    norms = {k: Normalizer(tensors[f"norm.{k}.mean"].float().numpy(), tensors[f"norm.{k}.std"].float().numpy()) for k in ("p", "e", "a")}
-    return model.eval(), norms, meta
+    return model.eval(), normalizers_of(tensors), meta
 
 
 def init_distributed() -> None:
