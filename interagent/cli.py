@@ -316,6 +316,8 @@ def cmd_generate(args: argparse.Namespace) -> dict:
         from interagent.motion.dataset import MotionLibrary
 
         controller.pin(args.pin, MotionLibrary.open_default().get(args.clip))
+    if args.pin is None:
+        controller.reset(start_gap=args.start_gap)
     result = run_episode(controller, args.prompt, args.seconds)
     controller.episode.meta.update(prompt=args.prompt, variant=args.variant, checkpoint=_dit_checkpoint(args), pin=args.pin, clip=args.clip)
     if args.out:
@@ -330,8 +332,8 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     import numpy as np
     import torch
 
-    from interagent.control import run_episode
-    from interagent.metrics import body_positions_from_qpos, motion_extent, physical_metrics
+    from interagent.control import REST_GAP, run_episode
+    from interagent.metrics import body_positions_from_qpos, motion_extent, pelvis_gap, physical_metrics
     from interagent.motion.dataset import MotionLibrary
     from interagent.motion.texts import HELD_OUT, TRAIN, fill
     from interagent.sim import constants as C
@@ -341,15 +343,22 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     texts = [(kind, fill(t, hand)) for kind, t_list in table.items() for t in t_list for hand in (("right", "left") if "{hand}" in t else ("right",))]
     if args.limit and args.limit < len(texts):
         texts = [texts[i] for i in np.linspace(0, len(texts) - 1, args.limit).round().astype(int)]
+    if args.start_gap != "data":
+        try:
+            fixed_gap = float(args.start_gap)
+        except ValueError:
+            raise CliError(f"--start-gap must be a number of metres or 'data', got {args.start_gap!r}") from None
     lib = MotionLibrary.open_default()
-    data_extent = {}
+    data_extent, data_gaps = {}, {}
     for kind in sorted({k for k, _ in texts}):
-        ids = lib.clip_ids("train", kind=kind)[:20]
-        data_extent[kind] = float(np.mean([motion_extent(lib.get(c).qpos()) for c in ids])) if ids else float("nan")
+        clips = [lib.get(c).qpos() for c in lib.clip_ids("train", kind=kind)[:20]]
+        data_extent[kind] = float(np.mean([motion_extent(q) for q in clips])) if clips else float("nan")
+        gaps = np.median([[pelvis_gap(q[0]), pelvis_gap(q[-1])] for q in clips], axis=0).round(2).tolist() if clips else [None, None]
+        data_gaps[kind] = {"start_m": gaps[0], "end_m": gaps[1]}  # None: no training clip of the kind
     controller, meta = _controller(args)
     per, falls = [], 0
     for k, (kind, text) in enumerate(texts):
-        controller.reset()
+        controller.reset(start_gap=(data_gaps[kind]["start_m"] or REST_GAP) if args.start_gap == "data" else fixed_gap)
         res = run_episode(controller, text, args.seconds)
         qpos = np.asarray(controller.episode.qpos)
         phys = physical_metrics(body_positions_from_qpos(qpos))
@@ -358,6 +367,7 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
         extent = motion_extent(qpos)
         per.append({"text": text, "kind": kind, "fell": res["fell"], "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": res["unstable"],
                     "rtf": res["rtf"], "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent[kind], 3),
+                    "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
                     **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})  # fmt: skip
         if not args.json:
             print(f"{k + 1}/{len(texts)} fell={res['fell']} extent={extent / data_extent[kind]:.2f} of the data's, rtf={res['rtf']} {text}")
@@ -367,7 +377,7 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
             "guidance": controller.guidance, "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
             "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
             **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
-            "episodes_detail": per}  # fmt: skip
+            "start_gap": args.start_gap if args.start_gap == "data" else fixed_gap, "data_gaps": data_gaps, "episodes_detail": per}  # fmt: skip
 
 
 def cmd_dit_probe(args: argparse.Namespace) -> dict:
@@ -547,6 +557,8 @@ def _parser() -> argparse.ArgumentParser:
 
     sp = add(dit, "eval", cmd_dit_eval, "fall rate and physical metrics over held-out texts, 10-second episodes")
     _control_args(sp)
+    sp.add_argument("--start-gap", default="1.0", help="metres between the pelvises at the start of every episode (1.0: the shipped figures), "
+                    "or 'data': each kind where its training clips start (median)")
     sp.add_argument("--texts", choices=("held_out", "train"), default="held_out")
     sp.add_argument("--limit", type=int, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=float, default=10.0)
@@ -571,6 +583,7 @@ def _parser() -> argparse.ArgumentParser:
     sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")
     sp.add_argument("--prompt", required=True)
     sp.add_argument("--seconds", type=float, default=10.0)
+    sp.add_argument("--start-gap", type=float, default=1.0, help="metres between the pelvises at the start (an approach walk's clips start 2.5-3.2 m apart)")
     _control_args(sp)
     sp.add_argument("--pin", type=int, choices=(0, 1), default=None, help="replay this agent (reactive mode)")
     sp.add_argument("--clip", default=None, help="library clip the pinned agent replays")

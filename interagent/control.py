@@ -89,11 +89,29 @@ class Episode:
         return MotionClip(clip_id, "episode", texts, qpos[:, :, :3], qpos[:, :, 3:7], qpos[:, :, 7:], float(C.CONTROL_HZ), dict(self.meta))
 
 
+REST_GAP = 1.0
+"""Metres between the pelvises where an episode starts unless told otherwise."""
+GAP_RANGE = (0.4, 4.0)
+
+
+def checked_gap(gap) -> float:
+    """A start gap in metres, refused outside GAP_RANGE (the bodies overlap closer; the
+    data's clips never start further apart)."""
+    if isinstance(gap, bool) or not isinstance(gap, (int, float, np.floating, np.integer)):
+        raise TypeError(f"the start gap must be a number of metres, got {type(gap).__name__}")
+    gap = float(gap)
+    if not GAP_RANGE[0] <= gap <= GAP_RANGE[1]:
+        raise ValueError(f"the start gap must be {GAP_RANGE[0]}-{GAP_RANGE[1]} m, got {gap}")
+    return gap
+
+
 class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
-                 rescale: float | None = None, guidance_interval: tuple[float, float] | None = None):  # fmt: skip
+                 rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
+                 start_gap: float = REST_GAP):  # fmt: skip
         self.model, self.norms, self.text_encoder = model, norms, text_encoder
+        self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg, self.steps = cfg, steps or cfg.sample_steps
         self.guidance = cfg.guidance if guidance is None else guidance
@@ -114,12 +132,16 @@ class Controller:
         self.reset()
 
     # ---- set-up --------------------------------------------------------------------------
-    def reset(self, qpos: np.ndarray | None = None) -> None:
+    def reset(self, qpos: np.ndarray | None = None, start_gap: float | None = None) -> None:
         """Start a new episode (same seed: the same prompt gives the same episode again) from
-        the rest pose the data's clips start from. With an agent pinned, both agents start
+        the rest pose the data's clips start from, the pelvises `start_gap` m apart (kept for
+        the episodes after: the clips of a kind start at their own gap, from 0.5 m for a pat
+        on the shoulder to 2.8 m for an approach walk). With an agent pinned, both agents start
         where the clip's first frame has them."""
+        if start_gap is not None:
+            self.start_gap = checked_gap(start_gap)
         if qpos is None:
-            qpos = self.pinned[1].qpos()[0] if self.pinned is not None else _rest_qpos()
+            qpos = self.pinned[1].qpos()[0] if self.pinned is not None else _rest_qpos(self.start_gap)
         self.world.reset(qpos)
         self.generator.manual_seed(self.seed)
         self.history: deque = deque(maxlen=self.cfg.history)
@@ -261,11 +283,15 @@ class Controller:
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
 
 
+def _rest_qpos(gap: float = REST_GAP) -> np.ndarray:
+    return _rest_qpos_at(round(gap, 3)).copy()
+
+
 @functools.cache
-def _rest_qpos() -> np.ndarray:
+def _rest_qpos_at(gap: float) -> np.ndarray:
     from interagent.motion.library import rest_pair_qpos
 
-    return rest_pair_qpos()
+    return rest_pair_qpos(gap)
 
 
 def _limits():

@@ -165,3 +165,10 @@ def motion_extent(qpos: np.ndarray, top: int = 5) -> float:
     q = _check(np.asarray(qpos, dtype=np.float64), (None, 2, C.QPOS_PER_AGENT), "qpos")[:, :, 7:]
     ranges = np.ptp(q, axis=0) if len(q) else np.zeros((2, C.N_DOF))  # (2, 28)
     return float(np.sort(ranges, axis=-1)[:, -top:].mean())
+
+
+def pelvis_gap(qpos: np.ndarray) -> float:
+    """Metres between the two pelvises on the floor plane, one pair state qpos (2, 35): with
+    its value at an episode's start and end it tells whether an approach walk got anywhere."""
+    q = _check(np.asarray(qpos, dtype=np.float64), (2, C.QPOS_PER_AGENT), "qpos")
+    return float(np.linalg.norm(q[0, :2] - q[1, :2]))

@@ -146,10 +146,11 @@ def test_generate_command_end_to_end(tmp_path, capsys):
     save_tiny_checkpoint(tmp_path / "tiny.safetensors")
     out = tmp_path / "ep.npz"
     assert main(["generate", "--prompt", "two people shake hands.", "--seconds", "0.5", "--checkpoint", str(tmp_path / "tiny.safetensors"),
-                 "--out", str(out), "--threads", "1", "--json"]) == 0  # fmt: skip
+                 "--out", str(out), "--threads", "1", "--start-gap", "2.5", "--json"]) == 0  # fmt: skip
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["steps"] == 15 and "fell" in res and res["rtf"] > 0
-    assert len(Episode.load(out).qpos) == 15
+    qpos = np.asarray(Episode.load(out).qpos)
+    assert len(qpos) == 15 and np.linalg.norm(qpos[0, 0, :2] - qpos[0, 1, :2]) == pytest.approx(2.5, abs=0.05)
 
 
 @pytest.mark.parametrize("action", ["residual", "absolute"])
@@ -171,3 +172,45 @@ def test_predicted_actions_are_decoded_as_the_model_was_trained(action):
 def test_the_closed_loop_starts_in_the_rest_pose_of_the_clips():
     c = _controller()
     np.testing.assert_allclose(c.history[-1][0], L.rest_pair_qpos(), atol=1e-9)
+
+
+def test_an_episode_starts_at_the_gap_asked_for_and_keeps_it_on_reset():
+    from interagent.metrics import pelvis_gap
+
+    c = _controller()
+    assert pelvis_gap(c.history[-1][0]) == pytest.approx(1.0, abs=1e-6)
+    c.reset(start_gap=2.8)  # where the approach clips start
+    np.testing.assert_allclose(c.history[-1][0], L.rest_pair_qpos(2.8), atol=1e-9)
+    run_episode(c, "two people walk towards each other.", 0.2)
+    c.reset()  # the same gap again
+    assert pelvis_gap(c.history[-1][0]) == pytest.approx(2.8, abs=1e-6)
+    with pytest.raises(ValueError, match="start gap must be 0.4-4.0 m"):
+        c.reset(start_gap=0.1)
+    with pytest.raises(TypeError, match="number of metres"):
+        c.reset(start_gap="far")
+    assert c.start_gap == 2.8  # a refused gap changes nothing
+
+
+@pytest.mark.slow
+def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, capsys):
+    from interagent.metrics import pelvis_gap
+    from interagent.motion.dataset import MotionLibrary, build_dataset
+
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "data"))
+    build_dataset(tmp_path / "data" / "motions" / "v3", n_clips=4 * len(L.KINDS), seed=0, workers=1, progress=False)
+    save_tiny_checkpoint(tmp_path / "tiny.safetensors")
+    common = ["dit", "eval", "--checkpoint", str(tmp_path / "tiny.safetensors"), "--seconds", "0.1", "--threads", "1", "--json"]
+    assert main([*common, "--start-gap", "data"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    lib = MotionLibrary.open_default()
+    for kind in ("approach", "pat_shoulder"):
+        want = np.median([pelvis_gap(lib.get(c).qpos()[0]) for c in lib.clip_ids("train", kind=kind)])
+        assert res["data_gaps"][kind]["start_m"] == pytest.approx(want, abs=0.005)
+        starts = [e["start_gap_m"] for e in res["episodes_detail"] if e["kind"] == kind]
+        assert starts and all(s == pytest.approx(want, abs=0.01) for s in starts)
+    assert res["data_gaps"]["approach"]["start_m"] > 2.4 > 1.2 > res["data_gaps"]["approach"]["end_m"]
+    assert main([*common, "--limit", "2"]) == 0  # the shipped figures' protocol: every episode 1 m apart
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["start_gap"] == 1.0 and all(e["start_gap_m"] == 1.0 for e in res["episodes_detail"])
+    assert main([*common, "--start-gap", "far"]) != 0
+    assert "--start-gap must be a number of metres or 'data'" in capsys.readouterr().err

@@ -333,6 +333,10 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert app.gui.recent.options[0] == "two people shake hands."
         app.gui.guidance.value = 4.5  # applies to the live run from its next sampling on
         assert wait_for(lambda: app.session.runs[0].controller.guidance == 4.5, timeout=5.0)
+        app.gui.start_gap.value = 2.8  # the live episode starts again, 2.8 m apart
+        assert wait_for(lambda: app.session.runs[0].controller.start_gap == 2.8 and app.session.head > 10, timeout=60.0)
+        qpos0 = app.session.runs[0].controller.episode.qpos[0]
+        assert np.linalg.norm(qpos0[0, :2] - qpos0[1, :2]) == pytest.approx(2.8, abs=0.05)
         app.push(0)
         assert app.session.runs[0].controller.episode.events
         saved = app.save_episode()
@@ -344,7 +348,8 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert app.run_prompt("two people hug.")
         assert wait_for(lambda: app.session is not old and app.session.head > 5, timeout=60.0)
         assert [r.name for r in app.session.runs] == ["sig3", "fig3"]
-        assert [r.controller.guidance for r in app.session.runs] == [4.5, 4.5]  # new runs take the slider's value
+        assert [r.controller.guidance for r in app.session.runs] == [4.5, 4.5]  # new runs take the sliders' values
+        assert [r.controller.start_gap for r in app.session.runs] == [2.8, 2.8]
         assert wait_for(lambda: app.pair_b.visible, timeout=10.0)  # drawn by the display thread
 
         app.apply_pin("agent 1", "tiny_wave")

@@ -24,7 +24,7 @@ import numpy as np
 import viser
 
 from interagent import paths
-from interagent.control import Episode
+from interagent.control import GAP_RANGE, REST_GAP, Episode, checked_gap
 from interagent.motion.clip import MotionClip
 from interagent.session import LiveRun, LiveSession, check_prompt
 from interagent.sim import constants as C
@@ -60,6 +60,7 @@ class StudioGui:
     variant_b: viser.GuiDropdownHandle
     prompt: viser.GuiTextHandle
     guidance: viser.GuiSliderHandle
+    start_gap: viser.GuiSliderHandle
     run: viser.GuiButtonHandle
     examples: viser.GuiDropdownHandle
     recent: viser.GuiDropdownHandle
@@ -195,6 +196,9 @@ class StudioApp:
             own = self.variants.guidance(names[0]) if names else 7.0
             guidance = g.add_slider("Guidance", min=1.0, max=12.0, step=0.5, initial_value=own,
                                     hint="classifier-free guidance: higher acts the prompt out more and falls more often, lower stands steadier")  # fmt: skip
+            start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
+                                     hint="metres between the two at the start; the live episode starts again there. "
+                                          "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
             run = g.add_button("Run", icon=viser.Icon.PLAYER_PLAY, color="green")
             examples_dd = g.add_dropdown("Examples", ["(pick one)"] + examples[:200], initial_value="(pick one)")
             recent = g.add_dropdown("Recent", ["(none yet)"], initial_value="(none yet)")
@@ -237,7 +241,7 @@ class StudioApp:
             info = g.add_markdown("")
             texts = g.add_markdown("")
             g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED).on_click(lambda _: self.frame_all_cameras())
-        gui = StudioGui(variant, compare, variant_b, prompt, guidance, run, examples_dd, recent, status, loading, figures,
+        gui = StudioGui(variant, compare, variant_b, prompt, guidance, start_gap, run, examples_dd, recent, status, loading, figures,
                         play, step, reset, frame, speed, push0, push1, save, episode_file, load,
                         pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                         kind, clip, info, texts)  # fmt: skip
@@ -270,6 +274,7 @@ class StudioApp:
         gui.play.on_click(lambda _: self.set_playing(not self.playing))
         gui.speed.on_update(lambda e: self.set_speed(e.target.value))
         gui.guidance.on_update(lambda e: self.set_guidance(e.target.value))
+        gui.start_gap.on_update(lambda e: self.set_start_gap(e.target.value))
         gui.run.on_click(lambda _: self.run_prompt(gui.prompt.value))
         gui.examples.on_update(on_pick)
         gui.recent.on_update(on_pick)
@@ -465,7 +470,9 @@ class StudioApp:
                 def progress(fraction, what, i=i):
                     bar.value = 100.0 * (i + fraction) / len(key)
                     self.say(f"Loading: {what}…")
-                runs.append(LiveRun(name, self.variants.controller(name, seed=self.seed, progress=progress)))
+                controller = self.variants.controller(name, seed=self.seed, progress=progress)
+                controller.reset(start_gap=self.gui.start_gap.value)
+                runs.append(LiveRun(name, controller))
             old, self.session = self.session, LiveSession(runs)
             if old is not None:
                 old.close()
@@ -485,6 +492,22 @@ class StudioApp:
         if self.session is not None:
             for r in self.session.runs:
                 r.controller.guidance = float(value)
+
+    def set_start_gap(self, value: float) -> None:
+        """Where the live pair starts, metres between the pelvises: the episode starts again
+        there (with an agent pinned, both start where the clip has them instead)."""
+        if self.session is None:
+            return  # a new session takes the slider's value
+        gap = checked_gap(float(value))
+        if self.session.runs[0].controller.start_gap == gap:
+            return
+        with self.session.lock:
+            for r in self.session.runs:
+                r.controller.start_gap = gap
+        if self.pinned_agent is not None:
+            self.say(f"Start gap {gap:.2f} m: it applies once the pin is released (a pinned clip sets where both start).")
+        elif self.mode == "live":
+            self.reset_live()
 
     def _go_live(self, text: str) -> None:
         self.set_guidance(self.gui.guidance.value)
