@@ -341,6 +341,11 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     table = HELD_OUT if args.texts == "held_out" else TRAIN
     texts = [(kind, fill(t, hand)) for kind, t_list in table.items() for t in t_list for hand in (("right", "left") if "{hand}" in t else ("right",))]
+    if args.kinds:
+        unknown = sorted(set(args.kinds) - set(table))
+        if unknown:
+            raise CliError(f"no {args.texts} texts of kind {', '.join(unknown)}; kinds: {', '.join(table)}")
+        texts = [(kind, text) for kind, text in texts if kind in args.kinds]
     if args.limit and args.limit < len(texts):
         texts = [texts[i] for i in np.linspace(0, len(texts) - 1, args.limit).round().astype(int)]
     if args.start_gap != "data":
@@ -560,6 +565,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--start-gap", default="1.0", help="metres between the pelvises at the start of every episode (1.0: the shipped figures), "
                     "or 'data': each kind where its training clips start (median)")
     sp.add_argument("--texts", choices=("held_out", "train"), default="held_out")
+    sp.add_argument("--kinds", nargs="+", default=None, help="the texts of some interaction kinds only, e.g. approach kick")
     sp.add_argument("--limit", type=int, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=float, default=10.0)
 

@@ -212,5 +212,9 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     assert main([*common, "--limit", "2"]) == 0  # the shipped figures' protocol: every episode 1 m apart
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["start_gap"] == 1.0 and all(e["start_gap_m"] == 1.0 for e in res["episodes_detail"])
+    assert main([*common, "--kinds", "approach", "hug"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {e["kind"] for e in res["episodes_detail"]} == {"approach", "hug"}
+    assert main([*common, "--kinds", "moonwalk"]) != 0 and "no held_out texts of kind moonwalk" in capsys.readouterr().err
     assert main([*common, "--start-gap", "far"]) != 0
     assert "--start-gap must be a number of metres or 'data'" in capsys.readouterr().err
