@@ -508,6 +508,7 @@ class StudioApp:
             self.say(f"Start gap {gap:.2f} m: it applies once the pin is released (a pinned clip sets where both start).")
         elif self.mode == "live":
             self.reset_live()
+            self.frame_all_cameras()  # the pair spans another width now
 
     def _go_live(self, text: str) -> None:
         self.set_guidance(self.gui.guidance.value)
