@@ -470,9 +470,7 @@ class StudioApp:
                 def progress(fraction, what, i=i):
                     bar.value = 100.0 * (i + fraction) / len(key)
                     self.say(f"Loading: {what}…")
-                controller = self.variants.controller(name, seed=self.seed, progress=progress)
-                controller.reset(start_gap=self.gui.start_gap.value)
-                runs.append(LiveRun(name, controller))
+                runs.append(LiveRun(name, self.variants.controller(name, seed=self.seed, progress=progress, start_gap=self.gui.start_gap.value)))
             old, self.session = self.session, LiveSession(runs)
             if old is not None:
                 old.close()

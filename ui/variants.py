@@ -52,9 +52,10 @@ class VariantStore:
         except (OSError, ValueError, TypeError, AttributeError):
             return default
 
-    def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None):
-        """A fresh Controller for `variant`; FileNotFoundError names the command that makes it."""
-        from interagent.control import DEFAULT_EXECUTE, Controller
+    def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None):
+        """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
+        controller's); FileNotFoundError names the command that makes it."""
+        from interagent.control import DEFAULT_EXECUTE, REST_GAP, Controller
         from interagent.model.text import make_text_encoder
         from interagent.model.train import load_inter_dit
 
@@ -78,4 +79,4 @@ class VariantStore:
             for sig in model.sig_modules():
                 sig.ratio = RATIOS[ratio]
         progress(0.9, f"building the {variant} world")
-        return Controller(model, norms, self._encoders[name], seed=seed, execute=DEFAULT_EXECUTE)
+        return Controller(model, norms, self._encoders[name], seed=seed, execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap)

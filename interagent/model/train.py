@@ -183,7 +183,7 @@ class InterDiTTrainer:
         tensors, meta = checkpoint.load(self.run_dir / "last.safetensors", KIND)
         if saved_config(meta) != self.model_cfg:
             raise checkpoint.CheckpointError(f"{self.run_dir} holds a different model config; use a new --run folder")
-        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        self.model.load_state_dict(weights_of(tensors))
         if self.ema is not None:  # a run saved without an average starts one from its weights
             self.ema = {k: tensors.get(f"ema.{k}", v).detach().clone() for k, v in self.model.state_dict().items()}
         checkpoint.load_optimizer(self.opt, tensors)
@@ -200,11 +200,15 @@ class InterDiTTrainer:
         if theirs != ours:
             diff = ", ".join(f"{k}={getattr(theirs, k)!r}" for k in asdict(ours) if getattr(theirs, k) != getattr(ours, k))
             raise checkpoint.CheckpointError(f"{path} holds another model ({diff}); start from a checkpoint of this variant")
-        prefix = "model."
-        self.model.load_state_dict({k[len(prefix):]: v.float() for k, v in tensors.items() if k.startswith(prefix)})
+        self.model.load_state_dict(weights_of(tensors))
         if self.ema is not None:
             self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
         self.sampler.norm = normalizers_of(tensors)
+
+
+def weights_of(tensors: dict) -> dict[str, torch.Tensor]:
+    """The model weights stored in an Inter-DiT checkpoint, as float32 (shipped ones are half)."""
+    return {k[len("model.") :]: v.float() for k, v in tensors.items() if k.startswith("model.")}
 
 
 def normalizers_of(tensors: dict) -> dict[str, Normalizer]:
@@ -223,7 +227,7 @@ def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], d
     tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
     cfg = saved_config(meta)
     model = InterDiT(cfg)
-    model.load_state_dict({k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")})
+    model.load_state_dict(weights_of(tensors))
     return model.eval(), normalizers_of(tensors), meta
 
 
