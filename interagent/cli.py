@@ -326,63 +326,30 @@ def cmd_generate(args: argparse.Namespace) -> dict:
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
-    """Episodes from the standing start for each held-out (or training) text: fall rate,
-    physical metrics and how much the pair moves against the library's clips of the text's
-    kind (`extent_vs_data`, see metrics.motion_extent: a pair that stands still never falls)."""
-    import numpy as np
+    """Episodes from the standing start for each held-out (or training) text: acted out and
+    standing (the kind's interaction test passes and nobody falls), overall and per kind, the
+    fall rate, physical metrics and how much the pair moves against the library's clips."""
     import torch
 
-    from interagent.control import REST_GAP, run_episode
-    from interagent.metrics import body_positions_from_qpos, motion_extent, pelvis_gap, physical_metrics
+    from interagent.evaluation.closed_loop import eval_texts, run_episodes
     from interagent.motion.dataset import MotionLibrary
-    from interagent.motion.texts import HELD_OUT, TRAIN, fill
-    from interagent.sim import constants as C
 
     torch.set_num_threads(args.threads)
-    table = HELD_OUT if args.texts == "held_out" else TRAIN
-    texts = [(kind, fill(t, hand)) for kind, t_list in table.items() for t in t_list for hand in (("right", "left") if "{hand}" in t else ("right",))]
-    if args.kinds:
-        unknown = sorted(set(args.kinds) - set(table))
-        if unknown:
-            raise CliError(f"no {args.texts} texts of kind {', '.join(unknown)}; kinds: {', '.join(table)}")
-        texts = [(kind, text) for kind, text in texts if kind in args.kinds]
-    if args.limit and args.limit < len(texts):
-        texts = [texts[i] for i in np.linspace(0, len(texts) - 1, args.limit).round().astype(int)]
+    try:
+        texts = eval_texts(args.texts, args.kinds, args.limit)
+    except ValueError as err:
+        raise CliError(str(err)) from None
     if args.start_gap != "data":
         try:
-            fixed_gap = float(args.start_gap)
+            float(args.start_gap)
         except ValueError:
             raise CliError(f"--start-gap must be a number of metres or 'data', got {args.start_gap!r}") from None
     lib = MotionLibrary.open_default()
-    data_extent, data_gaps = {}, {}
-    for kind in sorted({k for k, _ in texts}):
-        clips = [lib.get(c).qpos() for c in lib.clip_ids("train", kind=kind)[:20]]
-        data_extent[kind] = float(np.mean([motion_extent(q) for q in clips])) if clips else float("nan")
-        gaps = np.median([[pelvis_gap(q[0]), pelvis_gap(q[-1])] for q in clips], axis=0).round(2).tolist() if clips else [None, None]
-        data_gaps[kind] = {"start_m": gaps[0], "end_m": gaps[1]}  # None: no training clip of the kind
     controller, meta = _controller(args)
-    per, falls = [], 0
-    for k, (kind, text) in enumerate(texts):
-        controller.reset(start_gap=(data_gaps[kind]["start_m"] or REST_GAP) if args.start_gap == "data" else fixed_gap)
-        res = run_episode(controller, text, args.seconds)
-        qpos = np.asarray(controller.episode.qpos)
-        phys = physical_metrics(body_positions_from_qpos(qpos))
-        falls += int(res["fell"] or res["unstable"])
-        fell_at = [f / C.CONTROL_HZ for f in res["fell_at_step"] if f is not None]
-        extent = motion_extent(qpos)
-        per.append({"text": text, "kind": kind, "fell": res["fell"], "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": res["unstable"],
-                    "rtf": res["rtf"], "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent[kind], 3),
-                    "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
-                    **{k2: round(v, 2) for k2, v in phys.items() if k2 != "frames"}})  # fmt: skip
-        if not args.json:
-            print(f"{k + 1}/{len(texts)} fell={res['fell']} extent={extent / data_extent[kind]:.2f} of the data's, rtf={res['rtf']} {text}")
-    mean = lambda key: round(float(np.mean([p[key] for p in per])), 3)  # noqa: E731
-    fall_times = [p["fell_at_s"] for p in per if p["fell_at_s"] is not None]
-    return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "episodes": len(per), "seconds": args.seconds,
-            "guidance": controller.guidance, "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "no_fall_rate": round(1 - falls / len(per), 3), "fall_rate": round(falls / len(per), 3),
-            "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
-            **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
-            "start_gap": args.start_gap if args.start_gap == "data" else fixed_gap, "data_gaps": data_gaps, "episodes_detail": per}  # fmt: skip
+    res = run_episodes(controller, texts, args.seconds, args.start_gap if args.start_gap == "data" else float(args.start_gap), lib, progress=not args.json)
+    return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "seconds": args.seconds, "guidance": controller.guidance,
+            "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval),
+            "start_gap": args.start_gap if args.start_gap == "data" else float(args.start_gap), **res}  # fmt: skip
 
 
 def cmd_dit_probe(args: argparse.Namespace) -> dict:
@@ -560,7 +527,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--threads", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
 
-    sp = add(dit, "eval", cmd_dit_eval, "fall rate and physical metrics over held-out texts, 10-second episodes")
+    sp = add(dit, "eval", cmd_dit_eval, "acted out and standing, fall rate and physical metrics over held-out texts, 10-second episodes")
     _control_args(sp)
     sp.add_argument("--start-gap", default="1.0", help="metres between the pelvises at the start of every episode (1.0: the shipped figures), "
                     "or 'data': each kind where its training clips start (median)")

@@ -1,0 +1,115 @@
+"""Closed-loop evaluation of an Inter-DiT controller: one episode per prompt text from the
+standing start, and the figures of each episode.
+
+The headline figure is **acted out and standing**: the share of episodes where the text's
+kind's interaction test passes (`interaction.acted_out`) and nobody falls. Beside it: the fall
+rate, how much the pair moves against the library's clips of the kind (`extent_vs_data`; a
+pair that stands still never falls), physical metrics, and where the episode started and
+ended (the pelvis gap).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from interagent.evaluation.interaction import acted_out
+from interagent.metrics import body_positions_from_qpos, motion_extent, pelvis_gap, physical_metrics
+from interagent.sim import constants as C
+
+
+def eval_texts(which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None) -> list[tuple[str, str]]:
+    """(kind, text) of the held-out paraphrases or the training phrasings, `{hand}` texts once
+    per hand; `kinds` keeps some kinds (an unknown one is refused by name), `limit` spreads N
+    texts over the kinds."""
+    from interagent.motion.texts import HELD_OUT, TRAIN, fill
+
+    if which not in ("held_out", "train"):
+        raise ValueError(f"texts must be 'held_out' or 'train', got {which!r}")
+    table = HELD_OUT if which == "held_out" else TRAIN
+    texts = [(kind, fill(t, hand)) for kind, ts in table.items() for t in ts for hand in (("right", "left") if "{hand}" in t else ("right",))]
+    if kinds:
+        unknown = sorted(set(kinds) - set(table))
+        if unknown:
+            raise ValueError(f"no {which} texts of kind {', '.join(unknown)}; kinds: {', '.join(table)}")
+        texts = [(k, t) for k, t in texts if k in kinds]
+    if limit and limit < len(texts):
+        texts = [texts[i] for i in np.linspace(0, len(texts) - 1, limit).round().astype(int)]
+    return texts
+
+
+def data_reference(lib, kinds, per_kind: int = 20) -> tuple[dict, dict]:
+    """Per kind, from the first `per_kind` training clips: the mean motion extent, and the
+    median pelvis gap at the start and the end ({"start_m", "end_m"}; None without clips)."""
+    extent, gaps = {}, {}
+    for kind in sorted(set(kinds)):
+        clips = [lib.get(c).qpos() for c in lib.clip_ids("train", kind=kind)[:per_kind]]
+        extent[kind] = float(np.mean([motion_extent(q) for q in clips])) if clips else float("nan")
+        g = np.median([[pelvis_gap(q[0]), pelvis_gap(q[-1])] for q in clips], axis=0).round(2).tolist() if clips else [None, None]
+        gaps[kind] = {"start_m": g[0], "end_m": g[1]}
+    return extent, gaps
+
+
+def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: float) -> dict:
+    """The figures of one finished episode (qpos (T, 2, 35), `result` of control.run_episode)."""
+    pos = body_positions_from_qpos(qpos)
+    phys = physical_metrics(pos)
+    fell = bool(result["fell"] or result["unstable"])
+    fell_at = [f / C.CONTROL_HZ for f in result["fell_at_step"] if f is not None]
+    extent = motion_extent(qpos)
+    acted = acted_out(kind, pos)
+    return {"kind": kind, "acted_out": acted, "acted_out_and_standing": acted and not fell, "fell": result["fell"],
+            "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": result["unstable"], "rtf": result["rtf"],
+            "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent, 3),
+            "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
+            **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
+
+
+def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start_gap, lib, progress: bool = True, keep_qpos: bool = False) -> dict:
+    """One episode per (kind, text), each from the rest pose `start_gap` m apart (a number, or
+    'data': each kind where its training clips start). Returns the per-episode figures
+    (`episodes_detail`; with `keep_qpos` each also holds its qpos), the summary
+    (`summarise`) and the data's reference figures."""
+    from interagent.control import REST_GAP, run_episode
+
+    data_extent, data_gaps = data_reference(lib, [k for k, _ in texts])
+    per = []
+    for n, (kind, text) in enumerate(texts):
+        gap = (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)
+        controller.reset(start_gap=gap)
+        res = run_episode(controller, text, seconds)
+        qpos = np.asarray(controller.episode.qpos)
+        fig = dict(text=text, **episode_figures(kind, qpos, res, data_extent[kind]))
+        if keep_qpos:
+            fig["qpos"] = qpos
+        per.append(fig)
+        if progress:
+            print(f"{n + 1}/{len(texts)} acted out={fig['acted_out']} fell={fig['fell']} extent={fig['extent_vs_data']:.2f} of the data's {text}",
+                  file=sys.stderr)  # fmt: skip
+    return {**summarise(per), "data_gaps": data_gaps, "episodes_detail": per}
+
+
+def summarise(per: list[dict]) -> dict:
+    """Overall and per-kind rates of a list of `episode_figures`."""
+    if not per:
+        raise ValueError("no episodes to summarise")
+    rate = lambda rows, key: round(float(np.mean([bool(r[key]) for r in rows])), 3)  # noqa: E731
+    falls = [bool(r["fell"] or r["unstable"]) for r in per]
+    kinds = {}
+    for r in per:
+        kinds.setdefault(r["kind"], []).append(r)
+    fall_times = [r["fell_at_s"] for r in per if r["fell_at_s"] is not None]
+    mean = lambda key: round(float(np.mean([r[key] for r in per])), 3)  # noqa: E731
+    return {
+        "episodes": len(per),
+        "acted_out_and_standing": rate(per, "acted_out_and_standing"),
+        "acted_out": rate(per, "acted_out"),
+        "no_fall_rate": round(1 - float(np.mean(falls)), 3),
+        "fall_rate": round(float(np.mean(falls)), 3),
+        "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
+        **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
+        "per_kind": {k: {"episodes": len(v), "acted_out_and_standing": rate(v, "acted_out_and_standing"), "acted_out": rate(v, "acted_out"),
+                         "no_fall_rate": round(1 - float(np.mean([bool(r["fell"] or r["unstable"]) for r in v])), 3)}
+                     for k, v in sorted(kinds.items())},  # fmt: skip
+    }
