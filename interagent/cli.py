@@ -197,7 +197,7 @@ def cmd_collect(args: argparse.Namespace) -> dict:
     from interagent.tracking.collect import CollectConfig, collect
 
     cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
-                        hold_until_s=args.hold_until, seed=args.seed)  # fmt: skip
+                        hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed)  # fmt: skip
     out = args.out or str(paths.rollouts_dir())
     manifest = collect(args.checkpoint, out, cfg, motions=args.motions, workers=args.workers, limit=args.clips, progress=not args.json)
     return dict(manifest, path=out)
@@ -299,6 +299,34 @@ def _controller(args):
     encoder = make_text_encoder(model.cfg.text_encoder)
     return Controller(model, norms, encoder, steps=args.steps, guidance=args.guidance, execute=args.execute, seed=args.seed, rescale=args.rescale,
                       guidance_interval=args.guidance_interval), meta
+
+
+def cmd_evaluator_train(args: argparse.Namespace) -> dict:
+    """Train the text-motion evaluator (evaluation/evaluator.py) and write it with its quality."""
+    import torch
+
+    from interagent.evaluation.evaluator import fit, save_evaluator
+    from interagent.motion.dataset import MotionLibrary
+
+    torch.set_num_threads(args.threads)
+    rollouts = None if args.rollouts == "none" else args.rollouts
+    model, meta = fit(MotionLibrary.open_default(), rollouts, steps=args.steps, batch=args.batch, seed=args.seed, log=(lambda *_: None) if args.json else print)
+    save_evaluator(args.out, model, meta)
+    return {"out": args.out, **meta["quality"], "best_val_top3": max(h.get("r_precision", [0, 0, 0])[2] for h in meta["val_history"])}
+
+
+def cmd_eval(args: argparse.Namespace) -> dict:
+    """One of the evaluation tables: results/<table>.md and .csv (and plots), printed."""
+    import torch
+
+    from interagent.evaluation.tables import TableOptions, run_table
+
+    torch.set_num_threads(args.threads)
+    opts = TableOptions(evaluator=args.evaluator, rollouts=args.rollouts, variants=tuple(args.variants or ()), limit=args.limit,
+                        workers=args.workers, mm_texts=args.mm_texts, mm_repeats=args.mm_repeats, batch=args.batch, seconds=args.seconds,
+                        out=args.out, progress=not args.json)  # fmt: skip
+    res = run_table(args.table, opts)
+    return dict(res, _text=res.pop("markdown"))
 
 
 def cmd_generate(args: argparse.Namespace) -> dict:
@@ -553,6 +581,29 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--guidance-interval", type=float, nargs=2, default=None, metavar=("LO", "HI"),
                     help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")
 
+    sp = add(sub, "eval", cmd_eval, "an evaluation table laid out like the paper's: results/<table>.md and .csv")
+    sp.add_argument("--table", required=True, choices=("main", "physics", "evaluator", "interactions"))
+    sp.add_argument("--variants", nargs="+", default=None, help="Inter-DiT variants or checkpoint files (default: every shipped checkpoints/inter_dit_*)")
+    sp.add_argument("--evaluator", default="checkpoints/text_motion_evaluator.safetensors")
+    sp.add_argument("--rollouts", default="data/rollouts/phys_gt", help="the tracker's rollouts of the clips (Phys-GT)")
+    sp.add_argument("--limit", type=int, default=None, help="N test clips spread over the kinds (quick; R-precision needs 96)")
+    sp.add_argument("--workers", type=int, default=2, help="processes that run episodes")
+    sp.add_argument("--mm-texts", type=int, default=17, help="texts for multimodality (one per kind)")
+    sp.add_argument("--mm-repeats", type=int, default=3, help="episodes per multimodality text")
+    sp.add_argument("--batch", type=int, default=96, help="R-precision: one matching text among this many (InterGen: 96)")
+    sp.add_argument("--seconds", type=float, default=10.0, help="length of a generated episode")
+    sp.add_argument("--out", default="results")
+    sp.add_argument("--threads", type=int, default=2)
+
+    evaluator = sub.add_parser("evaluator", help="the text-motion evaluator").add_subparsers(dest="what", required=True)
+    sp = add(evaluator, "train", cmd_evaluator_train, "train the text-motion evaluator on the library's clips and the tracker's rollouts")
+    sp.add_argument("--rollouts", default="data/rollouts/phys_gt", help="the tracker's rollouts of the clips, or 'none'")
+    sp.add_argument("--out", default="checkpoints/text_motion_evaluator.safetensors")
+    sp.add_argument("--steps", type=int, default=3000)
+    sp.add_argument("--batch", type=int, default=128)
+    sp.add_argument("--threads", type=int, default=2)
+    sp.add_argument("--seed", type=int, default=0)
+
     sp = add(sub, "generate", cmd_generate, "drive both humanoids from a prompt and write the episode")
     sp.add_argument("--prompt", required=True)
     sp.add_argument("--seconds", type=float, default=10.0)
@@ -577,6 +628,8 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--hold-until", type=float, default=dc.hold_until_s,
                     help="rollouts go on, the reference holding its last frame, until they last this many seconds (the paper: 0)")
     sp.add_argument("--clips", type=int, default=None, help="N clips per split (quick)")
+    sp.add_argument("--clips-per-shard", type=int, default=dc.clips_per_shard, help="clips per shard file (one worker's job)")
+    sp.add_argument("--envs", type=int, default=dc.envs, help="simulated pairs stepped together in a worker")
     sp.add_argument("--workers", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--motions", default=None, help="motion library folder")
@@ -606,5 +659,5 @@ def main(argv: list[str] | None = None) -> int:
         msg = err.args[0] if isinstance(err, KeyError) and err.args else err
         print(f"interagent: error: {msg}", file=sys.stderr)
         return 2
-    _emit(args, result)
+    _emit(args, result, result.pop("_text", None) if isinstance(result, dict) else None)
     return 0

@@ -29,6 +29,10 @@ PELVIS, TORSO, HEAD = B["pelvis"], B["torso"], B["head"]
 HANDS = (B["right_hand"], B["left_hand"])
 FEET = (B["right_foot"], B["left_foot"])
 SHOULDERS = (B["right_upper_arm"], B["left_upper_arm"])
+MEET_M = 0.22
+"""Two hands meet when their body origins (the wrists) are this close: the hand spheres
+(radius 0.04 m, 0.03 m past the wrist) then touch or nearly; simulated hands that grip stay
+0.16-0.18 m apart, kinematic clips reach 0.12-0.14 m."""
 HAND_UP_M = 0.15
 """A hand counts as raised over the head this far above the head body's origin (the neck joint)."""
 
@@ -115,15 +119,15 @@ def _tilt(pos: np.ndarray) -> np.ndarray:
 
 
 def handshake(pos: np.ndarray) -> bool:
-    """A hand of each agent within 0.15 m of the other's, at 0.75-1.3 m (in front of the
-    waist or chest), held for 0.5 s."""
-    return _hands_meet(pos, 0.15, 0.75, 1.3, 0.5)
+    """A hand of each agent within 0.22 m of the other's (MEET_M), at 0.75-1.3 m (in front of
+    the waist or chest), held for 0.5 s."""
+    return _hands_meet(pos, MEET_M, 0.75, 1.3, 0.5)
 
 
 def high_five(pos: np.ndarray) -> bool:
-    """A hand of each agent within 0.2 m of the other's, both above 1.35 m (raised over the
-    shoulders), for 0.1 s."""
-    return _hands_meet(pos, 0.2, 1.35, 3.0, 0.1)
+    """A hand of each agent within 0.27 m of the other's, both above 1.35 m (raised over the
+    shoulders), for 0.1 s: a slap in passing, looser than a held hand."""
+    return _hands_meet(pos, 0.27, 1.35, 3.0, 0.1)
 
 
 def hug(pos: np.ndarray) -> bool:
@@ -145,10 +149,10 @@ def wave(pos: np.ndarray) -> bool:
 
 
 def bow(pos: np.ndarray) -> bool:
-    """The pelvis-to-head line of one agent tilts 0.5 rad (29 degrees) further from the vertical
+    """The pelvis-to-head line of one agent tilts 0.4 rad (23 degrees) further from the vertical
     than at the start (the upper body bends), while the pelvis stays above 0.7 m (a bow, not
     a crouch or a fall), for 0.3 s."""
-    ok = (_tilt(pos) > 0.5) & (pos[:, :, PELVIS, 2] > 0.7)
+    ok = (_tilt(pos) > 0.4) & (pos[:, :, PELVIS, 2] > 0.7)
     return any(_held(ok[:, a], 0.3) for a in (0, 1))
 
 
@@ -167,41 +171,41 @@ def push(pos: np.ndarray) -> bool:
 
 
 def punch(pos: np.ndarray) -> bool:
-    """A hand of one agent within 0.25 m of the partner's torso while it is in front of the
+    """A hand of one agent within 0.3 m of the partner's torso while it is in front of the
     attacker (further from the attacker's pelvis than 0.35 m), with the hand moving towards the
-    partner at 1.5 m/s or faster in the 0.2 s before."""
+    partner at 1.2 m/s or faster in the 0.2 s before."""
     for a in (0, 1):
         for h in HANDS:
             d = _dist(pos[:, a, h], pos[:, 1 - a, TORSO])  # (T,)
             out = _hdist(pos[:, a, h], pos[:, a, PELVIS]) > 0.35
-            hit = np.flatnonzero((d < 0.25) & out)
+            hit = np.flatnonzero((d < 0.3) & out)
             if hit.size == 0:
                 continue
             speed = -np.gradient(d) * FPS  # closing speed, m/s
             win = max(1, int(round(0.2 * FPS)))
-            if any(speed[max(0, t - win) : t + 1].max() > 1.5 for t in hit):
+            if any(speed[max(0, t - win) : t + 1].max() > 1.2 for t in hit):
                 return True
     return False
 
 
 def kick(pos: np.ndarray) -> bool:
-    """A foot of one agent rises above 0.3 m and comes within 0.6 m of the partner's pelvis
-    on the floor plane while up."""
+    """A foot of one agent rises above 0.2 m (a step lifts it about 0.15 m) and, while up,
+    comes 0.2 m closer to the partner's pelvis on the floor plane than it started."""
     for a in (0, 1):
         for f in FEET:
-            up = pos[:, a, f, 2] > 0.3
-            near = _hdist(pos[:, a, f], pos[:, 1 - a, PELVIS]) < 0.6
-            if (up & near).any():
+            up = pos[:, a, f, 2] > 0.2
+            d = _hdist(pos[:, a, f], pos[:, 1 - a, PELVIS])
+            if (up & (d < d[0] - 0.2)).any():
                 return True
     return False
 
 
 def dance(pos: np.ndarray) -> bool:
-    """Each hand of one agent held within 0.2 m of a hand of the other (two hand pairs) while
-    the pair turns 45 degrees about its middle; the hands held for 1 s."""
+    """Each hand of one agent within 0.25 m of a hand of the other (two hand pairs held) for
+    1.5 s in all, and the pair turns 45 degrees about its middle."""
     d = _hand_pairs(pos)
-    both = ((d[:, 0, 1] < 0.2) & (d[:, 1, 0] < 0.2)) | ((d[:, 0, 0] < 0.2) & (d[:, 1, 1] < 0.2))
-    return _held(both, 1.0) and _max_orbit(pos) > np.radians(45)
+    both = ((d[:, 0, 1] < 0.25) & (d[:, 1, 0] < 0.25)) | ((d[:, 0, 0] < 0.25) & (d[:, 1, 1] < 0.25))
+    return both.sum() >= 1.5 * FPS and _max_orbit(pos) > np.radians(45)
 
 
 def approach(pos: np.ndarray) -> bool:
@@ -211,11 +215,11 @@ def approach(pos: np.ndarray) -> bool:
 
 
 def clap(pos: np.ndarray) -> bool:
-    """A hand of each agent within 0.15 m of the other's at 0.9-1.45 m at least twice, the
-    meetings 0.5 s or more apart (a rhythm, not one touch)."""
+    """A hand of each agent within 0.25 m of the other's, the hands at 0.5-1.45 m, at least
+    twice, the meetings 0.5 s or more apart (a rhythm, not one touch)."""
     d = _hand_pairs(pos).min(axis=(1, 2))
     z = pos[:, :, HANDS, 2]
-    meet = (d < 0.15) & (z.max(axis=(1, 2)) < 1.45) & (z.min(axis=(1, 2)) > 0.5)
+    meet = (d < 0.25) & (z.max(axis=(1, 2)) < 1.45) & (z.min(axis=(1, 2)) > 0.5)
     frames = np.flatnonzero(meet)
     if frames.size == 0:
         return False
@@ -256,14 +260,14 @@ def pat_shoulder(pos: np.ndarray) -> bool:
 
 
 def hand_over(pos: np.ndarray) -> bool:
-    """A hand of each agent within 0.15 m of the other's at 0.75-1.3 m for 0.3 s (the object
+    """A hand of each agent within 0.22 m of the other's at 0.75-1.3 m for 0.3 s (the object
     passes where the hands meet)."""
-    return _hands_meet(pos, 0.15, 0.75, 1.3, 0.3)
+    return _hands_meet(pos, MEET_M, 0.75, 1.3, 0.3)
 
 
 def fist_bump(pos: np.ndarray) -> bool:
-    """A hand of each agent within 0.15 m of the other's at 0.8-1.35 m, for 0.1 s."""
-    return _hands_meet(pos, 0.15, 0.8, 1.35, 0.1)
+    """A hand of each agent within 0.22 m of the other's at 0.8-1.35 m, for 0.1 s."""
+    return _hands_meet(pos, MEET_M, 0.8, 1.35, 0.1)
 
 
 def celebrate(pos: np.ndarray) -> bool:

@@ -1,0 +1,464 @@
+"""The evaluation tables, laid out like the paper's, one command each (`interagent eval --table`).
+
+Protocol (InterGen's, with the deviations said here):
+- The motions are the library's **test clips**. *GT* is the clips themselves, *Phys-GT* the
+  shipped tracker's rollouts of them (`interagent collect ... --out data/rollouts/phys_gt`, the
+  paper's noise 0.01, a rollout held to 10 s), and each Inter-DiT variant generates one 10-s
+  closed-loop episode per test clip, from the rest pose at that clip's own start gap, prompted
+  with the clip's first text (*training phrasings*) or with its held-out paraphrase
+  (*held-out texts*): reported separately. Every motion is read as 10 s (a clip holds its last
+  frame), as the evaluator (evaluator.py) was trained.
+- R-precision (top 1/2/3 among a batch of 96), MM-dist, FID (against the GT clips; GT's own row
+  against a random half of itself), diversity (300 pairs) and multimodality (`--mm-texts`
+  texts, one per kind, `--mm-repeats` episodes each, 10 pairs) follow the protocol; every figure
+  is the mean and 95 % interval (1.96 sigma / sqrt 20) over 20 replications. Deviation: a
+  replication reshuffles batches and pairs of one set of generations rather than generating
+  again (a 10-s episode costs about 10 s here).
+- Beside them: **acted out and standing** (the clip's kind's interaction test passes and nobody
+  falls; a Phys-GT clip the tracker failed counts as fallen), the no-fall rate and the closed
+  loop's real-time factor. Physical metrics as the paper's physics table (metrics.py) plus the
+  penetration between the two agents.
+
+Generations are cached on disk (`data/generations/<variant>-<checkpoint hash>/`), so a rerun
+only computes what is missing.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import multiprocessing
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from interagent import paths
+from interagent.sim import constants as C
+
+TABLES = ("main", "physics", "evaluator", "interactions")
+SECONDS = 10.0
+
+
+@dataclass
+class Motions:
+    """One table row's motions: qpos (T, 2, 35) each, with the text, kind and outcome."""
+
+    name: str
+    qpos: list[np.ndarray]
+    texts: list[str]
+    kinds: list[str]
+    fell: list[bool]
+    rtf: list[float]
+    missing: int = 0  # test clips without a motion (a Phys-GT clip the tracker failed)
+
+
+# ---- rows --------------------------------------------------------------------------------------
+
+
+def gt_row(lib, limit: int | None = None) -> Motions:
+    clips = [lib.get(c) for c in test_clip_ids(lib, limit)]
+    return Motions("GT", [c.qpos() for c in clips], [c.texts[0] for c in clips], [c.kind for c in clips], [False] * len(clips), [])
+
+
+def phys_gt_row(lib, rollouts_dir, limit: int | None = None) -> Motions:
+    from interagent.model.data import Rollouts
+
+    data = Rollouts.load(rollouts_dir, split="test")
+    by_clip = {m["clip_id"]: r for r, m in enumerate(data.meta)}
+    ids = test_clip_ids(lib, limit)
+    rows = [(cid, by_clip[cid]) for cid in ids if cid in by_clip]
+    qpos = [data.qpos[data.offsets[r] : data.offsets[r + 1]].astype(np.float64) for _, r in rows]
+    clips = [lib.get(cid) for cid, _ in rows]
+    return Motions("Phys-GT", qpos, [c.texts[0] for c in clips], [c.kind for c in clips], [False] * len(rows), [], missing=len(ids) - len(rows))
+
+
+def test_clip_ids(lib, limit: int | None = None) -> list[str]:
+    ids = lib.clip_ids("test")
+    if limit and limit < len(ids):
+        ids = [ids[i] for i in np.linspace(0, len(ids) - 1, limit).round().astype(int)]
+    return ids
+
+
+def file_hash(path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+
+
+@lru_cache(maxsize=2)
+def _controller(checkpoint: str):
+    import torch
+
+    from interagent.control import Controller
+    from interagent.model.text import make_text_encoder
+    from interagent.model.train import load_inter_dit
+
+    torch.set_num_threads(1)
+    model, norms, _ = load_inter_dit(checkpoint)
+    return Controller(model, norms, make_text_encoder(model.cfg.text_encoder))
+
+
+def _episode_job(job: tuple) -> dict:
+    """One cached 10-s episode: (checkpoint, text, start gap, seed, cache file)."""
+    from interagent.control import run_episode
+
+    checkpoint, text, gap, seed, seconds, path = job
+    path = Path(path)
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as z:
+            return {"qpos": z["qpos"], **json.loads(bytes(z["info"]).decode())}
+    c = _controller(checkpoint)
+    c.seed = seed
+    c.reset(start_gap=gap)
+    res = run_episode(c, text, seconds)
+    info = {"fell": bool(res["fell"] or res["unstable"]), "rtf": res["rtf"], "text": text, "gap": gap, "seed": seed}
+    qpos = np.asarray(c.episode.qpos, dtype=np.float32)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, qpos=qpos, info=np.frombuffer(json.dumps(info).encode(), np.uint8))
+    tmp.rename(path)
+    return {"qpos": qpos, **info}
+
+
+def generate(checkpoint, prompts: list[tuple[str, float, int]], workers: int = 2, progress: bool = True, name: str = "",
+             seconds: float = SECONDS) -> list[dict]:
+    """Episodes of `seconds` for (text, start gap, seed) prompts, from the cache where present."""
+    ckpt = str(checkpoint)
+    folder = paths.data_dir() / "generations" / f"{Path(ckpt).stem}-{file_hash(ckpt)}"
+    jobs = []
+    for text, gap, seed in prompts:
+        key = hashlib.sha1(json.dumps([text, round(gap, 3), seed, seconds]).encode()).hexdigest()[:16]
+        jobs.append((ckpt, text, round(gap, 3), seed, seconds, str(folder / f"{key}.npz")))
+    todo = sum(not Path(j[-1]).is_file() for j in jobs)
+    out = []
+    if todo == 0 or workers <= 1:
+        it = map(_episode_job, jobs)
+    else:
+        pool = multiprocessing.get_context("spawn").Pool(workers)
+        it = pool.imap(_episode_job, jobs)
+    try:
+        from tqdm import tqdm
+
+        it = tqdm(it, total=len(jobs), desc=f"{name} episodes ({todo} to run)", disable=not progress, file=sys.stderr)
+    except ImportError:
+        pass
+    for r in it:
+        out.append(r)
+    if todo and workers > 1:
+        pool.close()
+        pool.join()
+    return out
+
+
+def variant_rows(lib, checkpoint, name: str, opts: TableOptions) -> dict[str, Motions]:
+    """A variant's episodes: one per test clip with its first text (train phrasing) and with its
+    held-out paraphrase, and `mm_repeats` seeds of `mm_texts` texts for multimodality."""
+    from interagent.metrics import pelvis_gap
+
+    ids = test_clip_ids(lib, opts.limit)
+    clips = [lib.get(c) for c in ids]
+    gaps = [pelvis_gap(c.qpos()[0]) for c in clips]
+    para = lib.paraphrases["test_clips"]
+    rows = {}
+    for label, texts in (("train texts", [c.texts[0] for c in clips]), ("held-out texts", [para[c.clip_id] for c in clips])):
+        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.workers, opts.progress, f"{name}, {label}", opts.seconds)
+        rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], [e["rtf"] for e in eps])
+    if opts.mm_repeats >= 2 and opts.mm_texts > 0:
+        picks = _one_per_kind(clips)[: opts.mm_texts]
+        prompts = [(clips[i].texts[0], gaps[i], s) for i in picks for s in range(opts.mm_repeats)]
+        eps = generate(checkpoint, prompts, opts.workers, opts.progress, f"{name}, multimodality", opts.seconds)
+        rows["mm"] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], [p[0] for p in prompts], [clips[i].kind for i in picks for _ in range(opts.mm_repeats)],
+                             [e["fell"] for e in eps], [e["rtf"] for e in eps])  # fmt: skip
+    return rows
+
+
+def _one_per_kind(clips) -> list[int]:
+    seen, out = set(), []
+    for i, c in enumerate(clips):
+        if c.kind not in seen:
+            seen.add(c.kind)
+            out.append(i)
+    return out
+
+
+# ---- figures -----------------------------------------------------------------------------------
+
+
+def positions(row: Motions) -> list[np.ndarray]:
+    from interagent.metrics import body_positions_from_qpos
+
+    return [body_positions_from_qpos(q) for q in row.qpos]
+
+
+def acted_out_share(row: Motions) -> dict:
+    from interagent.evaluation.interaction import acted_out
+
+    pos = positions(row)
+    ok = [acted_out(k, p) and not f for k, p, f in zip(row.kinds, pos, row.fell)]
+    n = len(ok) + row.missing
+    return {"acted_out_and_standing": sum(ok) / n if n else float("nan"), "no_fall": (len(ok) - sum(row.fell)) / n if n else float("nan")}
+
+
+def text_motion_figures(embedder, row: Motions, gt_emb: np.ndarray, mm: Motions | None = None, is_gt: bool = False, seed: int = 0,
+                        batch: int = 96) -> dict:
+    from interagent.evaluation import scores
+    from interagent.evaluation.evaluator import pair_features
+
+    m = embedder.positions(positions(row))
+    t = embedder.texts(row.texts)
+
+    def one(rng):
+        out = {"r_precision": scores.r_precision(m, t, batch=batch, rng=rng), "diversity": scores.diversity(m, 300, rng=rng)}
+        if is_gt:
+            half = rng.permutation(len(m))
+            out["fid"] = scores.fid(m[half[: len(m) // 2]], m[half[len(m) // 2 :]])
+        else:
+            out["fid"] = scores.fid(m, gt_emb)
+        if mm is not None:
+            r = len(mm.qpos) // len(set(mm.texts))
+            e = embedder.motions(np.stack([pair_features(p) for p in positions(mm)])).reshape(-1, r, m.shape[1])
+            out["multimodality"] = scores.multimodality(e, 10, rng=rng)
+        return out
+
+    if len(m) < batch:
+        raise ValueError(f"row {row.name} has {len(m)} motions; R-precision needs a batch of {batch} (use more test clips)")
+    rep = scores.replicate(one, replications=20, seed=seed)
+    fig = {k: rep[k] for k in rep if k != "replications"}
+    fig["mm_dist"] = {"mean": scores.mm_dist(m, t), "ci95": 0.0}
+    return fig
+
+
+def physics_figures(row: Motions) -> dict:
+    from interagent.metrics import interpenetration_mm, physical_metrics
+
+    per = [physical_metrics(p) for p in positions(row)]
+    out = {k: float(np.mean([x[k] for x in per])) for k in ("floating_mm", "skating_mm", "jerk", "penetration_mm")}
+    out["interpenetration_mm"] = float(np.mean([interpenetration_mm(q) for q in row.qpos]))
+    return out
+
+
+# ---- writing -----------------------------------------------------------------------------------
+
+
+def _fmt(v, digits: int = 3) -> str:
+    if isinstance(v, dict):
+        return f"{v['mean']:.{digits}f} ± {v['ci95']:.{digits}f}"
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def write_table(out_dir: Path, name: str, header: list[str], rows: list[list], title: str, notes: list[str]) -> str:
+    """results/<name>.md and .csv; returns the markdown."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lines = [f"# {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(v) for v in r) + " |" for r in rows]
+    md = "\n".join(lines + [""] + [f"- {n}" for n in notes]) + "\n"
+    (out_dir / f"{name}.md").write_text(md)
+    with open(out_dir / f"{name}.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for r in rows:
+            w.writerow([json.dumps(v) if isinstance(v, dict) else v for v in r])
+    return md
+
+
+# ---- the tables --------------------------------------------------------------------------------
+
+
+@dataclass
+class TableOptions:
+    evaluator: str = "checkpoints/text_motion_evaluator.safetensors"
+    rollouts: str = "data/rollouts/phys_gt"
+    variants: tuple[str, ...] = ()
+    """Inter-DiT checkpoints to put in the table (default: every shipped checkpoints/inter_dit_*)."""
+    limit: int | None = None
+    """Test clips (spread over the kinds); None: all."""
+    workers: int = 2
+    mm_texts: int = 17
+    mm_repeats: int = 3
+    batch: int = 96
+    """R-precision's batch: one matching text among this many."""
+    seconds: float = SECONDS
+    """Length of a generated episode."""
+    out: str = "results"
+    progress: bool = True
+
+
+def shipped_variants() -> list[Path]:
+    return sorted(paths.checkpoint_dir().glob("inter_dit_*.safetensors"))
+
+
+def _variant_paths(opts: TableOptions) -> list[Path]:
+    if not opts.variants:
+        return shipped_variants()
+    out = []
+    for v in opts.variants:
+        p = Path(v) if v.endswith(".safetensors") else paths.checkpoint_dir() / f"inter_dit_{v}.safetensors"
+        if not p.is_file():
+            known = ", ".join(q.stem.removeprefix("inter_dit_") for q in shipped_variants())
+            raise FileNotFoundError(f"no Inter-DiT checkpoint {p} for variant {v!r}; shipped variants: {known}")
+        out.append(p)
+    return out
+
+
+def _rows(lib, opts: TableOptions, with_variants: bool = True) -> list[tuple[str, str, Motions, Motions | None]]:
+    """(method, texts, motions, multimodality motions) rows: GT, Phys-GT, each variant twice."""
+    rows = [("GT", "train", gt_row(lib, opts.limit), None), ("Phys-GT", "train", phys_gt_row(lib, opts.rollouts, opts.limit), None)]
+    if with_variants:
+        for p in _variant_paths(opts):
+            name = p.stem.removeprefix("inter_dit_")
+            v = variant_rows(lib, p, name, opts)
+            rows.append((name, "train", v["train texts"], v.get("mm")))
+            rows.append((name, "held-out", v["held-out texts"], None))
+    return rows
+
+
+def main_table(lib, opts: TableOptions) -> dict:
+    from interagent.evaluation.evaluator import load_evaluator
+
+    embedder, _ = load_evaluator(opts.evaluator)
+    rows = _rows(lib, opts)
+    gt_emb = embedder.positions(positions(rows[0][2]))
+    header = ["Method", "Texts", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Diversity", "MModality", "Acted out & standing", "No fall", "RTF"]
+    table, data = [], []
+    for method, texts, motions, mm in rows:
+        f = text_motion_figures(embedder, motions, gt_emb, mm=mm, is_gt=method == "GT", batch=opts.batch)
+        a = acted_out_share(motions)
+        r = f["r_precision"]
+        top = [{"mean": r["mean"][k], "ci95": r["ci95"][k]} for k in range(3)]
+        rtf = float(np.mean(motions.rtf)) if motions.rtf else None
+        table.append([method, texts, *top, f["fid"], f["mm_dist"], f["diversity"], f.get("multimodality"), a["acted_out_and_standing"], a["no_fall"], rtf])
+        data.append({"method": method, "texts": texts, "motions": len(motions.qpos), "missing": motions.missing, **f, **a, "rtf": rtf, "per_kind": per_kind(motions)})
+    notes = [f"{len(rows[0][2].qpos)} test clips; every motion read as 10 s; 20 replications, mean ± 1.96 sigma / sqrt 20 (the replications reshuffle batches and pairs, they do not generate again).",
+             f"Phys-GT: the tracker's rollouts of the test clips ({rows[1][2].missing} clips it failed count as fallen in 'acted out & standing' and 'no fall').",
+             "Train texts: each clip's first text (a training phrasing); held-out: its paraphrase no training text uses.",
+             f"MModality: {opts.mm_texts} texts (one per kind) x {opts.mm_repeats} seeds, 10 pairs; evaluator: {opts.evaluator}."]  # fmt: skip
+    md = write_table(Path(opts.out), "main", header, table, "Text-driven two-agent control on the library's test clips", notes)
+    _per_kind_plot(Path(opts.out) / "main_acted_out.png", data)
+    return {"table": "main", "markdown": md, "rows": data}
+
+
+def per_kind(row: Motions) -> dict[str, float]:
+    from interagent.evaluation.interaction import acted_out
+
+    out: dict[str, list] = {}
+    for k, p, f in zip(row.kinds, positions(row), row.fell):
+        out.setdefault(k, []).append(acted_out(k, p) and not f)
+    return {k: round(float(np.mean(v)), 3) for k, v in sorted(out.items())}
+
+
+def _per_kind_plot(path: Path, data: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    kinds = sorted({k for d in data for k in d["per_kind"]})
+    shown = [d for d in data if d["texts"] != "held-out" or d["method"] in ("GT", "Phys-GT")]
+    fig, ax = plt.subplots(figsize=(12, 4))
+    w = 0.8 / max(len(shown), 1)
+    for i, d in enumerate(shown):
+        ax.bar(np.arange(len(kinds)) + i * w, [d["per_kind"].get(k, 0.0) for k in kinds], w, label=d["method"])
+    ax.set_xticks(np.arange(len(kinds)) + 0.4 - w / 2, kinds, rotation=45, ha="right")
+    ax.set_ylabel("acted out and standing")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, ncol=4)
+    ax.set_title("Acted out and standing per kind (test clips, training phrasings)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def physics_table(lib, opts: TableOptions) -> dict:
+    rows = _rows(lib, opts)
+    header = ["Method", "Texts", "Floating (mm)", "Skating (mm)", "Jerk (m/s^3)", "Foot penetration (mm)", "Agents' interpenetration (mm)", "Acted out & standing"]
+    table, data = [], []
+    for method, texts, motions, _ in rows:
+        p = physics_figures(motions)
+        a = acted_out_share(motions)
+        table.append([method, texts, p["floating_mm"], p["skating_mm"], p["jerk"], p["penetration_mm"], p["interpenetration_mm"], a["acted_out_and_standing"]])
+        data.append({"method": method, "texts": texts, **p, **a})
+    notes = ["Floating, skating and jerk as metrics.py defines them (after PhysDiff / UniPhys); GT is the kinematic clips, so its figures show the library's own artefacts.",
+             "Agents' interpenetration: per frame the deepest contact between the two bodies' geoms, averaged over frames."]  # fmt: skip
+    md = write_table(Path(opts.out), "physics", header, table, "Physical plausibility on the library's test clips", notes)
+    return {"table": "physics", "markdown": md, "rows": data}
+
+
+def evaluator_table(lib, opts: TableOptions) -> dict:
+    """The evaluator's own quality: retrieval on the test clips and the tracker's rollouts of
+    them, FID between halves of GT and of Phys-GT against GT, and what duplicate texts cap
+    R-precision at."""
+    from interagent.evaluation import scores
+    from interagent.evaluation.evaluator import MotionSet, duplicate_cap, kind_texts_of, load_evaluator, retrieval
+
+    embedder, meta = load_evaluator(opts.evaluator)
+    kinds = kind_texts_of(lib)
+    gt, phys = gt_row(lib, opts.limit), phys_gt_row(lib, opts.rollouts, opts.limit)
+    sets = {}
+    for name, row in (("GT test clips", gt), ("Phys-GT (rollouts of them)", phys)):
+        ms = MotionSet.from_positions([(str(i), k, [t], p) for i, (k, t, p) in enumerate(zip(row.kinds, row.texts, positions(row)))])
+        sets[name] = (ms, retrieval(embedder, ms, kinds, batch=opts.batch))
+    g = embedder.motions(sets["GT test clips"][0].feats)
+    ph = embedder.motions(sets["Phys-GT (rollouts of them)"][0].feats)
+
+    def fids(rng):
+        h = rng.permutation(len(g))
+        return {"halves": scores.fid(g[h[: len(g) // 2]], g[h[len(g) // 2 :]]), "phys": scores.fid(ph, g)}
+
+    rep = scores.replicate(fids, 20)
+    cap = duplicate_cap(sets["GT test clips"][0], batch=opts.batch)
+    header = ["Motions", "N", "R-prec top-1", "top-2", "top-3", "Kind retrieval", "MM-dist", "FID vs GT"]
+    table = []
+    for name, (ms, f) in sets.items():
+        r = f.get("r_precision", [float("nan")] * 3)
+        ci = f.get("r_precision_ci95", [0.0] * 3)
+        fid = rep["halves"] if name.startswith("GT") else rep["phys"]
+        table.append([name, len(ms), *[{"mean": r[k], "ci95": ci[k]} for k in range(3)], f["kind_retrieval"], f["mm_dist"], fid])
+    table.append(["cap set by identical texts", len(gt.qpos), *cap, None, None, None])
+    notes = [f"Evaluator {opts.evaluator}: trained {meta.get('steps')} steps on {meta.get('data')}, chosen on the val clips ({meta.get('selection')}).",
+             "FID vs GT of the GT row: between two random halves of the GT clips.",
+             "The cap row: an oracle that knows every motion's text but cannot tell apart motions whose texts are the same string (ranked at random among them)."]  # fmt: skip
+    md = write_table(Path(opts.out), "evaluator", header, table, "The text-motion evaluator on the test clips", notes)
+    return {"table": "evaluator", "markdown": md, "rows": {k: v[1] for k, v in sets.items()}, "fid": rep, "duplicate_cap": cap}
+
+
+def interactions_table(lib, opts: TableOptions) -> dict:
+    """Each kind's interaction test on the test clips, on the tracker's rollouts of them and on
+    a pair standing still at the kind's start gap (median of its test clips)."""
+    from interagent.evaluation.interaction import TESTS, acted_out
+    from interagent.metrics import body_positions_from_qpos, pelvis_gap
+    from interagent.motion.library import rest_pair_qpos
+
+    gt, phys = gt_row(lib, opts.limit), phys_gt_row(lib, opts.rollouts, opts.limit)
+    header = ["Kind", "Test clips", "Passes", "Tracker's rollouts", "Passes (of the rollouts)", "Passes (of the clips)", "Standing still passes"]
+    table, data = [], {}
+    for kind in TESTS:
+        g = [q for q, k in zip(gt.qpos, gt.kinds) if k == kind]
+        p = [q for q, k in zip(phys.qpos, phys.kinds) if k == kind]
+        gap = float(np.median([pelvis_gap(q[0]) for q in g])) if g else 1.0
+        still = body_positions_from_qpos(np.repeat(rest_pair_qpos(gap)[None], int(SECONDS * C.CONTROL_HZ), 0))
+        gp = float(np.mean([acted_out(kind, body_positions_from_qpos(q)) for q in g])) if g else float("nan")
+        pp_n = sum(acted_out(kind, body_positions_from_qpos(q)) for q in p)
+        row = [kind, len(g), gp, len(p), pp_n / len(p) if p else float("nan"), pp_n / len(g) if g else float("nan"), float(acted_out(kind, still))]
+        table.append(row)
+        data[kind] = dict(zip(header[1:], row[1:]))
+    gp_all = float(np.mean([acted_out(k, body_positions_from_qpos(q)) for q, k in zip(gt.qpos, gt.kinds)]))
+    pp_all = sum(acted_out(k, body_positions_from_qpos(q)) for q, k in zip(phys.qpos, phys.kinds))
+    table.append(["all", len(gt.qpos), gp_all, len(phys.qpos), pp_all / len(phys.qpos), pp_all / len(gt.qpos), float(np.mean([r[-1] for r in table]))])
+    notes = ["Targets: the clips pass >= 95 %, the tracker's rollouts >= 90 %, a pair standing still 0 %.",
+             "'Passes (of the clips)' counts a clip the tracker failed (no kept rollout) as not passing."]  # fmt: skip
+    md = write_table(Path(opts.out), "interactions", header, table, "The interaction tests, checked", notes)
+    return {"table": "interactions", "markdown": md, "per_kind": data, "all": dict(zip(header[1:], table[-1][1:]))}
+
+
+def run_table(name: str, opts: TableOptions) -> dict:
+    from interagent.motion.dataset import MotionLibrary
+
+    if name not in TABLES:
+        raise ValueError(f"unknown table {name!r}; tables: {', '.join(TABLES)}")
+    lib = MotionLibrary.open_default()
+    fn = {"main": main_table, "physics": physics_table, "evaluator": evaluator_table, "interactions": interactions_table}[name]
+    return fn(lib, opts)
