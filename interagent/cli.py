@@ -582,7 +582,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")
 
     sp = add(sub, "eval", cmd_eval, "an evaluation table laid out like the paper's: results/<table>.md and .csv")
-    sp.add_argument("--table", required=True, choices=("main", "physics", "evaluator", "interactions"))
+    sp.add_argument("--table", required=True, choices=("main", "physics", "evaluator", "interactions", "reactive"))
     sp.add_argument("--variants", nargs="+", default=None, help="Inter-DiT variants or checkpoint files (default: every shipped checkpoints/inter_dit_*)")
     sp.add_argument("--evaluator", default="checkpoints/text_motion_evaluator.safetensors")
     sp.add_argument("--rollouts", default="data/rollouts/phys_gt", help="the tracker's rollouts of the clips (Phys-GT)")

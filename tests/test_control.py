@@ -215,6 +215,8 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     assert main([*common, "--kinds", "approach", "hug"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {e["kind"] for e in res["episodes_detail"]} == {"approach", "hug"}
+    assert set(res["per_kind"]) == {"approach", "hug"} and res["acted_out_and_standing"] == 0.0  # 0.1 s: nothing acted out yet
+    assert all(e["acted_out_and_standing"] is False and "acted_out" in e for e in res["episodes_detail"])
     assert main([*common, "--kinds", "moonwalk"]) != 0 and "no held_out texts of kind moonwalk" in capsys.readouterr().err
     assert main([*common, "--start-gap", "far"]) != 0
     assert "--start-gap must be a number of metres or 'data'" in capsys.readouterr().err

@@ -300,7 +300,7 @@ def load_evaluator(path) -> tuple[Embedder, dict]:
     """The evaluator of a checkpoint with its frozen text encoder."""
     from interagent.model.text import make_text_encoder
 
-    tensors, meta = checkpoint.load(path, KIND, hint="interagent eval train-evaluator")
+    tensors, meta = checkpoint.load(path, KIND, hint="interagent evaluator train")
     try:
         cfg = EvaluatorConfig(**meta["config"])
     except TypeError as err:

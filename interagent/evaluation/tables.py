@@ -39,7 +39,7 @@ import numpy as np
 from interagent import paths
 from interagent.sim import constants as C
 
-TABLES = ("main", "physics", "evaluator", "interactions")
+TABLES = ("main", "physics", "evaluator", "interactions", "reactive")
 SECONDS = 10.0
 
 
@@ -100,20 +100,36 @@ def _controller(checkpoint: str):
     return Controller(model, norms, make_text_encoder(model.cfg.text_encoder))
 
 
+@lru_cache(maxsize=1)
+def _library():
+    from interagent.motion.dataset import MotionLibrary
+
+    return MotionLibrary.open_default()
+
+
 def _episode_job(job: tuple) -> dict:
-    """One cached 10-s episode: (checkpoint, text, start gap, seed, cache file)."""
+    """One cached episode: (checkpoint, text, start gap, seed, seconds, pin, cache file), where
+    pin is None or (agent, clip id): that agent replays the clip (reactive mode)."""
     from interagent.control import run_episode
 
-    checkpoint, text, gap, seed, seconds, path = job
+    checkpoint, text, gap, seed, seconds, pin, path = job
     path = Path(path)
     if path.is_file():
         with np.load(path, allow_pickle=False) as z:
             return {"qpos": z["qpos"], **json.loads(bytes(z["info"]).decode())}
     c = _controller(checkpoint)
     c.seed = seed
-    c.reset(start_gap=gap)
+    c.pin(None)
+    if pin is not None:
+        c.pin(pin[0], _library().get(pin[1]))
+        c.reset()
+    else:
+        c.reset(start_gap=gap)
     res = run_episode(c, text, seconds)
-    info = {"fell": bool(res["fell"] or res["unstable"]), "rtf": res["rtf"], "text": text, "gap": gap, "seed": seed}
+    fell_at = res["fell_at_step"]
+    free = [a for a in (0, 1) if pin is None or a != pin[0]]  # a pinned agent cannot fall
+    info = {"fell": bool(res["unstable"] or any(fell_at[a] is not None for a in free)), "rtf": res["rtf"], "text": text, "gap": gap, "seed": seed,
+            "pin": list(pin) if pin else None}  # fmt: skip
     qpos = np.asarray(c.episode.qpos, dtype=np.float32)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
@@ -122,15 +138,16 @@ def _episode_job(job: tuple) -> dict:
     return {"qpos": qpos, **info}
 
 
-def generate(checkpoint, prompts: list[tuple[str, float, int]], workers: int = 2, progress: bool = True, name: str = "",
-             seconds: float = SECONDS) -> list[dict]:
-    """Episodes of `seconds` for (text, start gap, seed) prompts, from the cache where present."""
+def generate(checkpoint, prompts: list[tuple], workers: int = 2, progress: bool = True, name: str = "", seconds: float = SECONDS) -> list[dict]:
+    """Episodes of `seconds` for (text, start gap, seed[, pin]) prompts, from the cache where
+    present; pin: (agent, clip id) replayed by that agent."""
     ckpt = str(checkpoint)
     folder = paths.data_dir() / "generations" / f"{Path(ckpt).stem}-{file_hash(ckpt)}"
     jobs = []
-    for text, gap, seed in prompts:
-        key = hashlib.sha1(json.dumps([text, round(gap, 3), seed, seconds]).encode()).hexdigest()[:16]
-        jobs.append((ckpt, text, round(gap, 3), seed, seconds, str(folder / f"{key}.npz")))
+    for text, gap, seed, *pin in prompts:
+        pin = tuple(pin[0]) if pin and pin[0] is not None else None
+        key = hashlib.sha1(json.dumps([text, round(gap, 3), seed, seconds] + ([list(pin)] if pin else [])).encode()).hexdigest()[:16]
+        jobs.append((ckpt, text, round(gap, 3), seed, seconds, pin, str(folder / f"{key}.npz")))
     todo = sum(not Path(j[-1]).is_file() for j in jobs)
     out = []
     if todo == 0 or workers <= 1:
@@ -226,7 +243,7 @@ def text_motion_figures(embedder, row: Motions, gt_emb: np.ndarray, mm: Motions 
         raise ValueError(f"row {row.name} has {len(m)} motions; R-precision needs a batch of {batch} (use more test clips)")
     rep = scores.replicate(one, replications=20, seed=seed)
     fig = {k: rep[k] for k in rep if k != "replications"}
-    fig["mm_dist"] = {"mean": scores.mm_dist(m, t), "ci95": 0.0}
+    fig["mm_dist"] = scores.mm_dist(m, t)  # one set of motions and texts: no replication
     return fig
 
 
@@ -319,8 +336,8 @@ def _rows(lib, opts: TableOptions, with_variants: bool = True) -> list[tuple[str
 def main_table(lib, opts: TableOptions) -> dict:
     from interagent.evaluation.evaluator import load_evaluator
 
+    rows = _rows(lib, opts)  # the episodes first: they are cached, whatever happens next
     embedder, _ = load_evaluator(opts.evaluator)
-    rows = _rows(lib, opts)
     gt_emb = embedder.positions(positions(rows[0][2]))
     header = ["Method", "Texts", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Diversity", "MModality", "Acted out & standing", "No fall", "RTF"]
     table, data = [], []
@@ -454,11 +471,42 @@ def interactions_table(lib, opts: TableOptions) -> dict:
     return {"table": "interactions", "markdown": md, "per_kind": data, "all": dict(zip(header[1:], table[-1][1:]))}
 
 
+def reactive_table(lib, opts: TableOptions) -> dict:
+    """Reactive mode: the agent who acts in a test clip replays it, the other is driven by the
+    variant with the clip's first text; how well it reacts (the kind's test on the pair, the
+    reacting agent standing) and the pair's R-precision."""
+    from interagent.evaluation.evaluator import load_evaluator
+
+    ids = test_clip_ids(lib, opts.limit)
+    clips = [lib.get(c) for c in ids]
+    rows = [("GT", gt_row(lib, opts.limit))]
+    for p in _variant_paths(opts):
+        name = p.stem.removeprefix("inter_dit_")
+        prompts = [(c.texts[0], 1.0, 0, (int(c.params.get("actor", 0)), c.clip_id)) for c in clips]
+        eps = generate(p, prompts, opts.workers, opts.progress, f"{name}, reactive", opts.seconds)
+        rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
+                                   [e["fell"] for e in eps], [e["rtf"] for e in eps])))  # fmt: skip
+    embedder, _ = load_evaluator(opts.evaluator)
+    gt_emb = embedder.positions(positions(rows[0][1]))
+    header = ["Method", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Acted out & standing", "Reactor no fall"]
+    table, data = [], []
+    for method, motions in rows:
+        f = text_motion_figures(embedder, motions, gt_emb, is_gt=method == "GT", batch=opts.batch)
+        a = acted_out_share(motions)
+        r = f["r_precision"]
+        table.append([method, *[{"mean": r["mean"][k], "ci95": r["ci95"][k]} for k in range(3)], f["fid"], f["mm_dist"], a["acted_out_and_standing"], a["no_fall"]])
+        data.append({"method": method, **f, **a, "per_kind": per_kind(motions)})
+    notes = ["The agent who acts in the clip replays it (drawn from the clip, it cannot fall); the variant drives the other from the clip's first text.",
+             "GT: the clips themselves. Acted out & standing: the kind's test on the pair, and the reacting agent did not fall."]  # fmt: skip
+    md = write_table(Path(opts.out), "reactive", header, table, "Reactive mode on the library's test clips", notes)
+    return {"table": "reactive", "markdown": md, "rows": data}
+
+
 def run_table(name: str, opts: TableOptions) -> dict:
     from interagent.motion.dataset import MotionLibrary
 
     if name not in TABLES:
         raise ValueError(f"unknown table {name!r}; tables: {', '.join(TABLES)}")
     lib = MotionLibrary.open_default()
-    fn = {"main": main_table, "physics": physics_table, "evaluator": evaluator_table, "interactions": interactions_table}[name]
+    fn = {"main": main_table, "physics": physics_table, "evaluator": evaluator_table, "interactions": interactions_table, "reactive": reactive_table}[name]
     return fn(lib, opts)
