@@ -159,3 +159,13 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     assert "R-precision needs a batch of 96" in capsys.readouterr().err
     assert main(["eval", "--table", "main", "--variants", "nosuch", *common[:4]]) != 0
     assert "no Inter-DiT checkpoint" in capsys.readouterr().err
+
+
+def test_the_information_cap_counts_the_texts_a_motion_cannot_tell_apart():
+    # 8 motions: two kinds, four each; the hand-free texts of a kind are indistinguishable
+    kinds = ["hug"] * 4 + ["wave"] * 4
+    hands = ["right", "left"] * 4
+    texts = ["two people hug."] * 4 + ["one waves a right hand.", "one waves a left hand."] * 2
+    cap = E.information_cap(kinds, hands, texts, batch=8)
+    # a hug ranks among 4 hug texts: 1/4, 2/4, 3/4; a wave among the 2 texts naming its hand
+    assert cap == pytest.approx([(0.25 + 0.5) / 2, (0.5 + 1.0) / 2, (0.75 + 1.0) / 2])

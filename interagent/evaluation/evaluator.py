@@ -235,6 +235,30 @@ def duplicate_cap(data: MotionSet, batch: int = 96, seed: int = 0) -> list[float
     return (hits / (20 * n)).round(4).tolist() if n else [float("nan")] * 3
 
 
+def information_cap(kinds: list[str], hands: list[str], texts: list[str], batch: int = 96, seed: int = 0) -> list[float]:
+    """R-precision top-1/2/3 of an oracle that knows each motion's kind and hand and nothing
+    more: the library draws a clip's texts at random from its kind's pool, so beyond the kind
+    and the hand a text names ("... with their left hands") a motion cannot tell its own text
+    from the other texts of its kind. It ranks at random among the batch's texts of the
+    motion's kind that name its hand or no hand."""
+    def hand_of(t: str) -> str | None:
+        words = t.replace(".", " ").replace(",", " ").split()
+        return "right" if "right" in words else "left" if "left" in words else None
+
+    rng = np.random.default_rng(seed)
+    n = len(texts) // batch * batch
+    hits, count = np.zeros(3), 0
+    for _ in range(20):
+        order = rng.permutation(len(texts))[:n]
+        for b in range(0, n, batch):
+            chunk = order[b : b + batch]
+            for i in chunk:
+                same = sum(1 for j in chunk if kinds[j] == kinds[i] and hand_of(texts[j]) in (None, hands[i]))
+                hits += [min(1.0, k / same) for k in (1, 2, 3)]
+                count += 1
+    return (hits / count).round(4).tolist() if count else [float("nan")] * 3
+
+
 # ---- training ----------------------------------------------------------------------------------
 
 

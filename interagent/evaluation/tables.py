@@ -409,7 +409,7 @@ def evaluator_table(lib, opts: TableOptions) -> dict:
     them, FID between halves of GT and of Phys-GT against GT, and what duplicate texts cap
     R-precision at."""
     from interagent.evaluation import scores
-    from interagent.evaluation.evaluator import MotionSet, duplicate_cap, kind_texts_of, load_evaluator, retrieval
+    from interagent.evaluation.evaluator import MotionSet, duplicate_cap, information_cap, kind_texts_of, load_evaluator, retrieval
 
     embedder, meta = load_evaluator(opts.evaluator)
     kinds = kind_texts_of(lib)
@@ -434,12 +434,15 @@ def evaluator_table(lib, opts: TableOptions) -> dict:
         ci = f.get("r_precision_ci95", [0.0] * 3)
         fid = rep["halves"] if name.startswith("GT") else rep["phys"]
         table.append([name, len(ms), *[{"mean": r[k], "ci95": ci[k]} for k in range(3)], f["kind_retrieval"], f["mm_dist"], fid])
+    hands = [lib.get(c).params.get("hand", "right") for c in test_clip_ids(lib, opts.limit)]
+    info_cap = information_cap(gt.kinds, hands, gt.texts, batch=opts.batch)
     table.append(["cap set by identical texts", len(gt.qpos), *cap, None, None, None])
+    table.append(["cap set by what a motion shows (kind, hand)", len(gt.qpos), *info_cap, None, None, None])
     notes = [f"Evaluator {opts.evaluator}: trained {meta.get('steps')} steps on {meta.get('data')}, chosen on the val clips ({meta.get('selection')}).",
              "FID vs GT of the GT row: between two random halves of the GT clips.",
-             "The cap row: an oracle that knows every motion's text but cannot tell apart motions whose texts are the same string (ranked at random among them)."]  # fmt: skip
+             "Cap rows: an oracle that knows every motion's text but cannot tell apart motions whose texts are the same string; and one that knows only what a motion can show, its kind and hand, since the library draws a clip's texts at random from its kind's pool (it ranks at random among the batch's texts of that kind naming that hand or none)."]  # fmt: skip
     md = write_table(Path(opts.out), "evaluator", header, table, "The text-motion evaluator on the test clips", notes)
-    return {"table": "evaluator", "markdown": md, "rows": {k: v[1] for k, v in sets.items()}, "fid": rep, "duplicate_cap": cap}
+    return {"table": "evaluator", "markdown": md, "rows": {k: v[1] for k, v in sets.items()}, "fid": rep, "duplicate_cap": cap, "information_cap": info_cap}
 
 
 def interactions_table(lib, opts: TableOptions) -> dict:
