@@ -149,7 +149,7 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     assert inter["all"]["Passes"] == 1.0 and inter["all"]["Standing still passes"] == 0.0
     assert main(["eval", "--table", "reactive", *common]) == 0
     reactive = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert [r["method"] for r in reactive["rows"]] == ["GT", "tiny"]
+    assert [r["method"] for r in reactive["rows"]] == ["GT", "tiny"] and all(0.0 <= r["reacted"] <= 1.0 for r in reactive["rows"])
     pinned = [json.loads(bytes(np.load(p)["info"]).decode())["pin"] for p in sorted((tmp_path / "data" / "generations").rglob("*.npz"))]
     assert sum(p is not None for p in pinned) == 17  # one reactive episode per test clip, the actor pinned
     assert main(["eval", "--table", "evaluator", *common]) == 0

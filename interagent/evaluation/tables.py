@@ -491,18 +491,35 @@ def reactive_table(lib, opts: TableOptions) -> dict:
                                    [e["fell"] for e in eps], [e["rtf"] for e in eps])))  # fmt: skip
     embedder, _ = load_evaluator(opts.evaluator)
     gt_emb = embedder.positions(positions(rows[0][1]))
-    header = ["Method", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Acted out & standing", "Reactor no fall"]
+    header = ["Method", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Acted out & standing", "Reacted", "Reactor no fall"]
+    actors = [int(c.params.get("actor", 0)) for c in clips]
     table, data = [], []
     for method, motions in rows:
         f = text_motion_figures(embedder, motions, gt_emb, is_gt=method == "GT", batch=opts.batch)
         a = acted_out_share(motions)
+        reacted = reacted_share(motions, actors)
         r = f["r_precision"]
-        table.append([method, *[{"mean": r["mean"][k], "ci95": r["ci95"][k]} for k in range(3)], f["fid"], f["mm_dist"], a["acted_out_and_standing"], a["no_fall"]])
-        data.append({"method": method, **f, **a, "per_kind": per_kind(motions)})
+        table.append([method, *[{"mean": r["mean"][k], "ci95": r["ci95"][k]} for k in range(3)], f["fid"], f["mm_dist"], a["acted_out_and_standing"],
+                      reacted, a["no_fall"]])  # fmt: skip
+        data.append({"method": method, **f, **a, "reacted": reacted, "per_kind": per_kind(motions)})
     notes = ["The agent who acts in the clip replays it (drawn from the clip, it cannot fall); the variant drives the other from the clip's first text.",
-             "GT: the clips themselves. Acted out & standing: the kind's test on the pair, and the reacting agent did not fall."]  # fmt: skip
+             "GT: the clips themselves. Acted out & standing: the kind's test on the pair, and the reacting agent did not fall.",
+             "Reacted: acted out and standing, and the test fails when the reacting agent is held still in its first pose: the reaction made the difference (a wave or a bow passes on the pinned actor alone)."]  # fmt: skip
     md = write_table(Path(opts.out), "reactive", header, table, "Reactive mode on the library's test clips", notes)
     return {"table": "reactive", "markdown": md, "rows": data}
+
+
+def reacted_share(row: Motions, actors: list[int]) -> float:
+    """Share of reactive episodes whose kind's test passes with nobody fallen and fails once
+    the reacting agent (not `actors[i]`) is held still in its first pose."""
+    from interagent.evaluation.interaction import acted_out
+
+    ok = []
+    for k, p, f, actor in zip(row.kinds, positions(row), row.fell, actors):
+        still = p.copy()
+        still[:, 1 - actor] = p[:1, 1 - actor]
+        ok.append(not f and acted_out(k, p) and not acted_out(k, still))
+    return float(np.mean(ok)) if ok else float("nan")
 
 
 def run_table(name: str, opts: TableOptions) -> dict:
