@@ -367,17 +367,15 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
         texts = eval_texts(args.texts, args.kinds, args.limit)
     except ValueError as err:
         raise CliError(str(err)) from None
-    if args.start_gap != "data":
-        try:
-            float(args.start_gap)
-        except ValueError:
-            raise CliError(f"--start-gap must be a number of metres or 'data', got {args.start_gap!r}") from None
+    try:
+        start_gap = args.start_gap if args.start_gap == "data" else float(args.start_gap)
+    except ValueError:
+        raise CliError(f"--start-gap must be a number of metres or 'data', got {args.start_gap!r}") from None
     lib = MotionLibrary.open_default()
     controller, meta = _controller(args)
-    res = run_episodes(controller, texts, args.seconds, args.start_gap if args.start_gap == "data" else float(args.start_gap), lib, progress=not args.json)
+    res = run_episodes(controller, texts, args.seconds, start_gap, lib, progress=not args.json)
     return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "seconds": args.seconds, "guidance": controller.guidance,
-            "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval),
-            "start_gap": args.start_gap if args.start_gap == "data" else float(args.start_gap), **res}  # fmt: skip
+            "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap, **res}  # fmt: skip
 
 
 def cmd_dit_probe(args: argparse.Namespace) -> dict:

@@ -174,25 +174,25 @@ def pelvis_gap(qpos: np.ndarray) -> float:
     return float(np.linalg.norm(q[0, :2] - q[1, :2]))
 
 
-def interpenetration_mm(qpos: np.ndarray) -> float:
+def interpenetration_mm(qpos: np.ndarray, world=None) -> float:
     """How deep the two bodies sink into each other: per frame, the deepest penetration (mm)
     among the contacts between a geom of agent 0 and a geom of agent 1, averaged over frames
-    (0 for a frame without such a contact). qpos (T, 2, 35), read by `mj_forward` in the world,
-    so a kinematic clip and a simulated episode are measured alike."""
+    (0 for a frame without such a contact). qpos (T, 2, 35), read by `mj_forward` in `world`
+    (a `sim.scene.World` to reuse across calls; a new one by default), so a kinematic clip and
+    a simulated episode are measured alike."""
     import mujoco
 
     q = _check(qpos, (None, C.N_AGENTS, C.QPOS_PER_AGENT), "qpos")
     if len(q) == 0:
         return 0.0
-    world = build_world()
+    world = world or build_world()
     m, d = world.model, world.data
     owner = np.full(m.ngeom, -1)
     for k, agent in enumerate(world.agents):
         owner[agent.geom_ids] = k
     depth = np.zeros(len(q))
     for t, frame in enumerate(q):
-        for k, agent in enumerate(world.agents):
-            d.qpos[agent.qpos] = frame[k]
+        world.set_qpos(frame)
         mujoco.mj_forward(m, d)
         for c in d.contact[: d.ncon]:
             if owner[c.geom1] >= 0 and owner[c.geom2] >= 0 and owner[c.geom1] != owner[c.geom2] and c.dist < 0:

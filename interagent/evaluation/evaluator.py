@@ -340,11 +340,9 @@ def load_evaluator(path) -> tuple[Embedder, dict]:
 def kind_texts_of(lib) -> dict[str, list[str]]:
     """Every training phrasing of every kind, as the library's clips carry them."""
     out: dict[str, set] = {}
-    for split in ("train", "val", "test"):
-        for cid in lib.clip_ids(split):
-            s, k = lib._lookup(cid)
-            m = lib._splits[s]["meta"][k]
-            out.setdefault(m["kind"], set()).update(m["texts"])
+    for cid in lib.clip_ids():
+        clip = lib.get(cid)
+        out.setdefault(clip.kind, set()).update(clip.texts)
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 

@@ -95,13 +95,6 @@ def _reaches(pos: np.ndarray, actor: int, target_body: int, within: float) -> np
     return (d < within).any(-1)
 
 
-def _orbit_angle(pos: np.ndarray) -> float:
-    """Radians the line between the pelvises turned about the vertical (unwrapped, absolute)."""
-    v = pos[:, 1, PELVIS, :2] - pos[:, 0, PELVIS, :2]
-    ang = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
-    return float(abs(ang[-1] - ang[0])) if len(ang) else 0.0
-
-
 def _max_orbit(pos: np.ndarray) -> float:
     v = pos[:, 1, PELVIS, :2] - pos[:, 0, PELVIS, :2]
     ang = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))

@@ -31,7 +31,7 @@ import json
 import multiprocessing
 import sys
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,13 @@ class Motions:
     fell: list[bool]
     rtf: list[float]
     missing: int = 0  # test clips without a motion (a Phys-GT clip the tracker failed)
+
+    @cached_property
+    def positions(self) -> list[np.ndarray]:
+        """World body positions (T, 2, 15, 3) of each motion, computed once."""
+        from interagent.metrics import body_positions_from_qpos
+
+        return [body_positions_from_qpos(q) for q in self.qpos]
 
 
 # ---- rows --------------------------------------------------------------------------------------
@@ -203,16 +210,10 @@ def _one_per_kind(clips) -> list[int]:
 # ---- figures -----------------------------------------------------------------------------------
 
 
-def positions(row: Motions) -> list[np.ndarray]:
-    from interagent.metrics import body_positions_from_qpos
-
-    return [body_positions_from_qpos(q) for q in row.qpos]
-
-
 def acted_out_share(row: Motions) -> dict:
     from interagent.evaluation.interaction import acted_out
 
-    pos = positions(row)
+    pos = row.positions
     ok = [acted_out(k, p) and not f for k, p, f in zip(row.kinds, pos, row.fell)]
     n = len(ok) + row.missing
     return {"acted_out_and_standing": sum(ok) / n if n else float("nan"), "no_fall": (len(ok) - sum(row.fell)) / n if n else float("nan")}
@@ -221,10 +222,11 @@ def acted_out_share(row: Motions) -> dict:
 def text_motion_figures(embedder, row: Motions, gt_emb: np.ndarray, mm: Motions | None = None, is_gt: bool = False, seed: int = 0,
                         batch: int = 96) -> dict:
     from interagent.evaluation import scores
-    from interagent.evaluation.evaluator import pair_features
-
-    m = embedder.positions(positions(row))
+    m = embedder.positions(row.positions)
     t = embedder.texts(row.texts)
+    if mm is not None:
+        r = len(mm.qpos) // len(set(mm.texts))
+        mm_emb = embedder.positions(mm.positions).reshape(-1, r, m.shape[1])  # (texts, repeats, D)
 
     def one(rng):
         out = {"r_precision": scores.r_precision(m, t, batch=batch, rng=rng), "diversity": scores.diversity(m, 300, rng=rng)}
@@ -234,9 +236,7 @@ def text_motion_figures(embedder, row: Motions, gt_emb: np.ndarray, mm: Motions 
         else:
             out["fid"] = scores.fid(m, gt_emb)
         if mm is not None:
-            r = len(mm.qpos) // len(set(mm.texts))
-            e = embedder.motions(np.stack([pair_features(p) for p in positions(mm)])).reshape(-1, r, m.shape[1])
-            out["multimodality"] = scores.multimodality(e, 10, rng=rng)
+            out["multimodality"] = scores.multimodality(mm_emb, 10, rng=rng)
         return out
 
     if len(m) < batch:
@@ -249,10 +249,12 @@ def text_motion_figures(embedder, row: Motions, gt_emb: np.ndarray, mm: Motions 
 
 def physics_figures(row: Motions) -> dict:
     from interagent.metrics import interpenetration_mm, physical_metrics
+    from interagent.sim.scene import build_world
 
-    per = [physical_metrics(p) for p in positions(row)]
+    per = [physical_metrics(p) for p in row.positions]
     out = {k: float(np.mean([x[k] for x in per])) for k in ("floating_mm", "skating_mm", "jerk", "penetration_mm")}
-    out["interpenetration_mm"] = float(np.mean([interpenetration_mm(q) for q in row.qpos]))
+    world = build_world()
+    out["interpenetration_mm"] = float(np.mean([interpenetration_mm(q, world) for q in row.qpos]))
     return out
 
 
@@ -338,7 +340,7 @@ def main_table(lib, opts: TableOptions) -> dict:
 
     rows = _rows(lib, opts)  # the episodes first: they are cached, whatever happens next
     embedder, _ = load_evaluator(opts.evaluator)
-    gt_emb = embedder.positions(positions(rows[0][2]))
+    gt_emb = embedder.positions(rows[0][2].positions)
     header = ["Method", "Texts", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Diversity", "MModality", "Acted out & standing", "No fall", "RTF"]
     table, data = [], []
     for method, texts, motions, mm in rows:
@@ -362,7 +364,7 @@ def per_kind(row: Motions) -> dict[str, float]:
     from interagent.evaluation.interaction import acted_out
 
     out: dict[str, list] = {}
-    for k, p, f in zip(row.kinds, positions(row), row.fell):
+    for k, p, f in zip(row.kinds, row.positions, row.fell):
         out.setdefault(k, []).append(acted_out(k, p) and not f)
     return {k: round(float(np.mean(v)), 3) for k, v in sorted(out.items())}
 
@@ -416,7 +418,7 @@ def evaluator_table(lib, opts: TableOptions) -> dict:
     gt, phys = gt_row(lib, opts.limit), phys_gt_row(lib, opts.rollouts, opts.limit)
     sets = {}
     for name, row in (("GT test clips", gt), ("Phys-GT (rollouts of them)", phys)):
-        ms = MotionSet.from_positions([(str(i), k, [t], p) for i, (k, t, p) in enumerate(zip(row.kinds, row.texts, positions(row)))])
+        ms = MotionSet.from_positions([(str(i), k, [t], p) for i, (k, t, p) in enumerate(zip(row.kinds, row.texts, row.positions))])
         sets[name] = (ms, retrieval(embedder, ms, kinds, batch=opts.batch))
     g = embedder.motions(sets["GT test clips"][0].feats)
     ph = embedder.motions(sets["Phys-GT (rollouts of them)"][0].feats)
@@ -455,18 +457,20 @@ def interactions_table(lib, opts: TableOptions) -> dict:
     gt, phys = gt_row(lib, opts.limit), phys_gt_row(lib, opts.rollouts, opts.limit)
     header = ["Kind", "Test clips", "Passes", "Tracker's rollouts", "Passes (of the rollouts)", "Passes (of the clips)", "Standing still passes"]
     table, data = [], {}
+    gt_ok = [acted_out(k, pos) for k, pos in zip(gt.kinds, gt.positions)]
+    phys_ok = [acted_out(k, pos) for k, pos in zip(phys.kinds, phys.positions)]
     for kind in TESTS:
-        g = [q for q, k in zip(gt.qpos, gt.kinds) if k == kind]
-        p = [q for q, k in zip(phys.qpos, phys.kinds) if k == kind]
-        gap = float(np.median([pelvis_gap(q[0]) for q in g])) if g else 1.0
+        g = [ok for ok, k in zip(gt_ok, gt.kinds) if k == kind]
+        p = [ok for ok, k in zip(phys_ok, phys.kinds) if k == kind]
+        gap = float(np.median([pelvis_gap(q[0]) for q, k in zip(gt.qpos, gt.kinds) if k == kind])) if g else 1.0
         still = body_positions_from_qpos(np.repeat(rest_pair_qpos(gap)[None], int(SECONDS * C.CONTROL_HZ), 0))
-        gp = float(np.mean([acted_out(kind, body_positions_from_qpos(q)) for q in g])) if g else float("nan")
-        pp_n = sum(acted_out(kind, body_positions_from_qpos(q)) for q in p)
+        gp = float(np.mean(g)) if g else float("nan")
+        pp_n = sum(p)
         row = [kind, len(g), gp, len(p), pp_n / len(p) if p else float("nan"), pp_n / len(g) if g else float("nan"), float(acted_out(kind, still))]
         table.append(row)
         data[kind] = dict(zip(header[1:], row[1:]))
-    gp_all = float(np.mean([acted_out(k, body_positions_from_qpos(q)) for q, k in zip(gt.qpos, gt.kinds)]))
-    pp_all = sum(acted_out(k, body_positions_from_qpos(q)) for q, k in zip(phys.qpos, phys.kinds))
+    gp_all = float(np.mean(gt_ok))
+    pp_all = sum(phys_ok)
     table.append(["all", len(gt.qpos), gp_all, len(phys.qpos), pp_all / len(phys.qpos), pp_all / len(gt.qpos), float(np.mean([r[-1] for r in table]))])
     notes = ["Targets: the clips pass >= 95 %, the tracker's rollouts >= 90 %, a pair standing still 0 %.",
              "'Passes (of the clips)' counts a clip the tracker failed (no kept rollout) as not passing."]  # fmt: skip
@@ -490,7 +494,7 @@ def reactive_table(lib, opts: TableOptions) -> dict:
         rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
                                    [e["fell"] for e in eps], [e["rtf"] for e in eps])))  # fmt: skip
     embedder, _ = load_evaluator(opts.evaluator)
-    gt_emb = embedder.positions(positions(rows[0][1]))
+    gt_emb = embedder.positions(rows[0][1].positions)
     header = ["Method", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Acted out & standing", "Reacted", "Reactor no fall"]
     actors = [int(c.params.get("actor", 0)) for c in clips]
     table, data = [], []
@@ -515,7 +519,7 @@ def reacted_share(row: Motions, actors: list[int]) -> float:
     from interagent.evaluation.interaction import acted_out
 
     ok = []
-    for k, p, f, actor in zip(row.kinds, positions(row), row.fell, actors):
+    for k, p, f, actor in zip(row.kinds, row.positions, row.fell, actors):
         still = p.copy()
         still[:, 1 - actor] = p[:1, 1 - actor]
         ok.append(not f and acted_out(k, p) and not acted_out(k, still))
