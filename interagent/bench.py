@@ -127,7 +127,7 @@ def bench_attention(base: str = "cpu", repeats: int = 30, ratio: float = 0.5) ->
         hist = {"p": torch.randn(1, 2, cfg.history_tokens, C.PROPRIO_DIM), "e": torch.randn(1, 2, cfg.history_tokens, cfg.extero_dim)}
         t, text = torch.full((b,), 500), torch.randn(b, cfg.text_dim)
         with torch.no_grad():
-            tokens = tuple(torch.cat([v, v]) for v in model.history_tokens(hist))
+            tokens = model.history_cues(hist).repeat(2)
         q_in = torch.randn(2 * b, cfg.width)
         e_in = x["e"].reshape(2 * b, cfg.horizon, -1)
         calls[name] = (lambda m=model, x=x, t=t, text=text, tokens=tokens: m(x, t, text, tokens),
@@ -144,4 +144,51 @@ def bench_attention(base: str = "cpu", repeats: int = 30, ratio: float = 0.5) ->
         out[f"{name}_ms_per_denoise_step"] = round(1000 * float(np.median(times[f"{name}_step"][3:])), 3)
         out[f"{name}_ms_ig_attention_layer"] = round(1000 * float(np.median(times[f"{name}_layer"][3:])), 3)
     out["sig_over_fig_step"] = round(out["sig3_ms_per_denoise_step"] / out["fig3_ms_per_denoise_step"], 3)
+    return out
+
+
+def bench_control(make_controller, make_batched, paths: tuple[str, ...] = ("reference", "fast"), seconds: float = 10.0, rounds: int = 4,
+                  pairs: int = 0, prompt: str = "two people shake hands.") -> dict:
+    """The closed loop of one pair on each inference path (control.PATHS; the same episode,
+    the same numbers to float tolerance), in `rounds` interleaved slices of `seconds` in all,
+    so that a change in the machine's speed hits every path alike: per path the ms per
+    denoising step, the real-time factor and where the time goes, and the ratios against the
+    first path. With `pairs` N, also N pairs together in one batched closed loop: simulated
+    seconds of all pairs per wall second. `make_controller(path)` / `make_batched(N)` build them."""
+    from interagent.control import run_episode
+    from interagent.sim import constants as C
+
+    controllers = {p: make_controller(p) for p in paths}
+    for c in controllers.values():  # warm-up (and compiling, for the compiled path)
+        run_episode(c, prompt, 0.2)
+    keys = ("physics_s", "features_s", "sampling_s", "other_s", "wall_s")
+    totals = {p: dict.fromkeys(keys, 0.0) | {"steps": 0} for p in paths}
+    for _ in range(rounds):
+        for p, c in controllers.items():
+            c.reset()
+            res = run_episode(c, prompt, seconds / rounds)
+            for k in keys + ("steps",):
+                totals[p][k] += res[k]
+    out = {"seconds": seconds, "rounds": rounds}
+    for p, c in controllers.items():
+        t = totals[p]
+        samplings = t["steps"] / c.execute
+        out[p] = {"ms_per_denoise_step": round(1000 * t["sampling_s"] / (samplings * c.steps), 2), "rtf": round(t["steps"] / C.CONTROL_HZ / t["wall_s"], 3),
+                  "split": {k: round(t[k] / t["wall_s"], 3) for k in keys[:-1]}, "compiled": bool(getattr(c.net, "compiled", None)) and not getattr(c.net, "failed", False)}  # fmt: skip
+    first = paths[0]
+    for p in paths[1:]:
+        out[f"{p}_speedup_per_step"] = round(out[first]["ms_per_denoise_step"] / out[p]["ms_per_denoise_step"], 2)
+        out[f"{p}_speedup_rtf"] = round(out[p]["rtf"] / out[first]["rtf"], 2)
+    c = controllers[paths[-1]]
+    out["execute"], out["denoise_steps"], out["width"] = c.execute, c.steps, c.cfg.width
+    if pairs:
+        from interagent.batched_control import Job
+
+        b = make_batched(pairs)
+        jobs = [Job(prompt, 1.0, s) for s in range(pairs)]
+        b.run(jobs, 0.2)  # warm-up
+        res = b.run(jobs, seconds)
+        wall = res[0]["wall_s"]
+        out["batched"] = {"pairs": pairs, "sim_s_per_wall_s": res[0]["batch_rtf"], "wall_s": wall,
+                          "split": {k: round(v / wall, 3) for k, v in b.timing.items()}}  # fmt: skip
     return out

@@ -222,8 +222,8 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
 
     init_distributed()
     torch.set_num_threads(args.threads)
-    folder = args.rollouts or str(paths.rollouts_dir())
-    data = Rollouts.load(folder, split="train")
+    folders = args.rollouts or [str(paths.rollouts_dir())]
+    data = Rollouts.load_many(folders, split="train")
     model_cfg = named_config(args.variant if "-" in args.variant or args.base == "cpu" else f"{args.base}-{args.variant}")
     if args.action:
         model_cfg = replace(model_cfg, action=args.action)
@@ -238,16 +238,18 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
         meta = checkpoint.load(source, KIND, hint="interagent dit train")[1]
         model_cfg = saved_config(meta)
         saved_train = meta.get("train_config", {}) if resuming else {}
-    own = {k: getattr(args, k) if getattr(args, k) is not None else saved_train.get(k, default) for k, default in (("lr", 1e-4), ("warmup", 500), ("init", ""))}
+    own = {k: getattr(args, k) if getattr(args, k) is not None else saved_train.get(k, default) for k, default in (("lr", 1e-4), ("warmup", 500), ("init", ""), ("hold_weight", 1.0))}
     encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
     texts = data.texts
     table = dict(zip(texts, encoder.encode(texts)))
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
-    sampler = WindowSampler(data, model_cfg, table)
+    sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"])
     cfg = TrainConfig(model=args.variant, batch=args.batch, iterations=args.iterations, seed=args.seed,
                       history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight,
-                      lr=own["lr"], warmup=own["warmup"], init=str(own["init"]))
-    data_info = {"rollouts": paths.shown(folder), "rollouts_count": len(data.meta), "collection": collection_info(folder)}
+                      lr=own["lr"], warmup=own["warmup"], init=str(own["init"]), hold_weight=own["hold_weight"])
+    shown = [paths.shown(f) for f in folders]
+    data_info = {"rollouts": shown[0] if len(shown) == 1 else shown, "rollouts_count": len(data.meta), "hold_share": round(sampler.hold_share(), 3),
+                 "collection": collection_info(folders[0]) if len(folders) == 1 else [collection_info(f) for f in folders]}  # fmt: skip
     trainer = InterDiTTrainer(sampler, cfg, run, data_info=data_info, model_cfg=model_cfg)
     last = trainer.run(log=(lambda *_: None) if args.json else print, stop_after_s=args.hours * 3600 if args.hours else None, until=args.until)
     return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
@@ -287,7 +289,10 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     return {"out": args.out, "bytes": Path(args.out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if args.half else torch.float32)}
 
 
-def _controller(args):
+def _controller(args, pairs: int | None = None):
+    """The checkpoint's closed loop with the sampling flags: a `Controller`, or a
+    `BatchedController` of `pairs` pairs."""
+    from interagent.batched_control import BatchedController
     from interagent.control import Controller
     from interagent.model.text import make_text_encoder
     from interagent.model.train import load_inter_dit
@@ -297,8 +302,10 @@ def _controller(args):
     except FileNotFoundError as err:
         raise FileNotFoundError(f"{err} --variant {args.variant}") from err
     encoder = make_text_encoder(model.cfg.text_encoder)
-    return Controller(model, norms, encoder, steps=args.steps, guidance=args.guidance, execute=args.execute, seed=args.seed, rescale=args.rescale,
-                      guidance_interval=args.guidance_interval), meta
+    sampling = dict(steps=args.steps, guidance=args.guidance, execute=args.execute, rescale=args.rescale, guidance_interval=args.guidance_interval)
+    if pairs is not None:
+        return BatchedController(model, norms, encoder, pairs=pairs, threads=args.threads, **sampling), meta
+    return Controller(model, norms, encoder, seed=args.seed, **sampling), meta
 
 
 def cmd_evaluator_train(args: argparse.Namespace) -> dict:
@@ -323,7 +330,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(args.threads)
     opts = TableOptions(evaluator=args.evaluator, rollouts=args.rollouts, variants=tuple(args.variants or ()), limit=args.limit,
-                        workers=args.workers, mm_texts=args.mm_texts, mm_repeats=args.mm_repeats, batch=args.batch, seconds=args.seconds,
+                        pairs=args.pairs, mm_texts=args.mm_texts, mm_repeats=args.mm_repeats, batch=args.batch, seconds=args.seconds,
                         out=args.out, progress=not args.json)  # fmt: skip
     res = run_table(args.table, opts)
     return dict(res, _text=res.pop("markdown"))
@@ -372,8 +379,8 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     except ValueError:
         raise CliError(f"--start-gap must be a number of metres or 'data', got {args.start_gap!r}") from None
     lib = MotionLibrary.open_default()
-    controller, meta = _controller(args)
-    res = run_episodes(controller, texts, args.seconds, start_gap, lib, progress=not args.json)
+    controller, meta = _controller(args, pairs=min(args.pairs, len(texts)))
+    res = run_episodes(controller, texts, args.seconds, start_gap, lib, seed=args.seed, progress=not args.json)
     return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "seconds": args.seconds, "guidance": controller.guidance,
             "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap, **res}  # fmt: skip
 
@@ -393,37 +400,49 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
     picks = np.linspace(0, len(data.meta) - 1, min(args.count, len(data.meta))).round().astype(int).tolist()
     controller, meta = _controller(args)
     return {"variant": args.variant, "checkpoint": _dit_checkpoint(args), "step": meta.get("step"), "split": args.split,
-            "rollouts": len(picks), **teacher_forced_error(controller, data, picks)}  # fmt: skip
+            "rollouts": len(picks), **teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)}  # fmt: skip
 
 
 def cmd_bench_control(args: argparse.Namespace) -> dict:
-    """Closed-loop real-time factor; with no shipped checkpoint, an untrained model of the same size."""
+    """Closed-loop real-time factor and ms per denoising step on each inference path, and the
+    batched loop's throughput; without the checkpoint (or with --width), an untrained model of
+    the variant's size (or of that width)."""
+    from dataclasses import replace
+
+    import numpy as np
     import torch
 
-    from interagent.control import Controller, run_episode
+    from interagent.batched_control import BatchedController
+    from interagent.bench import bench_control
+    from interagent.control import Controller
     from interagent.features import Normalizer
     from interagent.model.config import named_config
     from interagent.model.inter_dit import InterDiT
     from interagent.model.text import make_text_encoder
+    from interagent.model.train import load_inter_dit
     from interagent.sim import constants as C
 
     torch.set_num_threads(args.threads)
+    trained = args.width is None
     try:
-        controller, _ = _controller(args)
-        trained = True
+        if not trained:
+            raise FileNotFoundError
+        model, norms, _ = load_inter_dit(_dit_checkpoint(args))
     except FileNotFoundError:
         cfg = named_config(args.variant)
+        cfg = replace(cfg, width=args.width, heads=max(4, args.width // 32)) if args.width else cfg
+        torch.manual_seed(0)
+        model = InterDiT(cfg).eval()
         dims = {"p": C.PROPRIO_DIM, "e": cfg.extero_dim, "a": C.ACTION_DIM}
-        norms = {k: Normalizer(torch.zeros(d).numpy(), torch.ones(d).numpy()) for k, d in dims.items()}
-        controller = Controller(InterDiT(cfg).eval(), norms, make_text_encoder(cfg.text_encoder), steps=args.steps,
-                                guidance=args.guidance, execute=args.execute, seed=args.seed)  # fmt: skip
+        norms = {k: Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32)) for k, d in dims.items()}
         trained = False
-    res = run_episode(controller, "two people shake hands.", args.seconds)
-    samplings = -(-res["steps"] // controller.execute)
-    res["ms_per_denoise_step"] = round(1000 * res["sampling_s"] / (samplings * controller.steps), 2)
-    res["trained_checkpoint"] = trained
-    res["execute"], res["denoise_steps"] = controller.execute, controller.steps
-    return res
+    encoder = make_text_encoder(model.cfg.text_encoder)
+    sampling = dict(steps=args.steps, guidance=args.guidance, execute=args.execute, rescale=args.rescale, guidance_interval=args.guidance_interval)
+    paths = ("reference", "fast") + (("compiled",) if args.compile else ())
+    res = bench_control(lambda p: Controller(model, norms, encoder, seed=args.seed, path=p, **sampling),
+                        lambda n: BatchedController(model, norms, encoder, pairs=n, threads=args.threads, **sampling),
+                        paths, args.seconds, args.rounds, args.pairs)  # fmt: skip
+    return dict(res, trained_checkpoint=trained, parameters=sum(p.numel() for p in model.parameters()), threads=args.threads)
 
 
 def cmd_bench_attention(args: argparse.Namespace) -> dict:
@@ -528,16 +547,22 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--seconds", type=float, default=10.0)
     sp.add_argument("--threads", type=int, default=2)
 
-    sp = add(bench, "control", cmd_bench_control, "closed-loop real-time factor and where the time goes")
+    sp = add(bench, "control", cmd_bench_control, "closed-loop real-time factor and ms per denoising step of each inference path, and the batched loop")
     _control_args(sp)
-    sp.add_argument("--seconds", type=float, default=10.0)
+    sp.add_argument("--seconds", type=float, default=10.0, help="simulated seconds of each path (and of the batch)")
+    sp.add_argument("--rounds", type=int, default=4, help="interleaved slices of the paths")
+    sp.add_argument("--pairs", type=int, default=0, help="also run N pairs in one batched closed loop")
+    sp.add_argument("--compile", action="store_true", help="also the compiled path (torch.compile; a minute to compile the first time)")
+    sp.add_argument("--width", type=int, default=None, help="an untrained model of this width instead of the checkpoint")
 
     dit = sub.add_parser("dit", help="the Inter-DiT diffusion policy").add_subparsers(dest="what", required=True)
     sp = add(dit, "train", cmd_dit_train, "train (or resume) an Inter-DiT variant on the collected rollouts")
     sp.add_argument("--variant", default="sig3", help="sig3, fig3, fig2, fig1, rs3, ... (see model/config.py)")
     sp.add_argument("--base", default="cpu", help="cpu or paper (GPU) size")
-    sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v2)")
+    sp.add_argument("--rollouts", nargs="+", default=None, help="rollout folders, pooled (default: data/rollouts/v2)")
     sp.add_argument("--run", default=None, help="run folder (default: runs/dit_<variant>); an existing one is resumed")
+    sp.add_argument("--hold-weight", type=float, default=None,
+                    help="weight of the anchor frames after a clip's end (the pair standing) against the clip's (default 1: all alike; a resumed run keeps its own)")
     sp.add_argument("--iterations", type=int, default=20_000)
     sp.add_argument("--batch", type=int, default=64)
     sp.add_argument("--hours", type=float, default=None, help="stop after this wall time (resumable)")
@@ -561,12 +586,16 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--kinds", nargs="+", default=None, help="the texts of some interaction kinds only, e.g. approach kick")
     sp.add_argument("--limit", type=int, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=float, default=10.0)
+    sp.add_argument("--pairs", type=int, default=32, help="episodes run together in one batched closed loop")
 
     sp = add(dit, "probe", cmd_dit_probe, "teacher-forced action error on recorded rollouts (offline, quick)")
     _control_args(sp)
     sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v2)")
-    sp.add_argument("--split", choices=("test", "train"), default="test")
+    sp.add_argument("--split", choices=("test", "val", "train"), default="test")
     sp.add_argument("--count", type=int, default=40, help="rollouts, spread over the folder")
+    sp.add_argument("--every", type=int, default=6, help="probe every N-th frame of a rollout")
+    sp.add_argument("--texts", choices=("own", "empty", "other"), default="own",
+                    help="the rollout's own text, none (the unconditional model) or another kind's: does the model read the text?")
 
     sp = add(dit, "export", cmd_dit_export, "write a run's model for shipping (checkpoints/inter_dit_<variant>)")
     sp.add_argument("--run", required=True, help="run folder (its last.safetensors) or one of its checkpoint files")
@@ -585,7 +614,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--evaluator", default="checkpoints/text_motion_evaluator.safetensors")
     sp.add_argument("--rollouts", default="data/rollouts/phys_gt", help="the tracker's rollouts of the clips (Phys-GT)")
     sp.add_argument("--limit", type=int, default=None, help="N test clips spread over the kinds (quick; R-precision needs 96)")
-    sp.add_argument("--workers", type=int, default=2, help="processes that run episodes")
+    sp.add_argument("--pairs", type=int, default=32, help="episodes run together in one batched closed loop")
     sp.add_argument("--mm-texts", type=int, default=17, help="texts for multimodality (one per kind)")
     sp.add_argument("--mm-repeats", type=int, default=3, help="episodes per multimodality text")
     sp.add_argument("--batch", type=int, default=96, help="R-precision: one matching text among this many (InterGen: 96)")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import json
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,35 @@ from interagent.tracking.reference import clip_qvel
 HEAD = C.BODY_INDEX["head"]
 DEFAULT_EXECUTE = 2
 """Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
+PATHS = ("reference", "fast", "compiled")
+"""How the controller runs the model, the same numbers to float tolerance: "reference"
+(autograd off with torch.no_grad, SDPA attention, the history's keys and values recomputed in
+every denoising step), "fast" (torch.inference_mode, attention written out, the history's
+keys and values once per sampling) and "compiled" (fast, through torch.compile with its C++
+wrapper and frozen weights; eager where compiling fails)."""
+
+
+class CompiledModel:
+    """`model` through torch.compile for inference, and `model` itself where compiling (or a
+    compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, so a
+    second process starts in seconds rather than a minute."""
+
+    def __init__(self, model):
+        self.model, self.compiled, self.failed = model, None, False
+
+    def __getattr__(self, name):  # history_cues, cfg, ...: the model's own
+        return getattr(self.model, name)
+
+    def __call__(self, *args):
+        if not self.failed:
+            try:
+                if self.compiled is None:
+                    self.compiled = torch.compile(self.model, dynamic=False, options={"cpp_wrapper": True, "freezing": True})
+                return self.compiled(*args)
+            except Exception as err:  # no compiler here: the same ops, one by one
+                self.failed = True
+                warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); Inter-DiT runs eagerly", RuntimeWarning)
+        return self.model(*args)
 
 
 @dataclass
@@ -109,8 +139,11 @@ class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 start_gap: float = REST_GAP):  # fmt: skip
-        self.model, self.norms, self.text_encoder = model, norms, text_encoder
+                 start_gap: float = REST_GAP, path: str = "fast"):  # fmt: skip
+        if path not in PATHS:
+            raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
+        self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
+        self.net = CompiledModel(model) if path == "compiled" else model
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg, self.steps = cfg, steps or cfg.sample_steps
@@ -192,39 +225,26 @@ class Controller:
 
     def _history_features(self) -> dict:
         frames = [self.history[len(self.history) - 1 + o] for o in self.offsets]
-        qpos = np.stack([f[0] for f in frames])[None]
-        qvel = np.stack([f[1] for f in frames])[None]
-        feats = state_features(qpos, qvel, self.cfg.extero)  # (1, L, 2, ·)
-        return {k: self.norms[k].normalize(v).transpose(1, 2) for k, v in feats.items()}
+        return history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], self.cfg, self.norms)
 
     def _inpaint(self):
         if self.pinned is None:
             return None
         agent, clip, qvel = self.pinned
-        f = np.minimum(self.step_count + 1 + np.arange(self.cfg.horizon), clip.num_frames - 1)
-        feats = state_features(clip.qpos()[f][None], qvel[f][None], self.cfg.extero)
-        replay = self.norms["p"].normalize(feats["p"][0, :, agent])  # (m, 223)
-
-        def overwrite(x0: dict) -> dict:
-            x0 = dict(x0)
-            x0["p"] = x0["p"].clone()
-            x0["p"][:, agent] = replay
-            return x0
-
-        return overwrite
+        return pin_overwrite(np.array([[agent == 0, agent == 1]]), replay_window(clip, qvel, agent, self.step_count, self.cfg, self.norms)[None, None])
 
     def plan_actions(self) -> dict:
         t0 = time.perf_counter()
         hist = self._history_features()
         t1 = time.perf_counter()
-        shapes = {"p": (2, self.cfg.horizon, C.PROPRIO_DIM), "e": (2, self.cfg.horizon, self.cfg.extero_dim), "a": (2, self.cfg.horizon, C.ACTION_DIM)}
-        x0 = sample(self.model, self.sched, self.text, hist, shapes, steps=self.steps, guidance=self.guidance,
-                    inpaint=self._inpaint(), generator=self.generator, rescale=self.rescale,
-                    guidance_interval=self.guidance_interval)  # fmt: skip
+        reference = self.path == "reference"
+        self.model.explicit_attention(not reference)
+        with torch.no_grad() if reference else torch.inference_mode():
+            x0 = sample(self.net, self.sched, self.text, hist, window_shapes(self.cfg), steps=self.steps, guidance=self.guidance,
+                        inpaint=self._inpaint(), generator=self.generator, rescale=self.rescale,
+                        guidance_interval=self.guidance_interval, cache_history=not reference)  # fmt: skip
         t2 = time.perf_counter()
-        actions = self.norms["a"].denormalize(x0["a"][0]).numpy()  # (2, m, 28)
-        if self.cfg.action == "residual":  # relative to the joint angles of the current state
-            actions = actions + self.history[-1][0][:, None, 7:]
+        actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
         self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
 
@@ -270,7 +290,7 @@ class Controller:
         qpos, qvel = self._state()
         unstable = not (np.isfinite(qpos).all() and np.isfinite(qvel).all())
         d = self.world.data
-        fell = tuple(bool(d.xpos[a.body_ids[0], 2] < 0.45 or d.xpos[a.body_ids[HEAD], 2] < 0.7) for a in self.world.agents)
+        fell = tuple(bool(fell_from_heights(d.xpos[a.body_ids[0], 2], d.xpos[a.body_ids[HEAD], 2])) for a in self.world.agents)
         if unstable:  # a blown-up simulation: stop here, keep the last good state
             self.world.reset(self.history[-1][0])
         else:
@@ -281,6 +301,55 @@ class Controller:
         ep.actions.append(target)
         ep.attention.append(self.attention().astype(np.float16))
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
+
+
+# ---- the pieces every closed loop shares (this controller and batched_control) -----------------
+
+
+def window_shapes(cfg) -> dict[str, tuple]:
+    """Shapes of one sample's predicted window: both agents, m frames, per modality."""
+    return {"p": (2, cfg.horizon, C.PROPRIO_DIM), "e": (2, cfg.horizon, cfg.extero_dim), "a": (2, cfg.horizon, C.ACTION_DIM)}
+
+
+def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict) -> dict:
+    """History frames qpos (B, L, 2, 35) / qvel (B, L, 2, 34) -> the model's normalised
+    history {"p": (B, 2, L, 223), "e": (B, 2, L, E)}."""
+    feats = state_features(qpos, qvel, cfg.extero)  # (B, L, 2, ·)
+    return {k: norms[k].normalize(v).transpose(1, 2) for k, v in feats.items()}
+
+
+def replay_window(clip: MotionClip, clip_qvel: np.ndarray, agent: int, step: int, cfg, norms: dict) -> torch.Tensor:
+    """The pinned agent's normalised proprioception over the window after control step
+    `step`, (m, 223): what inpainting writes into every predicted clean window."""
+    f = np.minimum(step + 1 + np.arange(cfg.horizon), clip.num_frames - 1)
+    feats = state_features(clip.qpos()[f][None], clip_qvel[f][None], cfg.extero)
+    return norms["p"].normalize(feats["p"][0, :, agent])
+
+
+def pin_overwrite(mask: np.ndarray, replay: torch.Tensor):
+    """Inpainting hook of `diffusion.sample`: the proprioception of the pinned agents
+    (`mask` (B, 2) True) is replaced by `replay` (B or 1, 1 or 2, m, 223, broadcast over the
+    agents it does not pin); actions are left to the model."""
+    keep = torch.from_numpy(np.asarray(mask))[:, :, None, None]
+
+    def overwrite(x0: dict) -> dict:
+        return {**x0, "p": torch.where(keep, replay, x0["p"])}
+
+    return overwrite
+
+
+def decode_actions(a: torch.Tensor, norms: dict, cfg, qpos_now: np.ndarray) -> np.ndarray:
+    """Predicted normalised actions (B, 2, m, 28) -> PD targets in radians; residual actions
+    are relative to the joint angles of the current state qpos_now (B, 2, 35)."""
+    actions = norms["a"].denormalize(a).numpy()
+    if cfg.action == "residual":
+        actions = actions + qpos_now[:, :, None, 7:]
+    return actions
+
+
+def fell_from_heights(pelvis_z, head_z) -> np.ndarray:
+    """The fall rule of every closed loop: pelvis below 0.45 m or head below 0.7 m."""
+    return (np.asarray(pelvis_z) < 0.45) | (np.asarray(head_z) < 0.7)
 
 
 def _rest_qpos(gap: float = REST_GAP) -> np.ndarray:
@@ -326,24 +395,43 @@ def run_episode(controller: Controller, prompt: str, seconds: float) -> dict:
             "rtf": round(sim / wall, 3), "wall_s": round(wall, 3), **{k: round(v, 3) for k, v in timing.items()}}  # fmt: skip
 
 
-def teacher_forced_error(controller: Controller, data, rollouts: list[int], every: int = 6) -> dict:
+def teacher_forced_error(controller: Controller, data, rollouts: list[int], every: int = 6, texts: str = "own") -> dict:
     """Offline action accuracy: feed recorded rollout states (`data`, a model.data.Rollouts)
     into the history, sample the plan and compare its first action with the recorded clean
     PD target a_n, at every `every`-th frame. `hold_rms_rad` is the error of holding the
-    current joint angles instead, the baseline a useful policy must beat by far."""
-    errors, hold = [], []
+    current joint angles instead, the baseline a useful policy must beat by far.
+
+    `texts` says which prompt the model gets: "own" (the rollout's first text), "empty" (the
+    unconditional model: a zero embedding, as classifier-free guidance trains it) or "other"
+    (the first text of a rollout of another kind): a model that reads the text does worse
+    without it. Frames are also split at the clip's end (`hold_from_frame`): `during` is the
+    interaction, `hold` the standing that follows."""
+    if texts not in ("own", "empty", "other"):
+        raise ValueError(f"texts must be own, empty or other, got {texts!r}")
+    errors, hold, during = [], [], []
+    kinds = [m["kind"] for m in data.meta]
     for r in rollouts:
         a, b = int(data.offsets[r]), int(data.offsets[r + 1])
         qpos, qvel, target = (np.asarray(x[a:b], dtype=np.float64) for x in (data.qpos, data.qvel, data.target))
         controller.reset(qpos[0])
-        controller.set_prompt(data.meta[r]["texts"][0])
+        if texts == "other":
+            other = next(i for i in range(r + 1, r + len(kinds)) if kinds[i % len(kinds)] != kinds[r]) % len(kinds)
+            controller.set_prompt(data.meta[other]["texts"][0])
+        else:
+            controller.set_prompt(data.meta[r]["texts"][0])
+        if texts == "empty":
+            controller.text = torch.zeros_like(controller.text)
+        end = data.meta[r].get("hold_from_frame") or (b - a)
         for n in range(0, b - a - 1, every):
             controller.history = deque([(qpos[0], qvel[0])] * controller.cfg.history, maxlen=controller.cfg.history)
             controller.history.extend(zip(qpos[: n + 1], qvel[: n + 1]))
             controller.plan_actions()
             errors.append(float(np.sqrt(np.mean((controller.plan[0] - target[n]) ** 2))))
             hold.append(float(np.sqrt(np.mean((qpos[n, :, 7:] - target[n]) ** 2))))
+            during.append(n < end)
     controller.reset()
-    return {"action_rms_rad": round(float(np.mean(errors)), 4), "hold_rms_rad": round(float(np.mean(hold)), 4),
-            "error_over_hold": round(float(np.mean(errors) / np.mean(hold)), 3), "samples": len(errors)}  # fmt: skip
-
+    e, h, d = np.array(errors), np.array(hold), np.array(during)
+    ratio = lambda m: round(float(e[m].mean() / h[m].mean()), 3) if m.any() else None  # noqa: E731
+    return {"texts": texts, "action_rms_rad": round(float(e.mean()), 4), "hold_rms_rad": round(float(h.mean()), 4),
+            "error_over_hold": ratio(np.ones_like(d)), "error_over_hold_during": ratio(d), "error_over_hold_hold": ratio(~d),
+            "samples": len(errors), "samples_during": int(d.sum())}  # fmt: skip

@@ -63,7 +63,8 @@ def guidance_rescale(guided: torch.Tensor, cond: torch.Tensor, phi: float) -> to
 @torch.no_grad()
 def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes: dict[str, tuple], steps: int = 5,
            guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None,
-           rescale: float = 0.0, guidance_interval: tuple[float, float] = (0.0, 1.0)) -> dict:
+           rescale: float = 0.0, guidance_interval: tuple[float, float] = (0.0, 1.0), noise: dict | None = None,
+           cache_history: bool = True) -> dict:
     """DDIM (eta = 0) from pure noise in `steps` steps.
 
     Classifier-free guidance: x0 = x0(empty text) + guidance * (x0(text) - x0(empty text));
@@ -73,13 +74,16 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
     the pinned agent's proprioception there). `guidance_interval` (lo, hi) limits guidance to
     the steps whose noise level t / (T - 1) lies in [lo, hi] (Kynkaanniemi et al. 2024,
     "Applying guidance in a limited interval"); the other steps take the conditional model
-    alone, in one forward pass of half the batch."""
+    alone, in one forward pass of half the batch. `noise` is the starting noise x_T (a dict
+    like `shapes`, batch first); without it x_T is drawn from `generator`. With
+    `cache_history` the history's keys and values are computed once for all steps (the same
+    numbers; False recomputes them in every step, the reference path of `bench control`)."""
     b = text.shape[0]
-    x = {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
+    x = noise if noise is not None else {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
     ts = torch.linspace(sched.timesteps - 1, 0, steps).round().long()
-    if hasattr(model, "history_tokens"):  # the same history for every step: encode it once
-        hist = model.history_tokens(hist)
-        hist2 = tuple(torch.cat([v, v]) for v in hist)
+    if cache_history and hasattr(model, "history_cues"):  # the same history for every step: encode it once
+        hist = model.history_cues(hist)
+        hist2 = hist.repeat(2)
     else:
         hist2 = {k: torch.cat([v, v]) for k, v in hist.items()}
     for i, t in enumerate(ts):

@@ -23,8 +23,7 @@ class _Text:
     dim = 384
 
     def encode(self, texts):
-        g = torch.Generator().manual_seed(sum(map(ord, texts[0])))
-        return torch.randn(len(texts), 384, generator=g)
+        return torch.stack([torch.randn(384, generator=torch.Generator().manual_seed(sum(map(ord, t)))) for t in texts])
 
 
 def _controller(seed=0, name="sig3"):

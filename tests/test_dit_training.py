@@ -269,3 +269,47 @@ def test_dit_train_warm_starts_from_a_checkpoint_and_resumes_with_its_own_settin
     assert meta["train_config"]["init"] == first
     assert main([*common, "--run", str(tmp_path / "c"), "--init", str(tmp_path / "missing.safetensors")]) != 0
     assert "checkpoint not found" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
+def test_the_hold_weight_makes_the_interaction_dominate(tmp_path):
+    from interagent.tracking.collect import write_shard
+
+    cfg = replace(named_config("fig3"), **TINY)
+    folder = _rollouts(tmp_path / "roll", n=3, frames=40)
+    with np.load(folder / "shard_0000.npz") as z:  # the same rollouts, the clip ending at frame 10 of 40
+        rolls = [{"qpos": z["qpos"][a:b], "qvel": z["qvel"][a:b], "target": z["target"][a:b], "clip_id": f"clip_{r}", "kind": "test",
+                  "texts": ["t"], "rollout": 0, "try": 1, "hold_from_frame": 10} for r, (a, b) in enumerate(zip(z["offsets"][:-1], z["offsets"][1:]))]  # fmt: skip
+    write_shard(folder / "shard_0000.npz", rolls, {f"clip_{r}": "train" for r in range(3)})
+    data = Rollouts.load(folder)
+    table = {"t": torch.zeros(cfg.text_dim)}
+    even, weighted = WindowSampler(data, cfg, table), WindowSampler(data, cfg, table, hold_weight=0.2)
+    assert even.hold_share() == pytest.approx(26 / 36)  # anchors 0..35, of which 10..35 in the hold
+    assert weighted.hold_share() == pytest.approx(0.2 * 26 / (10 + 0.2 * 26))
+    n = weighted.anchors(np.zeros(20000, np.int64), np.random.default_rng(0))
+    assert n.min() >= 0 and n.max() <= 35 and (n >= 10).mean() == pytest.approx(weighted.hold_share(), abs=0.01)
+    with pytest.raises(ValueError, match="hold weight"):
+        WindowSampler(data, cfg, table, hold_weight=1.5)
+
+
+def test_closed_loop_windows_are_anchored_where_the_tracker_acted(tmp_path):
+    from interagent.tracking.collect import write_shard
+
+    cfg = replace(named_config("fig3"), **TINY)
+    folder = _rollouts(tmp_path / "roll", n=2, frames=40)
+    with np.load(folder / "shard_0000.npz") as z:
+        driver = np.zeros(len(z["qpos"]), np.uint8)
+        driver[5:15] = 1  # Inter-DiT drove frames 5..14 of the first rollout
+        rolls = [{"qpos": z["qpos"][a:b], "qvel": z["qvel"][a:b], "target": z["target"][a:b], "driver": driver[a:b], "clip_id": f"clip_{r}",
+                  "kind": "test", "texts": ["t"], "rollout": 0, "try": 1} for r, (a, b) in enumerate(zip(z["offsets"][:-1], z["offsets"][1:]))]  # fmt: skip
+    write_shard(folder / "shard_0000.npz", rolls, {f"clip_{r}": "train" for r in range(2)})
+    data = Rollouts.load(folder)
+    assert data.driver is not None and data.driver.sum() == 10
+    assert Rollouts.load_many([folder, folder]).driver.sum() == 20
+    sampler = WindowSampler(data, cfg, {"t": torch.zeros(cfg.text_dim)})
+    drawn = []
+    orig = sampler.driven
+    sampler.driven = lambda frames: (drawn.append(frames.copy()), orig(frames))[1]
+    sampler.batch(64, np.random.default_rng(0))
+    final = drawn[-1]
+    assert not orig(final).any()  # no window holds an action Inter-DiT executed
+    assert orig(np.array([2, 11, 14, 15])).tolist() == [True, True, True, False]

@@ -126,7 +126,7 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     monkeypatch.setattr("interagent.model.text.make_text_encoder", lambda name="minilm", **kw: _Text())
     save_tiny_checkpoint(tmp_path / "tiny.safetensors")
     common = ["--evaluator", str(tmp_path / "ev.safetensors"), "--rollouts", str(tmp_path / "roll"), "--variants", str(tmp_path / "tiny.safetensors"),
-              "--batch", "8", "--seconds", "0.2", "--workers", "1", "--mm-texts", "2", "--mm-repeats", "2", "--out", str(tmp_path / "results"), "--json"]  # fmt: skip
+              "--batch", "8", "--seconds", "0.2", "--pairs", "4", "--mm-texts", "2", "--mm-repeats", "2", "--out", str(tmp_path / "results"), "--json"]  # fmt: skip
     assert main(["eval", "--table", "main", *common]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     rows = {(r["method"], r["texts"]): r for r in res["rows"]}

@@ -564,3 +564,33 @@ def test_collection_defaults_to_the_library_its_tracker_learnt(tmp_path, monkeyp
     checkpoint.save(ckpt, {"x": torch.zeros(1)}, {"kind": KIND, "data_version": "v9"})
     with pytest.raises(FileNotFoundError, match="no motion library v9.*motions build --version 9"):
         tracker_library(ckpt)
+
+
+def test_closed_loop_data_labels_every_state_with_the_trackers_action(bank, tmp_path):
+    """DAgger: Inter-DiT drives in turns with the tracker; every recorded frame still holds
+    the tracker's clean target in the state the pair is in, and `driver` says who acted."""
+    from interagent.sim.kinematics import skeleton
+    from interagent.tracking.collect import CollectConfig, rollout_clips
+    from tests.test_control import save_tiny_checkpoint
+
+    save_tiny_checkpoint(tmp_path / "driver.safetensors")
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
+    cfg = CollectConfig(rollouts=2, max_tries=6, noise=(0.0,), noise_rho=0.0, hold_until_s=0.0, envs=4, driver=str(tmp_path / "driver.safetensors"),
+                        drive_s=(0.1, 0.2))  # fmt: skip
+    out, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=4, threads=1), clips, cfg, seed=0)
+    assert out, "no kept rollout"
+    lo, hi = skeleton().dof_range.T
+    ref = {c.clip_id: c for c in clips}
+    driven = np.concatenate([r["driver"] for r in out])
+    assert 0 < driven.mean() < 1  # both drove
+    for r in out:
+        t = len(r["qpos"])
+        expected = np.clip(ref[r["clip_id"]].dof[1 : t + 1].astype(np.float64), lo, hi)
+        expected = np.concatenate([expected, np.repeat(expected[-1:], t - len(expected), 0)])
+        np.testing.assert_allclose(r["target"], expected, atol=1e-5)  # the tracker's label, whoever drove
+    plain, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=4, threads=1), clips, replace(cfg, driver=""), seed=0)
+    a = next(r for r in out if r["driver"][:6].any())
+    b = next(r for r in plain if r["clip_id"] == a["clip_id"])
+    first = int(np.flatnonzero(a["driver"])[0])
+    assert np.abs(a["qpos"][first + 1 : first + 4] - b["qpos"][first + 1 : first + 4]).max() > 1e-4  # Inter-DiT's actions moved the pair
+    assert not any(r["driver"].any() for r in plain)

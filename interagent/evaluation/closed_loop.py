@@ -10,8 +10,6 @@ ended (the pelvis gap).
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from interagent.evaluation.interaction import acted_out
@@ -66,27 +64,25 @@ def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: floa
             **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
 
 
-def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start_gap, lib, progress: bool = True, keep_qpos: bool = False) -> dict:
-    """One episode per (kind, text), each from the rest pose `start_gap` m apart (a number, or
-    'data': each kind where its training clips start). Returns the per-episode figures
-    (`episodes_detail`; with `keep_qpos` each also holds its qpos), the summary
+def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start_gap, lib, seed: int = 0, progress: bool = True,
+                 keep_qpos: bool = False) -> dict:  # fmt: skip
+    """One episode per (kind, text) with a `BatchedController` (`controller.n` at a time),
+    each from the rest pose `start_gap` m apart (a number, or 'data': each kind where its
+    training clips start), every one with sampling seed `seed`. Returns the per-episode
+    figures (`episodes_detail`; with `keep_qpos` each also holds its qpos), the summary
     (`summarise`) and the data's reference figures."""
-    from interagent.control import REST_GAP, run_episode
+    from interagent.batched_control import Job, run_jobs
+    from interagent.control import REST_GAP
 
     data_extent, data_gaps = data_reference(lib, [k for k, _ in texts])
+    gap = lambda kind: (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)  # noqa: E731
+    jobs = [Job(text, gap(kind), seed) for kind, text in texts]
     per = []
-    for n, (kind, text) in enumerate(texts):
-        gap = (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)
-        controller.reset(start_gap=gap)
-        res = run_episode(controller, text, seconds)
-        qpos = np.asarray(controller.episode.qpos)
-        fig = dict(text=text, **episode_figures(kind, qpos, res, data_extent[kind]))
+    for (kind, text), res in zip(texts, run_jobs(controller, jobs, seconds, progress=progress, desc="episodes")):
+        fig = dict(text=text, **episode_figures(kind, res["qpos"].astype(np.float64), res, data_extent[kind]))
         if keep_qpos:
-            fig["qpos"] = qpos
+            fig["qpos"] = res["qpos"]
         per.append(fig)
-        if progress:
-            print(f"{n + 1}/{len(texts)} acted out={fig['acted_out']} fell={fig['fell']} extent={fig['extent_vs_data']:.2f} of the data's {text}",
-                  file=sys.stderr)  # fmt: skip
     return {**summarise(per), "data_gaps": data_gaps, "episodes_detail": per}
 
 

@@ -13,10 +13,11 @@ Protocol (InterGen's, with the deviations said here):
   texts, one per kind, `--mm-repeats` episodes each, 10 pairs) follow the protocol; every figure
   is the mean and 95 % interval (1.96 sigma / sqrt 20) over 20 replications. Deviation: a
   replication reshuffles batches and pairs of one set of generations rather than generating
-  again (a 10-s episode costs about 10 s here).
+  again.
 - Beside them: **acted out and standing** (the clip's kind's interaction test passes and nobody
   falls; a Phys-GT clip the tracker failed counts as fallen), the no-fall rate and the closed
-  loop's real-time factor. Physical metrics as the paper's physics table (metrics.py) plus the
+  loop's real-time factor (each episode's, run 32 pairs at a time: `interagent bench control`
+  gives the single pair's). Physical metrics as the paper's physics table (metrics.py) plus the
   penetration between the two agents.
 
 Generations are cached on disk (`data/generations/<variant>-<checkpoint hash>/`), so a rerun
@@ -28,7 +29,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import multiprocessing
 import sys
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -95,16 +95,16 @@ def file_hash(path) -> str:
 
 
 @lru_cache(maxsize=2)
-def _controller(checkpoint: str):
+def _controller(checkpoint: str, pairs: int):
     import torch
 
-    from interagent.control import Controller
+    from interagent.batched_control import BatchedController
     from interagent.model.text import make_text_encoder
     from interagent.model.train import load_inter_dit
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(2)
     model, norms, _ = load_inter_dit(checkpoint)
-    return Controller(model, norms, make_text_encoder(model.cfg.text_encoder))
+    return BatchedController(model, norms, make_text_encoder(model.cfg.text_encoder), pairs=pairs)
 
 
 @lru_cache(maxsize=1)
@@ -114,66 +114,45 @@ def _library():
     return MotionLibrary.open_default()
 
 
-def _episode_job(job: tuple) -> dict:
-    """One cached episode: (checkpoint, text, start gap, seed, seconds, pin, cache file), where
-    pin is None or (agent, clip id): that agent replays the clip (reactive mode)."""
-    from interagent.control import run_episode
+def _read_cached(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {"qpos": z["qpos"], **json.loads(bytes(z["info"]).decode())}
 
-    checkpoint, text, gap, seed, seconds, pin, path = job
-    path = Path(path)
-    if path.is_file():
-        with np.load(path, allow_pickle=False) as z:
-            return {"qpos": z["qpos"], **json.loads(bytes(z["info"]).decode())}
-    c = _controller(checkpoint)
-    c.seed = seed
-    c.pin(None)
-    if pin is not None:
-        c.pin(pin[0], _library().get(pin[1]))
-        c.reset()
-    else:
-        c.reset(start_gap=gap)
-    res = run_episode(c, text, seconds)
-    fell_at = res["fell_at_step"]
-    free = [a for a in (0, 1) if pin is None or a != pin[0]]  # a pinned agent cannot fall
-    info = {"fell": bool(res["unstable"] or any(fell_at[a] is not None for a in free)), "rtf": res["rtf"], "text": text, "gap": gap, "seed": seed,
-            "pin": list(pin) if pin else None}  # fmt: skip
-    qpos = np.asarray(c.episode.qpos, dtype=np.float32)
+
+def _write_cached(path: Path, qpos: np.ndarray, info: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, qpos=qpos, info=np.frombuffer(json.dumps(info).encode(), np.uint8))
+    np.savez(tmp, qpos=np.asarray(qpos, dtype=np.float32), info=np.frombuffer(json.dumps(info).encode(), np.uint8))
     tmp.rename(path)
-    return {"qpos": qpos, **info}
 
 
-def generate(checkpoint, prompts: list[tuple], workers: int = 2, progress: bool = True, name: str = "", seconds: float = SECONDS) -> list[dict]:
+def generate(checkpoint, prompts: list[tuple], pairs: int = 32, progress: bool = True, name: str = "", seconds: float = SECONDS) -> list[dict]:
     """Episodes of `seconds` for (text, start gap, seed[, pin]) prompts, from the cache where
-    present; pin: (agent, clip id) replayed by that agent."""
+    present, the missing ones `pairs` at a time in one batched closed loop
+    (batched_control.py); pin: (agent, clip id) replayed by that agent."""
+    from interagent.batched_control import Job, run_jobs
+
     ckpt = str(checkpoint)
     folder = paths.data_dir() / "generations" / f"{Path(ckpt).stem}-{file_hash(ckpt)}"
-    jobs = []
+    jobs, files = [], []
     for text, gap, seed, *pin in prompts:
         pin = tuple(pin[0]) if pin and pin[0] is not None else None
         key = hashlib.sha1(json.dumps([text, round(gap, 3), seed, seconds] + ([list(pin)] if pin else [])).encode()).hexdigest()[:16]
-        jobs.append((ckpt, text, round(gap, 3), seed, seconds, pin, str(folder / f"{key}.npz")))
-    todo = sum(not Path(j[-1]).is_file() for j in jobs)
-    out = []
-    if todo == 0 or workers <= 1:
-        it = map(_episode_job, jobs)
-    else:
-        pool = multiprocessing.get_context("spawn").Pool(workers)
-        it = pool.imap(_episode_job, jobs)
-    try:
-        from tqdm import tqdm
+        jobs.append((text, round(gap, 3), seed, pin))
+        files.append(folder / f"{key}.npz")
+    todo = [i for i, f in enumerate(files) if not f.is_file()]
+    if todo:
+        lib = _library() if any(jobs[i][3] for i in todo) else None
+        batch = [Job(jobs[i][0], jobs[i][1], jobs[i][2], (jobs[i][3][0], lib.get(jobs[i][3][1])) if jobs[i][3] else None) for i in todo]
 
-        it = tqdm(it, total=len(jobs), desc=f"{name} episodes ({todo} to run)", disable=not progress, file=sys.stderr)
-    except ImportError:
-        pass
-    for r in it:
-        out.append(r)
-    if todo and workers > 1:
-        pool.close()
-        pool.join()
-    return out
+        def save(k: int, res: dict) -> None:
+            text, gap, seed, pin = jobs[todo[k]]
+            info = {"fell": bool(res["unstable"] or res["fell"]), "rtf": res["rtf"], "batch_rtf": res["batch_rtf"], "text": text, "gap": gap, "seed": seed,
+                    "pin": list(pin) if pin else None}  # fmt: skip
+            _write_cached(files[todo[k]], res["qpos"], info)
+
+        run_jobs(_controller(ckpt, min(pairs, len(todo))), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
+    return [_read_cached(f) for f in files]
 
 
 def variant_rows(lib, checkpoint, name: str, opts: TableOptions) -> dict[str, Motions]:
@@ -187,12 +166,12 @@ def variant_rows(lib, checkpoint, name: str, opts: TableOptions) -> dict[str, Mo
     para = lib.paraphrases["test_clips"]
     rows = {}
     for label, texts in (("train texts", [c.texts[0] for c in clips]), ("held-out texts", [para[c.clip_id] for c in clips])):
-        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.workers, opts.progress, f"{name}, {label}", opts.seconds)
+        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.pairs, opts.progress, f"{name}, {label}", opts.seconds)
         rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], [e["rtf"] for e in eps])
     if opts.mm_repeats >= 2 and opts.mm_texts > 0:
         picks = _one_per_kind(clips)[: opts.mm_texts]
         prompts = [(clips[i].texts[0], gaps[i], s) for i in picks for s in range(opts.mm_repeats)]
-        eps = generate(checkpoint, prompts, opts.workers, opts.progress, f"{name}, multimodality", opts.seconds)
+        eps = generate(checkpoint, prompts, opts.pairs, opts.progress, f"{name}, multimodality", opts.seconds)
         rows["mm"] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], [p[0] for p in prompts], [clips[i].kind for i in picks for _ in range(opts.mm_repeats)],
                              [e["fell"] for e in eps], [e["rtf"] for e in eps])  # fmt: skip
     return rows
@@ -295,7 +274,8 @@ class TableOptions:
     """Inter-DiT checkpoints to put in the table (default: every shipped checkpoints/inter_dit_*)."""
     limit: int | None = None
     """Test clips (spread over the kinds); None: all."""
-    workers: int = 2
+    pairs: int = 32
+    """Episodes run together in one batched closed loop."""
     mm_texts: int = 17
     mm_repeats: int = 3
     batch: int = 96
@@ -490,7 +470,7 @@ def reactive_table(lib, opts: TableOptions) -> dict:
     for p in _variant_paths(opts):
         name = p.stem.removeprefix("inter_dit_")
         prompts = [(c.texts[0], 1.0, 0, (int(c.params.get("actor", 0)), c.clip_id)) for c in clips]
-        eps = generate(p, prompts, opts.workers, opts.progress, f"{name}, reactive", opts.seconds)
+        eps = generate(p, prompts, opts.pairs, opts.progress, f"{name}, reactive", opts.seconds)
         rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
                                    [e["fell"] for e in eps], [e["rtf"] for e in eps])))  # fmt: skip
     embedder, _ = load_evaluator(opts.evaluator)

@@ -42,6 +42,7 @@ class Rollouts:
     target: np.ndarray  # (F, 2, 28) clean PD targets, radians
     offsets: np.ndarray  # (R + 1,)
     meta: list[dict]  # per rollout: clip_id, kind, split, texts, ...
+    driver: np.ndarray | None = None  # (F,) 1 where Inter-DiT executed the frame's action (closed-loop data); None: the tracker everywhere
 
     @classmethod
     def load(cls, folder: str | Path, split: str | None = "train") -> Rollouts:
@@ -49,13 +50,15 @@ class Rollouts:
         shards = sorted(p for p in folder.glob("shard_*.npz") if ".tmp" not in p.name)
         if not shards:
             raise FileNotFoundError(f"no rollout shards in {folder}; make them with `interagent collect`")
-        parts = {k: [] for k in ("qpos", "qvel", "target")}
+        parts = {k: [] for k in ("qpos", "qvel", "target", "driver")}
         lengths, meta = [], []
         for p in shards:
             with np.load(p, allow_pickle=False) as z:
                 m = json.loads(bytes(z["meta"]).decode())
                 off = z["offsets"]
-                arrays = {k: z[k] for k in parts}  # each read from the file once
+                arrays = {k: z[k] for k in parts if k in z}  # each read from the file once
+                if "driver" not in arrays:  # the tracker's own rollouts
+                    arrays["driver"] = np.zeros(len(z["qpos"]), np.uint8)
                 for r, info in enumerate(m):
                     if split is None or info["split"] == split:
                         for k in parts:
@@ -65,7 +68,20 @@ class Rollouts:
         if not meta:
             raise ValueError(f"no {split} rollouts in {folder}")
         cat = {k: np.concatenate(v) for k, v in parts.items()}
-        return cls(cat["qpos"], cat["qvel"], cat["target"], np.concatenate([[0], np.cumsum(lengths)]), meta)
+        driver = cat["driver"] if cat["driver"].any() else None
+        return cls(cat["qpos"], cat["qvel"], cat["target"], np.concatenate([[0], np.cumsum(lengths)]), meta, driver)
+
+    @classmethod
+    def load_many(cls, folders, split: str | None = "train") -> Rollouts:
+        """Several rollout folders pooled (e.g. the tracker's rollouts and closed-loop data)."""
+        parts = [cls.load(f, split) for f in folders]
+        if len(parts) == 1:
+            return parts[0]
+        lengths = np.concatenate([np.diff(p.offsets) for p in parts])
+        drivers = [p.driver if p.driver is not None else np.zeros(len(p.qpos), np.uint8) for p in parts]
+        driver = np.concatenate(drivers) if any(p.driver is not None for p in parts) else None
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("qpos", "qvel", "target")),
+                   np.concatenate([[0], np.cumsum(lengths)]), [m for p in parts for m in p.meta], driver)  # fmt: skip
 
     @property
     def texts(self) -> list[str]:
@@ -73,19 +89,51 @@ class Rollouts:
 
 
 class WindowSampler:
-    """Draws normalised training batches; `fit_normalizers` makes the statistics once."""
+    """Draws normalised training batches; `fit_normalizers` makes the statistics once.
 
-    def __init__(self, data: Rollouts, cfg: InterDiTConfig, text_table: dict[str, torch.Tensor], normalizers: dict | None = None):
-        self.data, self.cfg, self.text_table = data, cfg, text_table
+    `hold_weight` w weighs the anchor frames of a rollout's hold (after its clip ends, the pair
+    standing; `hold_from_frame` in its meta) against the clip's own frames: 1 draws every frame
+    alike, as before; w < 1 makes the interaction dominate under its text (a 4-s clip held to
+    10 s is 60 % standing). In closed-loop data (`Rollouts.driver`) only windows whose actions
+    the tracker executed are drawn; their history may hold the states Inter-DiT drove into."""
+
+    def __init__(self, data: Rollouts, cfg: InterDiTConfig, text_table: dict[str, torch.Tensor], normalizers: dict | None = None,
+                 hold_weight: float = 1.0):  # fmt: skip
+        if not 0.0 <= hold_weight <= 1.0:
+            raise ValueError(f"the hold weight must be in [0, 1], got {hold_weight}")
+        self.data, self.cfg, self.text_table, self.hold_weight = data, cfg, text_table, hold_weight
         self.offsets = np.array(cfg.history_offsets())
         lengths = np.diff(data.offsets)
         valid = lengths > cfg.horizon
         if not valid.any():
             raise ValueError(f"every rollout is shorter than the horizon ({cfg.horizon} frames)")
         self.rollouts = np.flatnonzero(valid)
-        self.weights = (lengths[valid] - cfg.horizon).astype(np.float64)
-        self.weights /= self.weights.sum()
+        anchors = lengths[valid] - cfg.horizon  # frames 0 .. length - m - 1
+        ends = np.array([data.meta[r].get("hold_from_frame") or lengths[r] for r in self.rollouts])
+        self.clip_anchors = np.clip(ends, 1, anchors)  # anchors before the hold
+        self.hold_anchors = anchors - self.clip_anchors
+        mass = self.clip_anchors + hold_weight * self.hold_anchors
+        self.p_clip = self.clip_anchors / mass
+        self.weights = mass / mass.sum()
         self.norm = normalizers or self.fit_normalizers()
+
+    def driven(self, frames: np.ndarray) -> np.ndarray:
+        """True where Inter-DiT executed any action a_n .. a_{n+m-1} of the window anchored at
+        global frame n: its states would not follow from the labelled actions."""
+        window = frames[:, None] + np.arange(self.cfg.horizon)[None]
+        return self.data.driver[window].any(1)
+
+    def hold_share(self) -> float:
+        """Share of drawn anchors that lie in a hold."""
+        return float(np.sum(self.weights * (1 - self.p_clip)))
+
+    def anchors(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Anchor frames for rollouts self.rollouts[idx]: in the clip with probability p_clip,
+        uniform within the part drawn."""
+        u = rng.random(len(idx))
+        in_clip = rng.random(len(idx)) < self.p_clip[idx]
+        clip, held = self.clip_anchors[idx], self.hold_anchors[idx]
+        return np.where(in_clip, u * clip, clip + u * held).astype(np.int64)
 
     def fit_normalizers(self, frames: int = 4096, seed: int = 0) -> dict[str, Normalizer]:
         rng = np.random.default_rng(seed)
@@ -104,9 +152,23 @@ class WindowSampler:
     def batch(self, size: int, rng: np.random.Generator) -> tuple[dict, dict, torch.Tensor, list[str]]:
         """-> (window x0, history, text embeddings (B, text_dim), texts)."""
         d, m = self.data, self.cfg.horizon
-        r = rng.choice(self.rollouts, size=size, p=self.weights)
-        start, length = d.offsets[r], np.diff(d.offsets)[r]
-        n = (rng.random(size) * (length - m)).astype(np.int64)  # current frame: 0 .. length - m - 1
+        if self.hold_weight == 1.0 and d.driver is None:  # every frame alike (the draws of runs before the hold weight)
+            r = rng.choice(self.rollouts, size=size, p=self.weights)
+            start, length = d.offsets[r], np.diff(d.offsets)[r]
+            n = (rng.random(size) * (length - m)).astype(np.int64)  # current frame: 0 .. length - m - 1
+        else:
+            idx = rng.choice(len(self.rollouts), size=size, p=self.weights)
+            n = self.anchors(idx, rng)
+            if d.driver is not None:  # anchors whose window's actions the tracker executed
+                for _ in range(50):
+                    bad = self.driven(d.offsets[self.rollouts[idx]] + n)
+                    if not bad.any():
+                        break
+                    n[bad] = self.anchors(idx[bad], rng)
+                else:
+                    raise ValueError("the closed-loop rollouts hold too few frames the tracker drove")
+            r = self.rollouts[idx]
+            start = d.offsets[r]
         hist_idx = start[:, None] + np.maximum(n[:, None] + self.offsets[None], 0)  # (B, L)
         win_idx = start[:, None] + n[:, None] + 1 + np.arange(m)[None]  # (B, m)
         act_idx = win_idx - 1

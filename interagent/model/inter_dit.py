@@ -94,13 +94,22 @@ class Attention(nn.Module):
         self.q = nn.Linear(width, width)
         self.kv = nn.Linear(width, 2 * width)
         self.out = nn.Linear(width, width)
+        self.explicit = True
+        """Inference on the CPU writes the attention product out rather than calling SDPA."""
 
-    def forward(self, x: torch.Tensor, ctx: torch.Tensor | None = None) -> torch.Tensor:
-        ctx = x if ctx is None else ctx
+    def keys_values(self, ctx: torch.Tensor) -> torch.Tensor:
+        """(B, Lk, d) context -> its keys and values, (2, B, heads, Lk, d_head)."""
+        return self.kv(ctx).view(ctx.shape[0], ctx.shape[1], 2, self.heads, -1).permute(2, 0, 3, 1, 4)
+
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor | None = None, kv: torch.Tensor | None = None) -> torch.Tensor:
+        """Queries from x; keys and values from ctx (x itself when None), or `kv` given."""
         b, lq, d = x.shape
         q = self.q(x).view(b, lq, self.heads, -1).transpose(1, 2)
-        k, v = self.kv(ctx).view(b, ctx.shape[1], 2, self.heads, -1).permute(2, 0, 3, 1, 4)
-        y = nn.functional.scaled_dot_product_attention(q, k, v)
+        k, v = self.keys_values(x if ctx is None else ctx) if kv is None else kv
+        if q.requires_grad or q.device.type != "cpu" or not self.explicit:
+            y = nn.functional.scaled_dot_product_attention(q, k, v)
+        else:  # the same product written out: on the CPU's short sequences SDPA's kernel costs ~10x more
+            y = ((q @ k.transpose(-1, -2)) * q.shape[-1] ** -0.5).softmax(-1) @ v
         return self.out(y.transpose(1, 2).reshape(b, lq, d))
 
 
@@ -126,8 +135,13 @@ class MultiStreamBlock(nn.Module):
         hidden = int(d * cfg.mlp_ratio)
         self.ffn = nn.ModuleList(nn.Sequential(nn.Linear(d, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, d)) for _ in range(s))
 
-    def forward(self, h: list[torch.Tensor], c: torch.Tensor, hist_p: torch.Tensor, hist_e: torch.Tensor, other: list[torch.Tensor]) -> list[torch.Tensor]:
-        """h: per stream (2B, m, d); c (2B, d); history tokens (2B, L, d); other: per stream (2B, m, d)."""
+    def history_keys_values(self, hist_p: torch.Tensor, hist_e: torch.Tensor) -> list[torch.Tensor]:
+        """Keys and values of the two history cues (2B, L, d) each, [(2, 2B, heads, L, d_h)] x 2:
+        the same for every denoising step of one sampling."""
+        return [self.cues[k].keys_values(self.cue_norm[k](cue)) for k, cue in enumerate((hist_p, hist_e))]
+
+    def forward(self, h: list[torch.Tensor], c: torch.Tensor, hist_kv: list[torch.Tensor], other: list[torch.Tensor]) -> list[torch.Tensor]:
+        """h: per stream (2B, m, d); c (2B, d); hist_kv: `history_keys_values`; other: per stream (2B, m, d)."""
         mods = self.modulation(c).chunk(self.n * 9, dim=-1)
         mod = [mods[9 * i : 9 * (i + 1)] for i in range(self.n)]  # per stream: 9 x (2B, d)
         m = h[0].shape[1]
@@ -137,7 +151,9 @@ class MultiStreamBlock(nn.Module):
         h = [h[i] + mod[i][2][:, None] * self.fuse_out[i](y[i]) for i in range(self.n)]
         # Context-aware conditioning attention: the streams together as queries, each cue in turn.
         q = torch.cat([modulate(self.norm(h[i]), mod[i][3], mod[i][4]) for i in range(self.n)], dim=1)
-        for k, cue in enumerate([hist_p, hist_e, *other]):
+        for k, kv in enumerate(hist_kv):
+            q = q + self.cues[k](q, kv=kv)
+        for k, cue in enumerate(other, start=len(hist_kv)):
             q = q + self.cues[k](q, self.cue_norm[k](cue))
         y = q.split(m, dim=1)
         h = [h[i] + mod[i][5][:, None] * self.ctx_out[i](y[i]) for i in range(self.n)]
@@ -161,6 +177,17 @@ class FinalLayer(nn.Module):
 
 
 # ---- model --------------------------------------------------------------------------------
+
+
+class HistoryCues:
+    """Per block, the keys and values of the history cues, [[(2, 2B, heads, L, d_h)] x 2]."""
+
+    def __init__(self, per_block: list[list[torch.Tensor]]):
+        self.per_block = per_block
+
+    def repeat(self, n: int) -> HistoryCues:
+        """The same cues for n copies of the batch, copy-major (the sampler's guided batch)."""
+        return HistoryCues([[torch.cat([kv] * n, dim=1) for kv in block] for block in self.per_block])
 
 
 class InterDiT(nn.Module):
@@ -201,17 +228,25 @@ class InterDiT(nn.Module):
                 nn.init.zeros_(layer.weight)
                 nn.init.zeros_(layer.bias)
 
+    def explicit_attention(self, on: bool) -> None:
+        """Write attention out at inference on the CPU (`Attention.explicit`; on by default)."""
+        for mod in self.modules():
+            if isinstance(mod, Attention):
+                mod.explicit = on
+
     def sig_modules(self) -> list[SparseIGAttention]:
         return [e.sig for e in (self.window_extero, self.hist_extero) if e.sig is not None]
 
-    def history_tokens(self, hist: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """The history cues (2B, L, d) each: they depend on neither the noisy window nor the
-        timestep, so a sampler computes them once for all its denoising steps."""
-        flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731
-        return self.hist_proj(flat(hist["p"])) + self.hist_pos[0], self.hist_extero(flat(hist["e"])) + self.hist_pos[1]
+    def history_cues(self, hist: dict) -> HistoryCues:
+        """The history's keys and values in every block: they depend on neither the noisy
+        window nor the timestep, so a sampler computes them once for all its denoising steps."""
+        flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731  (B, 2, L, ·) -> (2B, L, ·)
+        hist_p = self.hist_proj(flat(hist["p"])) + self.hist_pos[0]
+        hist_e = self.hist_extero(flat(hist["e"])) + self.hist_pos[1]
+        return HistoryCues([block.history_keys_values(hist_p, hist_e) for block in self.blocks])
 
-    def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict | tuple) -> dict:
-        """`hist` is the history dict, or its `history_tokens` (a tuple)."""
+    def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict | HistoryCues) -> dict:
+        """`hist` is the history dict, or its `history_cues`."""
         b = t.shape[0]
         flat = lambda x: x.reshape(2 * b, *x.shape[2:])  # noqa: E731  (B, 2, ...) -> (2B, ...)
         c = self.t_embed(t) + self.text_embed(text)  # (B, d)
@@ -219,10 +254,10 @@ class InterDiT(nn.Module):
         tokens = {"p": self.window_proj["p"](flat(x_t["p"])), "a": self.window_proj["a"](flat(x_t["a"])),
                   "e": self.window_extero(flat(x_t["e"]), c)}  # fmt: skip
         h = [sum(tokens[k] for k in g) + self.window_pos[i] for i, g in enumerate(self.groups)]
-        hist_p, hist_e = hist if isinstance(hist, tuple) else self.history_tokens(hist)
-        for block in self.blocks:
+        cues = hist if isinstance(hist, HistoryCues) else self.history_cues(hist)
+        for block, kv in zip(self.blocks, cues.per_block):
             other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h]
-            h = block(h, c, hist_p, hist_e, other)
+            h = block(h, c, kv, other)
         out = {}
         for i, g in enumerate(self.groups):
             y = self.final[i](h[i], c).view(b, 2, self.cfg.horizon, -1)

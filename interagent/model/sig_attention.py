@@ -94,6 +94,8 @@ class SparseIGAttention(nn.Module):
         """M o A. Sampling (no autograd, CPU, edge mode) takes numpy's threshold and masks in
         one numpy product, without the 0/1 mask as a tensor: the mask is what SIG adds to FIG's
         step, and numpy's per-call overhead is a fraction of torch's on these small arrays."""
+        if torch.compiler.is_compiling():  # traced: torch ops only
+            return attn * torch_top_k_mask(attn, self.keep_count(attn.shape[-1])) if self.mode == "edge" else attn * self._mask(attn, j_other)
         if attn.requires_grad or attn.device.type != "cpu" or self.mode != "edge" or attn.dtype != torch.float32:
             return attn * self._mask(attn, j_other)
         a = attn.numpy()  # attn is this call's own softmax: masked in place
@@ -127,13 +129,18 @@ def gumbel_like(x: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(_GUMBEL_LEVELS[codes]).view(x.shape).to(device=x.device, dtype=x.dtype)
 
 
+def torch_top_k_mask(x: torch.Tensor, k: int) -> torch.Tensor:
+    """`top_k_mask` in torch ops alone (on accelerators, and inside torch.compile)."""
+    return (x >= x.topk(k, dim=-1, sorted=False).values.amin(-1, keepdim=True)).to(x.dtype)
+
+
 def top_k_mask(x: torch.Tensor, k: int) -> torch.Tensor:
     """1 on the k largest values of each row of x (..., n), else 0, in x's dtype (ties at the
     threshold, of probability zero with continuous scores, keep all tied). On the CPU the k-th
     largest value comes from numpy's introselect (np.partition), several times faster than
     torch.topk or torch.kthvalue on these small rows."""
-    if x.device.type != "cpu":
-        return (x >= x.topk(k, dim=-1, sorted=False).values.amin(-1, keepdim=True)).to(x.dtype)
+    if x.device.type != "cpu" or torch.compiler.is_compiling():
+        return torch_top_k_mask(x, k)
     a = x.detach().float().numpy()
     return torch.from_numpy((a >= kth_largest(a, k)).astype(np.float32)).to(x.dtype)
 

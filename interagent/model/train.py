@@ -52,6 +52,8 @@ class TrainConfig:
     """Largest std (normalised units) of Gaussian noise added to the history and current state;
     each sample draws its std uniformly in [0, history_noise]. It trains the model on states
     a little off the data, as closed-loop drift produces (0: off, the paper's setting)."""
+    hold_weight: float = 1.0
+    """Weight of anchor frames in a rollout's hold against the clip's (data.WindowSampler)."""
     seed: int = 0
     init: str = ""
     """The Inter-DiT checkpoint a new run started from (its weights and normalisers; a fresh

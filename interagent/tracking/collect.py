@@ -20,8 +20,18 @@ studio session) reaches. A rollout is kept when it succeeds (no fall, mean joint
 each clip gets `rollouts` kept rollouts out of at most `max_tries` attempts, and clips that
 never succeed are reported.
 
+Closed-loop data (DAgger, with `driver`): an Inter-DiT checkpoint drives the pair in turns
+with the tracker, from the clip's start, prompted with one of the clip's texts. Every frame
+is labelled with the tracker's clean target in the state the pair is in, whoever drives, and
+`driver` (F,) records who executed each frame's action (1: Inter-DiT). So the data holds the
+states Inter-DiT drifts into and the tracker's way back from them; training windows are
+anchored where the tracker executed the window's actions, so that the window's states follow
+from its actions (model.data.WindowSampler). A driven rollout is kept when nobody fell and the
+tracker never lost the reference (its mean error may reach twice the success threshold).
+
 Output folder: `shard_XXXX.npz` (qpos (F, 2, 35), qvel (F, 2, 34), target (F, 2, 28) clean PD
-targets in radians, offsets, meta per rollout: clip id, kind, split, texts, try) and
+targets in radians, driver (F,) uint8, offsets, meta per rollout: clip id, kind, split, texts,
+try) and
 `manifest.json` (config, seed, tracker checkpoint hash, counts per kind). Shards are written
 one by one; a rerun skips the shards that exist, so an interrupted collection resumes.
 """
@@ -56,6 +66,12 @@ class CollectConfig:
     clips_per_shard: int = 16
     envs: int = 64
     seed: int = 0
+    driver: str = ""
+    """An Inter-DiT checkpoint that drives the pair in turns with the tracker (closed-loop data,
+    DAgger: Ross et al. 2011): "" for the tracker alone."""
+    drive_s: tuple[float, float] = (0.5, 2.0)
+    """With a driver: each turn, Inter-DiT's or the tracker's, lasts a length drawn uniformly
+    from this range of seconds; a rollout starts with either."""
 
 
 def file_hash(path: str | Path) -> str:
@@ -107,6 +123,11 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
     state = np.zeros((n_envs, 2, 28))
     rho = float(cfg.noise_rho)
 
+    planner = _driver_planner(cfg.driver, n_envs) if cfg.driver else None
+    driving = np.zeros(n_envs, bool)
+    turn_left = np.zeros(n_envs, np.int64)
+    turn = lambda k: rng.integers(int(round(cfg.drive_s[0] * 30)), int(round(cfg.drive_s[1] * 30)) + 1, size=k)  # noqa: E731
+
     def start(i: int) -> None:
         c = next_clip()
         slot[i] = c
@@ -115,7 +136,11 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
             state[i] = rng.standard_normal((2, 28))
             tries[c] += 1
             env.reset_envs(np.array([i]), clips=np.array([c]))
-            rec[i] = {"qpos": [], "qvel": [], "target": [], "try": tries[c], "noise": float(sigma[i, 0, 0])}
+            rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": tries[c], "noise": float(sigma[i, 0, 0])}
+            if planner is not None:
+                text = clips[c].texts[tries[c] % len(clips[c].texts)]
+                planner.reset_rows([i], env.qpos[i : i + 1, env.qpos_idx], env.qvel[i : i + 1, env.qvel_idx], [text], [seed * 1009 + tries[c]])
+                driving[i], turn_left[i] = rng.random() < 0.5, turn(1)[0]
 
     env.pop_finished()
     for i in range(n_envs):
@@ -127,18 +152,31 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
         state = ar1_step(state, rho, rng)
         noisy = clean + sigma * state
         qpos, qvel, target = env.qpos[:, env.qpos_idx].copy(), env.qvel[:, env.qvel_idx].copy(), env.targets(clean)
+        drive = np.flatnonzero(driving & (slot >= 0)) if planner is not None else np.zeros(0, np.int64)
+        if len(drive):  # Inter-DiT's PD targets, as the tracker's residual action units
+            ref = env.bank.qpos[env.bank.frame(env.clip[drive], env.t[drive] + 1)][..., 7:]
+            noisy[drive] = (np.clip(planner.targets(drive, 0), env.dof_lo, env.dof_hi) - ref) / env.cfg.action_scale
         for i in np.flatnonzero(slot >= 0):
             rec[i]["qpos"].append(qpos[i])
             rec[i]["qvel"].append(qvel[i])
             rec[i]["target"].append(target[i])
+            rec[i]["driver"].append(bool(driving[i]))
         obs, _, _, _, info = env.step(noisy)
+        if planner is not None:
+            planner.remember(env.qpos[:, env.qpos_idx], env.qvel[:, env.qvel_idx])
+            turn_left -= 1
+            switch = turn_left <= 0
+            driving[switch] = ~driving[switch]
+            turn_left[switch] = turn(int(switch.sum()))
+            planner.plan_pos[switch] = planner.execute  # a new turn of Inter-DiT plans afresh
         for ep, i in zip(env.pop_finished(), info.get("done_ids", [])):
             c = slot[i]
             if c < 0:
                 continue
-            if not ep["failed"] and ep["mpjpe_m"] < SUCCESS_MPJPE_M and len(kept[c]) < cfg.rollouts:
+            limit = SUCCESS_MPJPE_M * (2 if any(rec[i]["driver"]) else 1)
+            if not ep["failed"] and ep["mpjpe_m"] < limit and len(kept[c]) < cfg.rollouts:
                 kept[c].append({k: np.asarray(v, dtype=np.float32) for k, v in rec[i].items() if k in ("qpos", "qvel", "target")}
-                              | {"try": rec[i]["try"], "noise": rec[i]["noise"]})
+                              | {"driver": np.asarray(rec[i]["driver"], dtype=np.uint8), "try": rec[i]["try"], "noise": rec[i]["noise"]})
             start(i)
         obs = env.observe()
     out = []
@@ -147,6 +185,16 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
             out.append(dict(ep, clip_id=clips[c].clip_id, kind=clips[c].kind, texts=clips[c].texts, rollout=k,
                             hold_from_frame=clips[c].params.get("hold_from_frame")))  # fmt: skip
     return out, {clips[c].clip_id: tries[c] for c in kept}
+
+
+def _driver_planner(path: str, rows: int):
+    """Inter-DiT's batched sampler (batched_control.Planner) for the driving turns."""
+    from interagent.batched_control import Planner
+    from interagent.model.text import make_text_encoder
+    from interagent.model.train import load_inter_dit
+
+    model, norms, _ = load_inter_dit(path)
+    return Planner(model, norms, make_text_encoder(model.cfg.text_encoder), rows)
 
 
 def _shard_job(job) -> dict:
@@ -182,7 +230,8 @@ def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summ
              "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise"),
              "hold_from_frame": r.get("hold_from_frame")} for r in rollouts]  # fmt: skip
     tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), offsets=offsets,
+    driver = np.concatenate([r.get("driver", np.zeros(len(r["qpos"]), np.uint8)) for r in rollouts]) if rollouts else np.zeros(0, np.uint8)
+    np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), driver=driver, offsets=offsets,
              meta=np.frombuffer(json.dumps(meta).encode(), np.uint8), summary=np.frombuffer(json.dumps(summary or {}).encode(), np.uint8))  # fmt: skip
     tmp.rename(path)
 

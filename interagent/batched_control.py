@@ -1,0 +1,293 @@
+"""N simulated pairs driven by Inter-DiT at once: one model call for all pairs per denoising
+step, one `mujoco.batch.Batch` step for all their physics (the evaluation tables, `dit eval`,
+the closed-loop data of DAgger).
+
+Each pair follows the single `control.Controller` step for step: the same history buffer,
+the same sampler with its own seed's noise (drawn from its own generator, in the single
+controller's order), the same inpainting of a pinned agent, the same decoding of actions and
+the same fall rule, so a pair's episode is the single controller's episode with that seed to
+float tolerance. What differs is only batching: a pair whose simulation turns non-finite
+stops being recorded there (as `control.run_episode` stops), the others go on.
+
+Shapes: N pairs, h history frames, L = 16 history tokens, m predicted frames.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco.batch
+import numpy as np
+import torch
+
+from interagent.control import (DEFAULT_EXECUTE, HEAD, _limits, _rest_qpos, checked_gap, decode_actions, fell_from_heights, history_window,
+                                pin_overwrite, replay_window, window_shapes)  # fmt: skip
+from interagent.diffusion import CosineSchedule, sample
+from interagent.motion.clip import MotionClip
+from interagent.sim import constants as C
+from interagent.sim.scene import WorldConfig, build_world
+from interagent.tracking.reference import clip_qvel
+
+
+@dataclass
+class Job:
+    """One episode of a batch: the prompt, where it starts, its seed, an optional pinned agent
+    (agent, clip: reactive mode, both agents start at the clip's first frame) and pushes as
+    (control step, agent, velocity (3,) m/s added to the pelvis)."""
+
+    text: str
+    start_gap: float = 1.0
+    seed: int = 0
+    pin: tuple[int, MotionClip] | None = None
+    pushes: list = field(default_factory=list)
+
+
+class Planner:
+    """Inter-DiT's sampling for N rows at once, each with its own history ring, text, seed,
+    plan and (optionally) pinned agent: what every batched closed loop shares (this module's
+    BatchedController, and the closed-loop data of `tracking.collect`).
+
+    The rings share one write position, so a row that starts again (`reset_rows`) fills its
+    whole ring with its first state, as the single controller's fresh buffer does."""
+
+    def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
+                 execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None):  # fmt: skip
+        cfg = model.cfg
+        self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
+        self.steps = steps or cfg.sample_steps
+        self.guidance = cfg.guidance if guidance is None else guidance
+        self.rescale = cfg.guidance_rescale if rescale is None else rescale
+        self.guidance_interval = cfg.guidance_interval if guidance_interval is None else guidance_interval
+        self.execute = max(1, min(execute, cfg.horizon))
+        self.sched = CosineSchedule(cfg.train_timesteps)
+        self.offsets = np.array(cfg.history_offsets())
+        self.hist_q = np.zeros((rows, cfg.history, 2, C.QPOS_PER_AGENT))
+        self.hist_v = np.zeros((rows, cfg.history, 2, C.QVEL_PER_AGENT))
+        self.slot = 0  # the rings' newest frame
+        self.text = torch.zeros(rows, cfg.text_dim)
+        self.generators = [torch.Generator() for _ in range(rows)]
+        self.plan = np.zeros((rows, self.execute, 2, C.N_DOF))
+        self.plan_pos = np.full(rows, self.execute)  # execute: empty
+        self.pins: list = [None] * rows
+        self.timing = {"features_s": 0.0, "sampling_s": 0.0}
+
+    def reset_rows(self, ids, qpos: np.ndarray, qvel: np.ndarray, texts: list[str], seeds: list[int], pins: list | None = None) -> None:
+        """Rows `ids` start afresh from states qpos (k, 2, 35) / qvel (k, 2, 34) with these
+        prompts and seeds; pins: per row None or (agent, clip, clip qvel)."""
+        ids = np.asarray(ids)
+        self.hist_q[ids] = np.asarray(qpos)[:, None]
+        self.hist_v[ids] = np.asarray(qvel)[:, None]
+        self.text[ids] = self.text_encoder.encode([t.strip() for t in texts]).float()
+        for i, seed, pin in zip(ids, seeds, pins or [None] * len(ids)):
+            self.generators[i].manual_seed(int(seed))
+            self.pins[i] = pin
+        self.plan_pos[ids] = self.execute
+
+    def remember(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""
+        self.slot = (self.slot + 1) % self.cfg.history
+        self.hist_q[:, self.slot], self.hist_v[:, self.slot] = qpos, qvel
+
+    def targets(self, ids, step: int) -> np.ndarray:
+        """The next PD targets (k, 2, 28) of rows `ids` (unclipped); rows whose plan is spent
+        are sampled anew, all in one model call. `step` is the control step (a pinned
+        agent's replay is read from it)."""
+        ids = np.asarray(ids)
+        need = ids[self.plan_pos[ids] >= self.execute]
+        if len(need):
+            self._sample(need, step)
+        out = self.plan[ids, self.plan_pos[ids]]
+        self.plan_pos[ids] += 1
+        return out
+
+    def _sample(self, rows: np.ndarray, step: int) -> None:
+        t0 = time.perf_counter()
+        slots = (self.slot + self.offsets) % self.cfg.history  # offsets <= 0 from the newest frame
+        hist = history_window(self.hist_q[rows][:, slots], self.hist_v[rows][:, slots], self.cfg, self.norms)
+        shapes = window_shapes(self.cfg)
+        per = [{k: torch.randn((1, *sh), generator=self.generators[i]) for k, sh in shapes.items()} for i in rows]
+        noise = {k: torch.cat([x[k] for x in per]) for k in shapes}  # each row's x_T from its own generator, in the single controller's order
+        t1 = time.perf_counter()
+        self.model.explicit_attention(True)
+        with torch.inference_mode():
+            x0 = sample(self.model, self.sched, self.text[rows], hist, shapes, steps=self.steps, guidance=self.guidance,
+                        inpaint=self._inpaint(rows, step), rescale=self.rescale, guidance_interval=self.guidance_interval, noise=noise)  # fmt: skip
+        self.timing["features_s"] += t1 - t0
+        self.timing["sampling_s"] += time.perf_counter() - t1
+        actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
+        self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)
+        self.plan_pos[rows] = 0
+
+    def _inpaint(self, rows: np.ndarray, step: int):
+        pins = [self.pins[i] for i in rows]
+        if all(p is None for p in pins):
+            return None
+        mask = np.zeros((len(rows), 2), bool)
+        replay = torch.zeros(len(rows), 1, self.cfg.horizon, C.PROPRIO_DIM)
+        for r, p in enumerate(pins):
+            if p is not None:
+                mask[r, p[0]] = True
+                replay[r, 0] = replay_window(p[1], p[2], p[0], step, self.cfg, self.norms)
+        return pin_overwrite(mask, replay)
+
+
+class BatchedController:
+    def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
+                 execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
+                 threads: int = 2, world_config: WorldConfig | None = None):  # fmt: skip
+        if pairs < 1:
+            raise ValueError(f"a batch needs at least one pair, got {pairs}")
+        self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval)
+        self.model, self.cfg, self.n = model, model.cfg, pairs
+        self.steps, self.guidance, self.execute = self.planner.steps, self.planner.guidance, self.planner.execute
+        self.rescale, self.guidance_interval = self.planner.rescale, self.planner.guidance_interval
+        self.world = build_world(world_config)
+        m = self.world.model
+        self.batch = mujoco.batch.Batch(m, pairs, nthread=threads, persistent=True)
+        self.qpos, self.qvel, self.ctrl, self.time = (self.batch.bind(k) for k in ("qpos", "qvel", "ctrl", "time"))
+        self.xpos = self.batch.bind("xpos")
+        agents = self.world.agents
+        self.qpos_idx = np.stack([np.r_[a.qpos] for a in agents])  # (2, 35)
+        self.qvel_idx = np.stack([np.r_[a.qvel] for a in agents])  # (2, 34)
+        self.ctrl_idx = np.stack([np.r_[a.ctrl] for a in agents])  # (2, 28)
+        self.pelvis = np.array([a.body_ids[0] for a in agents])
+        self.head = np.array([a.body_ids[HEAD] for a in agents])
+        self.lo, self.hi = _limits()
+        self._dt = C.SUBSTEPS * m.opt.timestep
+
+    # ---- one batch of episodes -------------------------------------------------------------
+    def reset(self, jobs: list[Job]) -> None:
+        if len(jobs) != self.n:
+            raise ValueError(f"this batch runs {self.n} pairs, got {len(jobs)} jobs")
+        self.jobs = jobs
+        self.pins = [(j.pin[0], j.pin[1], clip_qvel(j.pin[1])) if j.pin is not None else None for j in jobs]
+        start = np.stack([p[1].qpos()[0] if p is not None else _rest_qpos(checked_gap(j.start_gap)) for j, p in zip(jobs, self.pins)])
+        self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
+        qpos, ctrl = self.qpos.copy(), self.ctrl.copy()
+        qpos[:, self.qpos_idx] = start
+        ctrl[:] = 0.0
+        ctrl[:, self.ctrl_idx] = start[:, :, 7:]
+        self.qpos[:], self.ctrl[:] = qpos, ctrl
+        self.qvel[:] = 0.0
+        self.batch.forward()
+        self.step_count = 0
+        self.alive = np.ones(self.n, bool)  # not yet blown up: still recorded
+        self.fell_at = np.full((self.n, 2), -1)
+        self.unstable = np.zeros(self.n, bool)
+        self.length = np.full(self.n, -1)  # control steps recorded by a pair that blew up
+        self._apply_pins()
+        q, v = self._state()
+        self.planner.reset_rows(np.arange(self.n), q, v, [j.text for j in jobs], [j.seed for j in jobs], self.pins)
+        self.record = {"qpos": [], "qvel": [], "actions": []}
+        self.physics_s = 0.0
+
+    @property
+    def timing(self) -> dict:
+        return {**self.planner.timing, "physics_s": self.physics_s}
+
+    def _state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.qpos[:, self.qpos_idx].copy(), self.qvel[:, self.qvel_idx].copy()
+
+    def _apply_pins(self) -> None:
+        ids = [i for i, p in enumerate(self.pins) if p is not None]
+        if not ids:
+            return
+        qpos, qvel = self.qpos[ids], self.qvel[ids]
+        for row, i in enumerate(ids):
+            agent, clip, cq = self.pins[i]
+            f = min(self.step_count, clip.num_frames - 1)
+            qpos[row, self.qpos_idx[agent]] = clip.qpos()[f, agent]
+            qvel[row, self.qvel_idx[agent]] = cq[f, agent]
+        self.qpos[ids], self.qvel[ids] = qpos, qvel
+        self.batch.forward(np.array(ids))
+
+    def step(self) -> None:
+        """One control step of every pair."""
+        target = np.clip(self.planner.targets(np.arange(self.n), self.step_count), self.lo, self.hi)  # (N, 2, 28)
+        self._push()
+        t0 = time.perf_counter()
+        ctrl = self.ctrl.copy()
+        ctrl[:, self.ctrl_idx] = target
+        self.ctrl[:] = ctrl
+        clock = self.time.copy()
+        self.batch.step(nstep=C.SUBSTEPS, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.step_count += 1
+        self._apply_pins()
+        self.physics_s += time.perf_counter() - t0
+        q, v = self._state()
+        finite = np.isfinite(q).all((1, 2)) & np.isfinite(v).all((1, 2)) & (self.time > clock + 0.5 * self._dt)
+        z = self.xpos[:, :, 2]
+        fell = fell_from_heights(z[:, self.pelvis], z[:, self.head])  # (N, 2)
+        for i, p in enumerate(self.pins):
+            if p is not None:
+                fell[i, p[0]] = False  # a replayed agent cannot fall
+        newly = self.alive & ~finite
+        self.unstable |= newly
+        self.length[newly] = self.step_count
+        first = fell & (self.fell_at < 0) & self.alive[:, None]
+        self.fell_at[first] = self.step_count - 1
+        for k, x in (("qpos", q), ("qvel", v), ("actions", target)):
+            self.record[k].append(np.where(self.alive[:, None, None], x, np.nan))
+        self.alive &= finite
+        if newly.any():  # park a blown-up simulation in its last good state
+            bad = np.flatnonzero(newly)
+            last = self.planner.hist_q[bad, self.planner.slot]
+            qpos, qvel = self.qpos[bad], self.qvel[bad]
+            qpos[:, self.qpos_idx] = last
+            qvel[:] = 0.0
+            self.qpos[bad], self.qvel[bad] = qpos, qvel
+            self.batch.forward(bad)
+            q[bad], v[bad] = last, 0.0
+        self.planner.remember(q, v)
+
+    def _push(self) -> None:
+        for i, job in enumerate(self.jobs):
+            for step, agent, velocity in job.pushes:
+                if step == self.step_count:
+                    qvel = self.qvel[i]
+                    qvel[self.qvel_idx[agent][:3]] += np.asarray(velocity, dtype=np.float64)
+                    self.qvel[i] = qvel
+
+    def run(self, jobs: list[Job], seconds: float) -> list[dict]:
+        """Run one batch of episodes for `seconds`; per job: qpos (T, 2, 35), qvel, actions
+        (T, 2, 28) up to where it blew up (if it did), `fell`, `fell_at_step` per agent,
+        `unstable`, `rtf` (an episode's simulated seconds per wall second) and `batch_rtf`
+        (all pairs' simulated seconds per wall second)."""
+        self.reset(jobs)
+        steps = max(1, int(round(seconds * C.CONTROL_HZ)))
+        start = time.perf_counter()
+        for _ in range(steps):
+            self.step()
+        wall = time.perf_counter() - start
+        rec = {k: np.stack(v, axis=1) for k, v in self.record.items()}  # (N, T, 2, ·)
+        out = []
+        for i in range(self.n):
+            length = steps if self.length[i] < 0 else int(self.length[i])
+            fell_at = [int(f) if f >= 0 else None for f in self.fell_at[i]]
+            out.append({"qpos": rec["qpos"][i, :length], "qvel": rec["qvel"][i, :length], "actions": rec["actions"][i, :length],
+                        "fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": bool(self.unstable[i]),
+                        "steps": length, "rtf": round(steps / C.CONTROL_HZ / wall, 3), "batch_rtf": round(self.n * steps / C.CONTROL_HZ / wall, 3),
+                        "wall_s": round(wall, 3)})  # fmt: skip
+        return out
+
+
+def run_jobs(controller: BatchedController, jobs: list[Job], seconds: float, on_done=None, progress: bool = False, desc: str = "episodes") -> list[dict]:
+    """Every job's episode (`BatchedController.run`), `controller.n` at a time; the last
+    batch is filled up with copies of its last job, whose episodes are dropped.
+    `on_done(index, result)` is called as each batch finishes (to save it)."""
+    from tqdm import tqdm
+
+    out = []
+    bar = tqdm(total=len(jobs), desc=desc, disable=not progress)
+    for start in range(0, len(jobs), controller.n):
+        chunk = jobs[start : start + controller.n]
+        results = controller.run(chunk + [chunk[-1]] * (controller.n - len(chunk)), seconds)[: len(chunk)]
+        for k, res in enumerate(results):
+            if on_done is not None:
+                on_done(start + k, res)
+        out.extend(results)
+        bar.update(len(chunk))
+    bar.close()
+    return out

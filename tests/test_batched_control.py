@@ -1,0 +1,116 @@
+"""Fast closed loops: every pair of a batch lives the episode a single controller with its seed
+lives (free, pinned, pushed), a blown-up pair stops alone, and the fast and compiled inference
+paths give the reference path's actions."""
+
+import numpy as np
+import pytest
+import torch
+
+from interagent.batched_control import BatchedController, Job, run_jobs
+from interagent.control import run_episode
+from interagent.motion import library as L
+from tests.test_control import _controller
+
+torch.set_num_threads(1)
+
+
+def _single(job: Job, seconds: float):
+    c = _controller(seed=job.seed)
+    if job.pin is not None:
+        c.pin(*job.pin)
+        c.reset()
+    else:
+        c.reset(start_gap=job.start_gap)
+    c.set_prompt(job.text)
+    pushes = {p[0]: p for p in job.pushes}
+    for k in range(int(round(seconds * 30))):
+        if k in pushes:
+            c.push(pushes[k][1], pushes[k][2])
+        c.step()
+    return c
+
+
+def _batched(pairs: int) -> BatchedController:
+    c = _controller()
+    return BatchedController(c.model, c.norms, c.text_encoder, pairs=pairs, execute=c.execute, threads=1)
+
+
+def test_each_pair_of_a_batch_lives_the_single_controllers_episode():
+    clip, _ = L.generate("wave", L.sample_params("wave", np.random.default_rng(0)), "w", ["one waves."])
+    jobs = [Job("two people shake hands.", 1.0, 4), Job("one person kicks the other.", 1.6, 7),
+            Job("one waves.", 1.0, 2, pin=(0, clip)), Job("two people hug.", 0.8, 4, pushes=[(10, 1, (0.0, 1.5, 0.0))])]  # fmt: skip
+    results = _batched(len(jobs)).run(jobs, 1.0)
+    for job, res in zip(jobs, results):
+        single = _single(job, 1.0)
+        assert res["steps"] == 30 and not res["unstable"]
+        np.testing.assert_allclose(res["qpos"], np.asarray(single.episode.qpos), atol=1e-5)
+        np.testing.assert_allclose(res["actions"], np.asarray(single.episode.actions), atol=1e-5)
+    # the pinned agent replays its clip; the pushed pair differs from the same job unpushed
+    np.testing.assert_allclose(results[2]["qpos"][:, 0], clip.qpos()[1:31, 0], atol=1e-9)
+    calm = _batched(1).run([Job("two people hug.", 0.8, 4)], 1.0)[0]
+    assert np.abs(calm["qpos"][11:] - results[3]["qpos"][11:]).max() > 1e-3
+    np.testing.assert_allclose(calm["qpos"][:10], results[3]["qpos"][:10], atol=1e-9)
+
+
+def test_run_jobs_fills_the_last_batch_and_keeps_the_order():
+    jobs = [Job("two people shake hands.", 1.0, s) for s in range(3)]
+    seen = []
+    out = run_jobs(_batched(2), jobs, 0.2, on_done=lambda k, r: seen.append(k))
+    assert seen == [0, 1, 2] and len(out) == 3
+    alone = _batched(1).run([jobs[2]], 0.2)[0]
+    np.testing.assert_allclose(out[2]["qpos"], alone["qpos"], atol=1e-5)
+    assert np.abs(out[0]["qpos"] - out[1]["qpos"]).max() > 0  # other seeds, other episodes
+
+
+def test_a_batch_refuses_bad_sizes_and_gaps():
+    with pytest.raises(ValueError, match="at least one pair"):
+        _batched(0)
+    b = _batched(2)
+    with pytest.raises(ValueError, match="runs 2 pairs"):
+        b.reset([Job("hi.")])
+    with pytest.raises(ValueError, match="start gap"):
+        b.reset([Job("hi.", 9.0), Job("hi.")])
+
+
+def test_a_blown_up_pair_stops_alone():
+    b = _batched(2)
+    b.reset([Job("two people hug.", 1.0, 0), Job("two people hug.", 1.0, 1)])
+    for _ in range(3):
+        b.step()
+    qvel = b.qvel[1]
+    qvel[:] = np.nan
+    b.qvel[1] = qvel
+    for _ in range(3):
+        b.step()
+    assert b.unstable.tolist() == [False, True] and b.length[1] == 4 and b.alive.tolist() == [True, False]
+    assert np.isfinite(b.qpos).all()  # parked in its last good state
+    assert run_episode is not None
+
+
+def _episode(path: str):
+    from interagent.control import Controller
+
+    base = _controller(seed=5)
+    c = Controller(base.model, base.norms, base.text_encoder, execute=2, seed=5, path=path)
+    run_episode(c, "two people shake hands.", 0.5)
+    return c
+
+
+def test_the_fast_path_gives_the_reference_paths_actions():
+    ref, fast = _episode("reference"), _episode("fast")
+    np.testing.assert_allclose(np.asarray(fast.episode.actions), np.asarray(ref.episode.actions), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(fast.episode.qpos), np.asarray(ref.episode.qpos), atol=1e-5)
+    with pytest.raises(ValueError, match="unknown inference path"):
+        _episode("turbo")
+
+
+def test_the_compiled_path_falls_back_to_eager_where_compiling_fails(monkeypatch):
+    def no_compiler(*args, **kwargs):
+        raise RuntimeError("no C++ compiler")
+
+    monkeypatch.setattr(torch, "compile", no_compiler)
+    ref = _episode("fast")
+    with pytest.warns(RuntimeWarning, match="torch.compile failed"):
+        c = _episode("compiled")
+    assert c.net.failed
+    np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(ref.episode.actions))
