@@ -197,9 +197,13 @@ def cmd_collect(args: argparse.Namespace) -> dict:
     from interagent.tracking.collect import CollectConfig, collect
 
     cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
-                        hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed)  # fmt: skip
+                        hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed,
+                        driver=args.driver or "", drive_s=tuple(args.drive_s), push_share=args.push_share, push_mps=tuple(args.push_mps))  # fmt: skip
+    if args.driver and not Path(args.driver).is_file():
+        raise CliError(f"no Inter-DiT checkpoint {args.driver} to drive the closed-loop data")
     out = args.out or str(paths.rollouts_dir())
-    manifest = collect(args.checkpoint, out, cfg, motions=args.motions, workers=args.workers, limit=args.clips, progress=not args.json)
+    manifest = collect(args.checkpoint, out, cfg, splits=tuple(args.splits), motions=args.motions, workers=args.workers, limit=args.clips,
+                       progress=not args.json)  # fmt: skip
     return dict(manifest, path=out)
 
 
@@ -370,15 +374,15 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     from interagent.motion.dataset import MotionLibrary
 
     torch.set_num_threads(args.threads)
+    lib = MotionLibrary.open_default()
     try:
-        texts = eval_texts(args.texts, args.kinds, args.limit)
+        texts = eval_texts(args.texts, args.kinds, args.limit, lib)
     except ValueError as err:
         raise CliError(str(err)) from None
     try:
         start_gap = args.start_gap if args.start_gap == "data" else float(args.start_gap)
     except ValueError:
         raise CliError(f"--start-gap must be a number of metres or 'data', got {args.start_gap!r}") from None
-    lib = MotionLibrary.open_default()
     controller, meta = _controller(args, pairs=min(args.pairs, len(texts)))
     res = run_episodes(controller, texts, args.seconds, start_gap, lib, seed=args.seed, progress=not args.json)
     return {"variant": args.variant, "step": meta.get("step"), "texts": args.texts, "seconds": args.seconds, "guidance": controller.guidance,
@@ -582,7 +586,8 @@ def _parser() -> argparse.ArgumentParser:
     _control_args(sp)
     sp.add_argument("--start-gap", default="1.0", help="metres between the pelvises at the start of every episode (1.0: the shipped figures), "
                     "or 'data': each kind where its training clips start (median)")
-    sp.add_argument("--texts", choices=("held_out", "train"), default="held_out")
+    sp.add_argument("--texts", choices=("held_out", "train", "val"), default="held_out",
+                    help="held-out paraphrases, training phrasings, or the first text of each val clip (choose models on these)")
     sp.add_argument("--kinds", nargs="+", default=None, help="the texts of some interaction kinds only, e.g. approach kick")
     sp.add_argument("--limit", type=int, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=float, default=10.0)
@@ -660,6 +665,11 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--workers", type=int, default=2)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--motions", default=None, help="motion library folder")
+    sp.add_argument("--splits", nargs="+", choices=("train", "val", "test"), default=["train", "val", "test"], help="the library splits to roll out")
+    sp.add_argument("--driver", default=None, help="an Inter-DiT checkpoint that drives in turns with the tracker (closed-loop data, DAgger)")
+    sp.add_argument("--drive-s", type=float, nargs=2, default=list(dc.drive_s), metavar=("MIN", "MAX"), help="seconds of each driving turn")
+    sp.add_argument("--push-share", type=float, default=dc.push_share, help="share of rollouts in which one agent is shoved once, 1-6 s in (perturbed data)")
+    sp.add_argument("--push-mps", type=float, nargs=2, default=list(dc.push_mps), metavar=("MIN", "MAX"), help="speed range of a shove, m/s")
 
     motions = sub.add_parser("motions", help="the two-person motion library").add_subparsers(dest="what", required=True)
     sp = add(motions, "build", cmd_motions_build, "generate the procedural library with splits")

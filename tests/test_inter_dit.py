@@ -312,3 +312,90 @@ def test_named_configs():
     with pytest.raises(KeyError, match="variants"):
         named_config("nope")
     assert paper.history_offsets()[:2] == [-363, -333] and paper.history_offsets()[-4:] == [-3, -2, -1, 0]
+
+
+def _graph(topk: str, ratio: float = 0.5):
+    from interagent.model.graph_attention import GraphAttention
+
+    torch.manual_seed(0)
+    return GraphAttention(32, frames=2, joints=15, heads=30, ratio=ratio, topk=topk).eval()
+
+
+def test_straight_through_top_k_renormalises_the_kept_edges_and_trains_the_dropped_ones():
+    g = _graph("straight_through")
+    edges = torch.randn(2, 2, 15, 15, 3, requires_grad=True)
+    f = torch.randn(2, 3, 32)
+    g.record = True
+    kv = g.keys_values(edges)
+    out = g(f, kv)
+    kept = g.last_attention.reshape(2, 3, 30, 15)  # (B, Lq, heads, per): 450 edges, 15 per head
+    assert torch.all((kept > 0).sum(-1) == 8)  # round(0.5 * 15) kept per head and query
+    torch.testing.assert_close(kept.sum(-1), torch.ones(2, 3, 30))  # renormalised over the kept ones
+    # forward: the kept weights alone, as a plain masked softmax
+    k, v = kv
+    q = g.q(f).view(2, 3, 30, 36).transpose(1, 2)
+    logits = q @ k.transpose(-1, -2) / 6.0
+    mask = logits >= logits.topk(8, dim=-1).values[..., -1:]
+    ref = logits.masked_fill(~mask, float("-inf")).softmax(-1) @ v
+    torch.testing.assert_close(out, g.out(ref.transpose(1, 2).reshape(2, 3, -1)))
+    # backward: the gradient reaches the edges of every slot, the dropped ones included
+    out.sum().backward()
+    dropped = (kept == 0).reshape(2, 3, 2, 15, 15).all(1)  # edges no query kept
+    assert dropped.any() and (edges.grad.abs().sum(-1)[dropped] > 0).all()
+
+
+def test_straight_through_gradient_is_the_full_softmaxs_and_masked_drops_the_dropped_values():
+    """Straight-through: the queries' gradient is that of dense attention over every edge (the
+    kept weights only in the forward pass); masked (the paper's M o A): a dropped edge's value
+    never reaches the output, so it gets no gradient."""
+    edges, f0 = torch.randn(1, 2, 15, 15, 3), torch.randn(1, 2, 32)
+    grads = {}
+    for topk in ("masked", "straight_through", "dense"):
+        g = _graph("masked" if topk == "dense" else topk)
+        kv = g.keys_values(edges).detach().requires_grad_(True)
+        f = f0.clone().requires_grad_(True)
+        if topk == "dense":  # the full softmax, as the straight-through gradient sees it
+            q = g.q(f).view(1, 2, 30, 36).transpose(1, 2)
+            w = (q @ kv[0].transpose(-1, -2) / 6.0).softmax(-1)
+            out = g.out((w @ kv[1].detach()).transpose(1, 2).reshape(1, 2, -1))
+        else:
+            g.record = True
+            out = g(f, kv)
+            dropped = (g.last_attention[0] == 0).all(0).reshape(30, 15)  # dropped for both queries
+        (out * torch.linspace(-1, 1, 32)).sum().backward()
+        grads[topk] = f.grad
+        if topk == "masked":
+            assert dropped.any() and torch.all(kv.grad[1, 0].abs().sum(-1)[dropped] == 0)
+    torch.testing.assert_close(grads["straight_through"], grads["dense"])
+    assert not torch.allclose(grads["masked"], grads["dense"])
+
+
+def test_edge_embedding_tells_slots_apart():
+    g = _graph("masked")
+    same = torch.ones(1, 2, 15, 15, 3)  # every edge the same vector: only the slot tells them apart
+    emb = g.embed(same.reshape(1, -1, 3))[0]
+    assert emb.shape == (450, 36) and torch.unique(emb, dim=0).shape[0] == 450
+    with pytest.raises(ValueError, match="evenly"):
+        from interagent.model.graph_attention import GraphAttention
+
+        GraphAttention(32, frames=1, heads=7)
+
+
+def test_the_block_layout_builds_samples_and_caches_the_historys_keys_and_values():
+    cfg = _cfg("sig3_block", graph_heads=30)
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    x, hist, text = _batch(cfg)
+    t = torch.tensor([500, 20])
+    with torch.no_grad():
+        direct = model(x, t, text, hist)
+        cached = model(x, t, text, model.history_cues(hist))
+    for k in direct:
+        torch.testing.assert_close(direct[k], cached[k])
+    assert len(model.sig_modules()) == 2 and model.hist_extero is None
+    model.train()
+    loss, _ = diffusion_loss(model, CosineSchedule(100), x, text, hist)
+    loss.backward()
+    assert all(p.grad is not None for n, p in model.named_parameters() if "graph" in n or "embed.slot" in n)
+    # the input layout (every shipped checkpoint) keeps its modules' names
+    assert "hist_extero.sig.q.weight" in InterDiT(_cfg("sig3")).state_dict()

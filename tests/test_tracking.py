@@ -594,3 +594,17 @@ def test_closed_loop_data_labels_every_state_with_the_trackers_action(bank, tmp_
     first = int(np.flatnonzero(a["driver"])[0])
     assert np.abs(a["qpos"][first + 1 : first + 4] - b["qpos"][first + 1 : first + 4]).max() > 1e-4  # Inter-DiT's actions moved the pair
     assert not any(r["driver"].any() for r in plain)
+
+
+def test_a_pushed_rollout_records_the_shove_and_the_recovery(bank):
+    from interagent.tracking.collect import CollectConfig, rollout_clips
+
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]
+    cfg = CollectConfig(rollouts=1, max_tries=4, noise=(0.0,), noise_rho=0.0, hold_until_s=6.5, envs=2, push_share=1.0, push_mps=(0.3, 0.3))
+    out, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, cfg, seed=0)
+    assert out, "no kept rollout"
+    for r in out:
+        frame, agent, *v = r["push"]
+        assert 30 <= frame <= 180 and np.linalg.norm(v) == pytest.approx(0.3, abs=1e-3)
+        jump = r["qvel"][frame + 1, agent, :2] - r["qvel"][frame, agent, :2]
+        assert np.dot(jump, v[:2]) / 0.3 > 0.2  # the pelvis took the shove

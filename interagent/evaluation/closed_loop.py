@@ -17,20 +17,28 @@ from interagent.metrics import body_positions_from_qpos, motion_extent, pelvis_g
 from interagent.sim import constants as C
 
 
-def eval_texts(which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None) -> list[tuple[str, str]]:
-    """(kind, text) of the held-out paraphrases or the training phrasings, `{hand}` texts once
-    per hand; `kinds` keeps some kinds (an unknown one is refused by name), `limit` spreads N
-    texts over the kinds."""
+def eval_texts(which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None, lib=None) -> list[tuple[str, str]]:
+    """(kind, text) of the held-out paraphrases or the training phrasings (`{hand}` texts once
+    per hand), or "val": the first text of every val clip of the motion library `lib` (what
+    model choices are made on; the texts are training phrasings, the clips unseen). `kinds`
+    keeps some kinds (an unknown one is refused by name), `limit` spreads N texts over the kinds."""
     from interagent.motion.texts import HELD_OUT, TRAIN, fill
 
-    if which not in ("held_out", "train"):
-        raise ValueError(f"texts must be 'held_out' or 'train', got {which!r}")
-    table = HELD_OUT if which == "held_out" else TRAIN
-    texts = [(kind, fill(t, hand)) for kind, ts in table.items() for t in ts for hand in (("right", "left") if "{hand}" in t else ("right",))]
+    if which not in ("held_out", "train", "val"):
+        raise ValueError(f"texts must be 'held_out', 'train' or 'val', got {which!r}")
+    if which == "val":
+        if lib is None:
+            raise ValueError("the val texts need the motion library")
+        clips = [lib.get(c) for c in lib.clip_ids("val")]
+        texts, known = [(c.kind, c.texts[0]) for c in clips], sorted({c.kind for c in clips})
+    else:
+        table = HELD_OUT if which == "held_out" else TRAIN
+        texts = [(kind, fill(t, hand)) for kind, ts in table.items() for t in ts for hand in (("right", "left") if "{hand}" in t else ("right",))]
+        known = list(table)
     if kinds:
-        unknown = sorted(set(kinds) - set(table))
+        unknown = sorted(set(kinds) - set(known))
         if unknown:
-            raise ValueError(f"no {which} texts of kind {', '.join(unknown)}; kinds: {', '.join(table)}")
+            raise ValueError(f"no {which} texts of kind {', '.join(unknown)}; kinds: {', '.join(known)}")
         texts = [(k, t) for k, t in texts if k in kinds]
     if limit and limit < len(texts):
         texts = [texts[i] for i in np.linspace(0, len(texts) - 1, limit).round().astype(int)]

@@ -28,6 +28,16 @@ class InterDiTConfig:
     """Fraction of IG edges SIG keeps per query (1, 3/4, 1/2, 1/4, 1/8)."""
     sig_mode: str = "edge"
     """SIG keeps single edges ("edge") or all edges of a joint together ("joint")."""
+    sig_layout: str = "input"
+    """Where IG attention sits (fig / sig): "input", the edges embedded once at the input by
+    attention from learned per-frame queries (ours before); "block", the released code's
+    layout, every block's streams attending to the history's recent and far edges in turn
+    (model/graph_attention.py), the window's edges projected like RS."""
+    sig_topk: str = "masked"
+    """With sig_layout "block": "masked" keeps M o A (the paper's Eq. sparse attn) or
+    "straight_through" renormalises the kept weights and lets the gradient reach every edge."""
+    graph_heads: int = 30
+    """With sig_layout "block": heads of the edge attention, each owning an even share of the edges."""
     depth: int = 4
     width: int = 768
     heads: int = 8
@@ -66,6 +76,8 @@ class InterDiTConfig:
             raise ValueError(f"extero must be rs, fig or sig, not {self.extero!r}")
         if self.streams not in (1, 2, 3):
             raise ValueError(f"streams must be 1, 2 or 3, not {self.streams}")
+        if self.sig_layout not in ("input", "block"):
+            raise ValueError(f"sig_layout must be input or block, not {self.sig_layout!r}")
         if self.action not in ("residual", "absolute"):
             raise ValueError(f"action must be residual or absolute, not {self.action!r}")
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
@@ -98,6 +110,8 @@ _VARIANTS = {
     "fig2": dict(extero="fig", streams=2),
     "fig1": dict(extero="fig", streams=1),
     "rs3": dict(extero="rs", streams=3),
+    # The released code's layout: sparse edge attention inside every block, straight-through top-k.
+    "sig3_block": dict(extero="sig", streams=3, sig_layout="block", sig_topk="straight_through"),
     **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},
     **{f"sig3_joint_{name}": dict(extero="sig", streams=3, sparsity=r, sig_mode="joint")
        for name, r in (("3of4", 0.75), ("1of2", 0.5), ("1of4", 0.25), ("1of8", 0.125))},  # fmt: skip

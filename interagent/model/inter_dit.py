@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from interagent.model.config import InterDiTConfig
+from interagent.model.graph_attention import GraphAttention
 from interagent.model.sig_attention import SparseIGAttention
 from interagent.sim import constants as C
 
@@ -64,10 +65,10 @@ class ExteroEmbedder(nn.Module):
     def __init__(self, cfg: InterDiTConfig, length: int):
         super().__init__()
         d = cfg.width
-        graph = cfg.extero in ("fig", "sig")
+        graph = cfg.extero in ("fig", "sig") and cfg.sig_layout == "input"
         ratio = cfg.sparsity if cfg.extero == "sig" else 1.0
         self.sig = SparseIGAttention(d, cfg.sig_heads, ratio, cfg.sig_mode) if graph else None
-        self.proj = None if graph else nn.Linear(cfg.extero_dim, d)
+        self.proj = None if graph else nn.Linear(cfg.extero_dim, d)  # RS, and the window's edges in the block layout
         self.queries = nn.Parameter(torch.randn(length, d) * 0.02) if graph else None
 
     def forward(self, e: torch.Tensor, cond: torch.Tensor | None = None) -> torch.Tensor:
@@ -129,16 +130,30 @@ class MultiStreamBlock(nn.Module):
         self.fuse_in = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
         self.fuse = Attention(d, cfg.heads)
         self.fuse_out = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
-        self.cue_norm = nn.ModuleList(nn.LayerNorm(d) for _ in range(2 + s))
-        self.cues = nn.ModuleList(Attention(d, cfg.heads) for _ in range(2 + s))
+        if cfg.sig_layout == "block" and cfg.extero in ("fig", "sig"):
+            # history cues: recent proprioception, far proprioception, recent edges, far edges
+            ratio = cfg.sparsity if cfg.extero == "sig" else 1.0
+            graph = lambda frames: GraphAttention(d, frames, C.N_BODIES, cfg.graph_heads, ratio, cfg.sig_topk)  # noqa: E731
+            self.hist_kinds = ("recent", "far", "recent_edges", "far_edges")
+            hist_cues = [Attention(d, cfg.heads), Attention(d, cfg.heads), graph(cfg.history_keep), graph(cfg.history_samples)]
+        else:  # history proprioception, history exteroception tokens
+            self.hist_kinds = ("tokens_p", "tokens_e")
+            hist_cues = [Attention(d, cfg.heads), Attention(d, cfg.heads)]
+        self.cue_norm = nn.ModuleList(nn.LayerNorm(d) for _ in range(len(hist_cues) + s))
+        self.cues = nn.ModuleList([*hist_cues, *(Attention(d, cfg.heads) for _ in range(s))])
         self.ctx_out = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
         hidden = int(d * cfg.mlp_ratio)
         self.ffn = nn.ModuleList(nn.Sequential(nn.Linear(d, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, d)) for _ in range(s))
 
-    def history_keys_values(self, hist_p: torch.Tensor, hist_e: torch.Tensor) -> list[torch.Tensor]:
-        """Keys and values of the two history cues (2B, L, d) each, [(2, 2B, heads, L, d_h)] x 2:
-        the same for every denoising step of one sampling."""
-        return [self.cues[k].keys_values(self.cue_norm[k](cue)) for k, cue in enumerate((hist_p, hist_e))]
+    def history_keys_values(self, contexts: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """Keys and values of the history cues, in `hist_kinds` order (2, 2B, heads, L, d_h)
+        each: the same for every denoising step of one sampling. `contexts` holds tokens
+        (2B, L, d) for attention cues, raw edges (2B, l_e, J, J, 3) for edge cues."""
+        out = []
+        for k, kind in enumerate(self.hist_kinds):
+            cue = self.cues[k]
+            out.append(cue.keys_values(contexts[kind] if isinstance(cue, GraphAttention) else self.cue_norm[k](contexts[kind])))
+        return out
 
     def forward(self, h: list[torch.Tensor], c: torch.Tensor, hist_kv: list[torch.Tensor], other: list[torch.Tensor]) -> list[torch.Tensor]:
         """h: per stream (2B, m, d); c (2B, d); hist_kv: `history_keys_values`; other: per stream (2B, m, d)."""
@@ -204,7 +219,8 @@ class InterDiT(nn.Module):
         self.window_proj = nn.ModuleDict({k: nn.Linear(dims[k], d) for k in ("p", "a")})
         self.window_extero = ExteroEmbedder(cfg, cfg.horizon)
         self.hist_proj = nn.Linear(dims["p"], d)
-        self.hist_extero = ExteroEmbedder(cfg, cfg.history_tokens)
+        block_graph = cfg.sig_layout == "block" and cfg.extero in ("fig", "sig")
+        self.hist_extero = None if block_graph else ExteroEmbedder(cfg, cfg.history_tokens)
         self.window_pos = nn.Parameter(torch.zeros(len(self.groups), cfg.horizon, d))
         self.hist_pos = nn.Parameter(torch.zeros(2, cfg.history_tokens, d))
         self.blocks = nn.ModuleList(MultiStreamBlock(cfg, len(self.groups)) for _ in range(cfg.depth))
@@ -234,7 +250,11 @@ class InterDiT(nn.Module):
             if isinstance(mod, Attention):
                 mod.explicit = on
 
-    def sig_modules(self) -> list[SparseIGAttention]:
+    def sig_modules(self) -> list[SparseIGAttention | GraphAttention]:
+        """The IG attention layers the studio draws: (window, history) at the input, or in the
+        block layout the last block's (recent edges, far edges)."""
+        if self.hist_extero is None:
+            return [c for c in self.blocks[-1].cues if isinstance(c, GraphAttention)]
         return [e.sig for e in (self.window_extero, self.hist_extero) if e.sig is not None]
 
     def history_cues(self, hist: dict) -> HistoryCues:
@@ -242,8 +262,13 @@ class InterDiT(nn.Module):
         window nor the timestep, so a sampler computes them once for all its denoising steps."""
         flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731  (B, 2, L, ·) -> (2B, L, ·)
         hist_p = self.hist_proj(flat(hist["p"])) + self.hist_pos[0]
-        hist_e = self.hist_extero(flat(hist["e"])) + self.hist_pos[1]
-        return HistoryCues([block.history_keys_values(hist_p, hist_e) for block in self.blocks])
+        if self.hist_extero is None:  # block layout: the blocks attend to the edges themselves
+            far = self.cfg.history_samples  # history tokens: the far frames first, then the recent ones
+            edges = flat(hist["e"]).reshape(hist_p.shape[0], hist_p.shape[1], C.N_BODIES, C.N_BODIES, 3)
+            ctx = {"recent": hist_p[:, far:], "far": hist_p[:, :far], "recent_edges": edges[:, far:], "far_edges": edges[:, :far]}
+        else:
+            ctx = {"tokens_p": hist_p, "tokens_e": self.hist_extero(flat(hist["e"])) + self.hist_pos[1]}
+        return HistoryCues([block.history_keys_values(ctx) for block in self.blocks])
 
     def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict | HistoryCues) -> dict:
         """`hist` is the history dict, or its `history_cues`."""

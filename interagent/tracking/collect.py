@@ -29,6 +29,10 @@ anchored where the tracker executed the window's actions, so that the window's s
 from its actions (model.data.WindowSampler). A driven rollout is kept when nobody fell and the
 tracker never lost the reference (its mean error may reach twice the success threshold).
 
+Perturbed data (`push_share`): in that share of the rollouts one agent is shoved once, its
+pelvis given 0.3-0.9 m/s on the floor plane 1-6 s in, and the tracker's recovery is recorded
+(meta `push`: [frame, agent, vx, vy, vz]); only rollouts it recovers from are kept.
+
 Output folder: `shard_XXXX.npz` (qpos (F, 2, 35), qvel (F, 2, 34), target (F, 2, 28) clean PD
 targets in radians, driver (F,) uint8, offsets, meta per rollout: clip id, kind, split, texts,
 try) and
@@ -72,6 +76,11 @@ class CollectConfig:
     drive_s: tuple[float, float] = (0.5, 2.0)
     """With a driver: each turn, Inter-DiT's or the tracker's, lasts a length drawn uniformly
     from this range of seconds; a rollout starts with either."""
+    push_share: float = 0.0
+    """Share of rollouts in which one agent is shoved once (perturbed data, as PDP does), at a
+    random time 1-6 s in, sideways or any way on the floor plane."""
+    push_mps: tuple[float, float] = (0.3, 0.9)
+    """Speed range of a shove, m/s added to the pelvis."""
 
 
 def file_hash(path: str | Path) -> str:
@@ -128,15 +137,26 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
     turn_left = np.zeros(n_envs, np.int64)
     turn = lambda k: rng.integers(int(round(cfg.drive_s[0] * 30)), int(round(cfg.drive_s[1] * 30)) + 1, size=k)  # noqa: E731
 
+    push_at = np.full(n_envs, -1)
+    push_v = np.zeros((n_envs, 3))
+    push_agent = np.zeros(n_envs, np.int64)
+
     def start(i: int) -> None:
         c = next_clip()
         slot[i] = c
+        if c >= 0 and cfg.push_share > 0:
+            pushed = rng.random() < cfg.push_share
+            push_at[i] = rng.integers(30, 181) if pushed else -1
+            angle, speed = rng.uniform(0, 2 * np.pi), rng.uniform(*cfg.push_mps)
+            push_v[i] = speed * np.cos(angle), speed * np.sin(angle), 0.0
+            push_agent[i] = rng.integers(2)
         if c >= 0:
             sigma[i] = levels[tries[c] % levels.size]
             state[i] = rng.standard_normal((2, 28))
             tries[c] += 1
             env.reset_envs(np.array([i]), clips=np.array([c]))
-            rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": tries[c], "noise": float(sigma[i, 0, 0])}
+            rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": tries[c], "noise": float(sigma[i, 0, 0]),
+                      "push": [int(push_at[i]), int(push_agent[i]), *push_v[i].round(3).tolist()] if push_at[i] >= 0 else None}
             if planner is not None:
                 text = clips[c].texts[tries[c] % len(clips[c].texts)]
                 planner.reset_rows([i], env.qpos[i : i + 1, env.qpos_idx], env.qvel[i : i + 1, env.qvel_idx], [text], [seed * 1009 + tries[c]])
@@ -161,6 +181,10 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
             rec[i]["qvel"].append(qvel[i])
             rec[i]["target"].append(target[i])
             rec[i]["driver"].append(bool(driving[i]))
+        for i in np.flatnonzero((push_at >= 0) & (env.t - env.t0 == push_at) & (slot >= 0)):  # a shove before this step
+            qv = env.qvel[i]
+            qv[env.qvel_idx[push_agent[i]][:3]] += push_v[i]
+            env.qvel[i] = qv
         obs, _, _, _, info = env.step(noisy)
         if planner is not None:
             planner.remember(env.qpos[:, env.qpos_idx], env.qvel[:, env.qvel_idx])
@@ -176,7 +200,7 @@ def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple
             limit = SUCCESS_MPJPE_M * (2 if any(rec[i]["driver"]) else 1)
             if not ep["failed"] and ep["mpjpe_m"] < limit and len(kept[c]) < cfg.rollouts:
                 kept[c].append({k: np.asarray(v, dtype=np.float32) for k, v in rec[i].items() if k in ("qpos", "qvel", "target")}
-                              | {"driver": np.asarray(rec[i]["driver"], dtype=np.uint8), "try": rec[i]["try"], "noise": rec[i]["noise"]})
+                              | {"driver": np.asarray(rec[i]["driver"], dtype=np.uint8), "try": rec[i]["try"], "noise": rec[i]["noise"], "push": rec[i]["push"]})
             start(i)
         obs = env.observe()
     out = []
@@ -227,7 +251,7 @@ def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summ
     offsets = np.cumsum([0] + [len(r["qpos"]) for r in rollouts])
     cat = lambda k, w: np.concatenate([r[k] for r in rollouts]) if rollouts else np.zeros((0, 2, w), np.float32)  # noqa: E731
     meta = [{"clip_id": r["clip_id"], "kind": r["kind"], "split": split_of[r["clip_id"]], "texts": r["texts"],
-             "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise"),
+             "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise"), "push": r.get("push"),
              "hold_from_frame": r.get("hold_from_frame")} for r in rollouts]  # fmt: skip
     tmp = path.with_name(path.name + ".tmp.npz")
     driver = np.concatenate([r.get("driver", np.zeros(len(r["qpos"]), np.uint8)) for r in rollouts]) if rollouts else np.zeros(0, np.uint8)
