@@ -219,3 +219,7 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     assert main([*common, "--kinds", "moonwalk"]) != 0 and "no held_out texts of kind moonwalk" in capsys.readouterr().err
     assert main([*common, "--start-gap", "far"]) != 0
     assert "--start-gap must be a number of metres or 'data'" in capsys.readouterr().err
+    assert main([*common, "--texts", "val", "--pairs", "3"]) == 0  # the val clips' first texts: what models are chosen on
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    val = [lib.get(c) for c in lib.clip_ids("val")]
+    assert [e["text"] for e in res["episodes_detail"]] == [c.texts[0] for c in val] and res["texts"] == "val"
