@@ -174,7 +174,7 @@ def bench_control(make_controller, make_batched, paths: tuple[str, ...] = ("refe
         t = totals[p]
         samplings = t["steps"] / c.execute
         out[p] = {"ms_per_denoise_step": round(1000 * t["sampling_s"] / (samplings * c.steps), 2), "rtf": round(t["steps"] / C.CONTROL_HZ / t["wall_s"], 3),
-                  "split": {k: round(t[k] / t["wall_s"], 3) for k in keys[:-1]}, "compiled": bool(getattr(c.net, "compiled", None)) and not getattr(c.net, "failed", False)}  # fmt: skip
+                  "split": {k: round(t[k] / t["wall_s"], 3) for k in keys[:-1]}, "compiled": getattr(c.net, "compiled", None) is not None and not getattr(c.net, "failed", False)}  # fmt: skip
     first = paths[0]
     for p in paths[1:]:
         out[f"{p}_speedup_per_step"] = round(out[first]["ms_per_denoise_step"] / out[p]["ms_per_denoise_step"], 2)
