@@ -114,3 +114,14 @@ def test_the_compiled_path_falls_back_to_eager_where_compiling_fails(monkeypatch
         c = _episode("compiled")
     assert c.net.failed
     np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(ref.episode.actions))
+
+
+def test_bench_control_prints_every_path_and_the_batch(capsys):
+    import json
+
+    from interagent.cli import main
+
+    assert main(["bench", "control", "--width", "32", "--seconds", "0.4", "--rounds", "2", "--pairs", "2", "--threads", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {"reference", "fast", "fast_speedup_per_step", "batched"} <= set(res) and res["width"] == 32 and not res["trained_checkpoint"]
+    assert res["fast"]["ms_per_denoise_step"] > 0 and res["batched"]["pairs"] == 2 and res["batched"]["sim_s_per_wall_s"] > 0
