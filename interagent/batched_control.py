@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from interagent.control import (DEFAULT_EXECUTE, HEAD, _limits, _rest_qpos, checked_gap, decode_actions, fell_from_heights, history_window,
-                                pin_overwrite, replay_window, window_shapes)  # fmt: skip
+                                pin_overwrite, replay_window, sampling_settings, window_shapes)  # fmt: skip
 from interagent.diffusion import CosineSchedule, sample
 from interagent.motion.clip import MotionClip
 from interagent.sim import constants as C
@@ -56,11 +56,9 @@ class Planner:
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None):  # fmt: skip
         cfg = model.cfg
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
-        self.steps = steps or cfg.sample_steps
-        self.guidance = cfg.guidance if guidance is None else guidance
-        self.rescale = cfg.guidance_rescale if rescale is None else rescale
-        self.guidance_interval = cfg.guidance_interval if guidance_interval is None else guidance_interval
-        self.execute = max(1, min(execute, cfg.horizon))
+        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval)
+        for k, v in self.settings.items():
+            setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.offsets = np.array(cfg.history_offsets())
         self.hist_q = np.zeros((rows, cfg.history, 2, C.QPOS_PER_AGENT))
@@ -141,8 +139,8 @@ class BatchedController:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
         self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval)
         self.model, self.cfg, self.n = model, model.cfg, pairs
-        self.steps, self.guidance, self.execute = self.planner.steps, self.planner.guidance, self.planner.execute
-        self.rescale, self.guidance_interval = self.planner.rescale, self.planner.guidance_interval
+        for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
+            setattr(self, k, v)
         self.world = build_world(world_config)
         m = self.world.model
         self.batch = mujoco.batch.Batch(m, pairs, nthread=threads, persistent=True)

@@ -146,13 +146,9 @@ class Controller:
         self.net = CompiledModel(model) if path == "compiled" else model
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
-        self.cfg, self.steps = cfg, steps or cfg.sample_steps
-        self.guidance = cfg.guidance if guidance is None else guidance
-        self.rescale = cfg.guidance_rescale if rescale is None else rescale
-        if not 0.0 <= self.rescale <= 1.0:
-            raise ValueError(f"the guidance rescale must be in [0, 1], got {self.rescale}")
-        self.guidance_interval = cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval)
-        self.execute = max(1, min(execute, cfg.horizon))
+        self.cfg = cfg
+        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval).items():
+            setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
@@ -304,6 +300,18 @@ class Controller:
 
 
 # ---- the pieces every closed loop shares (this controller and batched_control) -----------------
+
+
+def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None) -> dict:
+    """The sampler's settings, the model config's own where not given: DDIM steps, guidance
+    scale, guidance rescale (refused outside [0, 1]), guidance interval, and the predicted
+    actions executed per sampling (1..m)."""
+    rescale = cfg.guidance_rescale if rescale is None else rescale
+    if not 0.0 <= rescale <= 1.0:
+        raise ValueError(f"the guidance rescale must be in [0, 1], got {rescale}")
+    return {"steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
+            "guidance_interval": cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval),
+            "execute": max(1, min(execute, cfg.horizon))}  # fmt: skip
 
 
 def window_shapes(cfg) -> dict[str, tuple]:

@@ -26,7 +26,7 @@ import math
 import torch
 from torch import nn
 
-from interagent.model.sig_attention import gumbel_like, torch_top_k_mask
+from interagent.model.sig_attention import checked_ratio, gumbel_like, torch_top_k_mask
 
 EDGE_DIM = 36
 
@@ -49,8 +49,7 @@ class GraphAttention(nn.Module):
         slots = frames * joints * joints
         if slots % heads:
             raise ValueError(f"{slots} edges cannot be split evenly among {heads} heads")
-        if not 0 < ratio <= 1:
-            raise ValueError(f"sparsity ratio must be in (0, 1], got {ratio}")
+        checked_ratio(ratio)
         if topk not in ("straight_through", "masked"):
             raise ValueError(f"top-k must be 'straight_through' or 'masked', got {topk!r}")
         self.frames, self.joints, self.heads, self.ratio, self.topk = frames, joints, heads, ratio, topk

@@ -30,8 +30,7 @@ class SparseIGAttention(nn.Module):
         super().__init__()
         if dim % heads:
             raise ValueError(f"SIG width {dim} is not divisible by {heads} heads")
-        if not 0 < ratio <= 1:
-            raise ValueError(f"sparsity ratio must be in (0, 1], got {ratio}")
+        checked_ratio(ratio)
         if mode not in ("edge", "joint"):
             raise ValueError(f"SIG mode must be 'edge' or 'joint', got {mode!r}")
         self.dim, self.heads, self.ratio, self.mode, self.tau = dim, heads, ratio, mode, tau
@@ -111,6 +110,13 @@ class SparseIGAttention(nn.Module):
             grouped = attn.unflatten(-1, (-1, j_other))  # (B, H, Lq, joints in chunk, J)
             keep = top_k_mask(grouped.sum(-1), self.keep_count(grouped.shape[-2]))
             return keep[..., None].expand_as(grouped).flatten(-2)
+
+
+def checked_ratio(ratio: float) -> float:
+    """A sparsity ratio (the share of edges kept), refused outside (0, 1]."""
+    if not 0 < ratio <= 1:
+        raise ValueError(f"sparsity ratio must be in (0, 1], got {ratio}")
+    return ratio
 
 
 # Standard Gumbel noise -log(-log(u)) at the 2^16 uniform levels u = (c + 1/2) / 2^16.
