@@ -8,7 +8,19 @@ HOST ?= 127.0.0.1
 PORT ?= 8080
 MOTIONS := data/motions/v3/manifest.json
 
-.PHONY: studio test install motions clean-venv
+SYSTEM_PACKAGES := chromium libegl1 libgl1-mesa-dri
+# Debian's packages: Chromium for the browser tests, Mesa's EGL for offscreen rendering
+# (`interagent render`, the studio's Record). Installed when missing and apt-get can run.
+
+.PHONY: studio test install motions system clean-venv
+
+system:
+	@missing=""; command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
+	ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1 ' || missing="$$missing libegl1 libgl1-mesa-dri"; \
+	if [ -z "$$missing" ]; then exit 0; fi; \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  DEBIAN_FRONTEND=noninteractive apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_PACKAGES) >/dev/null; \
+	else echo "note: install$$missing (Debian: sudo apt-get install $(SYSTEM_PACKAGES)) for the browser tests and video rendering"; fi
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,10 +36,10 @@ $(MOTIONS): $(VENV)/.installed
 
 motions: $(MOTIONS)
 
-studio: $(VENV)/.installed $(MOTIONS)
+studio: $(VENV)/.installed $(MOTIONS) system
 	$(PY) app.py --host $(HOST) --port $(PORT)
 
-test: $(VENV)/.installed
+test: $(VENV)/.installed system
 	$(PY) -m pytest -q
 
 clean-venv:

@@ -10,7 +10,7 @@ import numpy as np
 
 from interagent.control import Episode
 from interagent.motion.clip import MotionClip
-from interagent.motion.dataset import MotionLibrary, PreviewLibrary
+from interagent.motion.library import MotionLibrary, PreviewLibrary
 from interagent.motion.texts import HELD_OUT, TRAIN, fill
 from ui.studio import ClipSource, create_studio
 from ui.variants import VariantStore

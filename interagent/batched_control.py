@@ -22,13 +22,24 @@ import mujoco.batch
 import numpy as np
 import torch
 
-from interagent.control import (DEFAULT_EXECUTE, HEAD, _limits, _rest_qpos, checked_gap, decode_actions, fell_from_heights, history_window,
-                                pin_overwrite, replay_window, sampling_settings, window_shapes)  # fmt: skip
+from interagent.control import (
+    DEFAULT_EXECUTE,
+    HEAD,
+    _limits,
+    checkpoint_parts,
+    decode_actions,
+    history_window,
+    pin_overwrite,
+    replay_window,  # fmt: skip
+    sampling_settings,
+    window_shapes,
+)
 from interagent.diffusion import CosineSchedule, sample
-from interagent.motion.clip import MotionClip
+from interagent.motion.clip import MotionClip, clip_qvel
+from interagent.motion.rest_pose import rest_qpos
+from interagent.rules import REST_GAP, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.scene import WorldConfig, build_world
-from interagent.tracking.reference import clip_qvel
 
 
 @dataclass
@@ -38,7 +49,7 @@ class Job:
     (control step, agent, velocity (3,) m/s added to the pelvis)."""
 
     text: str
-    start_gap: float = 1.0
+    start_gap: float = REST_GAP
     seed: int = 0
     pin: tuple[int, MotionClip] | None = None
     pushes: list = field(default_factory=list)
@@ -154,6 +165,16 @@ class BatchedController:
         self.head = np.array([a.body_ids[HEAD] for a in agents])
         self.lo, self.hi = _limits()
         self._dt = C.SUBSTEPS * m.opt.timestep
+        self.checkpoint_meta: dict = {}  # the metadata of the checkpoint it was built from
+
+    @classmethod
+    def from_checkpoint(cls, path, /, *, pairs: int, cache=None, **settings) -> BatchedController:
+        """`pairs` pairs driven by the Inter-DiT checkpoint at `path`, with the constructor's
+        `settings` (steps, guidance, execute, threads, ...), as `Controller.from_checkpoint`."""
+        model, norms, meta, encoder = checkpoint_parts(path, cache=cache)
+        controller = cls(model, norms, encoder, pairs=pairs, **settings)
+        controller.checkpoint_meta = meta
+        return controller
 
     # ---- one batch of episodes -------------------------------------------------------------
     def reset(self, jobs: list[Job]) -> None:
@@ -161,7 +182,7 @@ class BatchedController:
             raise ValueError(f"this batch runs {self.n} pairs, got {len(jobs)} jobs")
         self.jobs = jobs
         self.pins = [(j.pin[0], j.pin[1], clip_qvel(j.pin[1])) if j.pin is not None else None for j in jobs]
-        start = np.stack([p[1].qpos()[0] if p is not None else _rest_qpos(checked_gap(j.start_gap)) for j, p in zip(jobs, self.pins)])
+        start = np.stack([p[1].qpos()[0] if p is not None else rest_qpos(checked_gap(j.start_gap)) for j, p in zip(jobs, self.pins)])
         self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         qpos, ctrl = self.qpos.copy(), self.ctrl.copy()
         qpos[:, self.qpos_idx] = start
@@ -203,7 +224,9 @@ class BatchedController:
 
     def step(self) -> None:
         """One control step of every pair."""
-        target = np.clip(self.planner.targets(np.arange(self.n), self.step_count), self.lo, self.hi)  # (N, 2, 28)
+        target = self.planner.targets(np.arange(self.n), self.step_count)  # (N, 2, 28)
+        sane = np.isfinite(target).all((1, 2))  # a non-finite sampled window is not executed: its pair is unstable
+        target = np.clip(np.where(sane[:, None, None], target, self.ctrl[:, self.ctrl_idx]), self.lo, self.hi)
         self._push()
         t0 = time.perf_counter()
         ctrl = self.ctrl.copy()
@@ -215,7 +238,7 @@ class BatchedController:
         self._apply_pins()
         self.physics_s += time.perf_counter() - t0
         q, v = self._state()
-        finite = np.isfinite(q).all((1, 2)) & np.isfinite(v).all((1, 2)) & (self.time > clock + 0.5 * self._dt)
+        finite = np.isfinite(q).all((1, 2)) & np.isfinite(v).all((1, 2)) & (self.time > clock + 0.5 * self._dt) & sane
         z = self.xpos[:, :, 2]
         fell = fell_from_heights(z[:, self.pelvis], z[:, self.head])  # (N, 2)
         for i, p in enumerate(self.pins):

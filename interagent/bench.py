@@ -51,7 +51,7 @@ def bench_env(num_envs: int = 128, seconds: float = 5.0, rounds: int = 10, compi
     import mujoco.batch
     import torch
 
-    from interagent.motion.dataset import MotionLibrary, PreviewLibrary
+    from interagent.motion.library import MotionLibrary, PreviewLibrary
     from interagent.sim import constants as C
     from interagent.tracking.env import EnvConfig, TrackingEnv
     from interagent.tracking.reference import ReferenceBank
@@ -183,12 +183,65 @@ def bench_control(make_controller, make_batched, paths: tuple[str, ...] = ("refe
     out["execute"], out["denoise_steps"], out["width"] = c.execute, c.steps, c.cfg.width
     if pairs:
         from interagent.batched_control import Job
+        from interagent.rules import REST_GAP
 
         b = make_batched(pairs)
-        jobs = [Job(prompt, 1.0, s) for s in range(pairs)]
+        jobs = [Job(prompt, REST_GAP, s) for s in range(pairs)]
         b.run(jobs, 0.2)  # warm-up
         res = b.run(jobs, seconds)
         wall = res[0]["wall_s"]
         out["batched"] = {"pairs": pairs, "sim_s_per_wall_s": res[0]["batch_rtf"], "wall_s": wall,
                           "split": {k: round(v / wall, 3) for k, v in b.timing.items()}}  # fmt: skip
     return out
+
+
+def bench_checkpoint_control(checkpoint: str, variant: str = "sig3", width: int | None = None, seed: int = 0, threads: int = 2,
+                             compile: bool = False, seconds: float = 10.0, rounds: int = 4, pairs: int = 0, **sampling) -> dict:  # fmt: skip
+    """`bench_control` of the Inter-DiT checkpoint on the reference and fast paths (and the
+    compiled one with `compile`); without the checkpoint (or with `width`), of an untrained
+    model of the variant's size (or of that width). `sampling`: the sampler's settings
+    (steps, guidance, execute, rescale, guidance_interval)."""
+    from pathlib import Path
+
+    from interagent.batched_control import BatchedController
+    from interagent.control import Controller
+
+    inference_paths = ("reference", "fast") + (("compiled",) if compile else ())
+    trained = width is None and Path(checkpoint).is_file()
+    if trained:
+        from interagent.model.checkpoint import LoadedModels
+
+        cache = LoadedModels()
+        model = cache.get(checkpoint)[0]
+        make = lambda p: Controller.from_checkpoint(checkpoint, cache=cache, seed=seed, path=p, **sampling)
+        make_batched = lambda n: BatchedController.from_checkpoint(checkpoint, pairs=n, cache=cache, threads=threads, **sampling)
+    else:
+        from interagent.model.text import make_text_encoder
+
+        model, norms = untrained_inter_dit(variant, width)
+        encoder = make_text_encoder(model.cfg.text_encoder)
+        make = lambda p: Controller(model, norms, encoder, seed=seed, path=p, **sampling)
+        make_batched = lambda n: BatchedController(model, norms, encoder, pairs=n, threads=threads, **sampling)
+    res = bench_control(make, make_batched, inference_paths, seconds, rounds, pairs)
+    return dict(res, trained_checkpoint=trained, parameters=sum(p.numel() for p in model.parameters()), threads=threads)
+
+
+def untrained_inter_dit(variant: str = "sig3", width: int | None = None):
+    """An untrained Inter-DiT of the named variant's size (or of `width`, a head per 32
+    channels, at least 4) with unit normalisers: what a benchmark times without a checkpoint."""
+    from dataclasses import replace
+
+    import torch
+
+    from interagent.features import Normalizer
+    from interagent.model.config import named_config
+    from interagent.model.inter_dit import InterDiT
+    from interagent.sim import constants as C
+
+    cfg = named_config(variant)
+    cfg = replace(cfg, width=width, heads=max(4, width // 32)) if width else cfg
+    torch.manual_seed(0)
+    model = InterDiT(cfg).eval()
+    dims = {"p": C.PROPRIO_DIM, "e": cfg.extero_dim, "a": C.ACTION_DIM}
+    norms = {k: Normalizer(np.zeros(d, np.float32), np.ones(d, np.float32)) for k, d in dims.items()}
+    return model, norms

@@ -3,6 +3,7 @@ metadata file beside them (config, data version, steps, measured quality)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -14,6 +15,27 @@ from safetensors.torch import load_file, save_file
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, corrupt, or made for something else."""
+
+
+MODEL, NORM, EMA = "model.", "norm.", "ema."
+"""Prefixes of a checkpoint's tensor names: the model's weights, its input and output
+normalisers, and the moving average of its weights (Inter-DiT runs)."""
+
+
+def prefixed(prefix: str, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """`state`'s tensors named under `prefix` (a state dict as checkpoint tensors)."""
+    return {f"{prefix}{k}": v for k, v in state.items()}
+
+
+def unprefixed(prefix: str, tensors: dict[str, torch.Tensor], as_float: bool = False) -> dict[str, torch.Tensor]:
+    """The tensors named under `prefix`, without it (float32 with `as_float`: shipped weights
+    may be half precision)."""
+    return {k[len(prefix) :]: v.float() if as_float else v for k, v in tensors.items() if k.startswith(prefix)}
+
+
+def file_hash(path: str | Path, chars: int = 16) -> str:
+    """The first `chars` hex digits of the file's SHA-256."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:chars]
 
 
 def save(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:

@@ -7,12 +7,12 @@ from the buffer's 16 history frames and the prompt; it executes the first `execu
 predicted actions as PD targets, then samples again. A new prompt replaces the text embedding
 at once. Reactive mode pins one agent to a clip: it is replayed kinematically, and at every
 denoising step its predicted proprioception is overwritten with the replayed one (actions
-are not). Falls (pelvis below 0.45 m or head below 0.7 m) and non-finite states are reported.
+are not). Falls (`rules.fell_from_heights`) and non-finite states are reported.
 """
 
 from __future__ import annotations
 
-import functools
+import copy
 import json
 import time
 import warnings
@@ -25,12 +25,13 @@ import numpy as np
 import torch
 
 from interagent.diffusion import CosineSchedule, sample
+from interagent.features import state_features
 from interagent.model.config import checked_interval
-from interagent.model.data import state_features
-from interagent.motion.clip import MotionClip
+from interagent.motion.clip import MotionClip, clip_qvel
+from interagent.motion.rest_pose import rest_qpos
+from interagent.rules import MAX_GUIDANCE, MAX_SAMPLE_STEPS, REST_GAP, check_prompt, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.scene import WorldConfig, build_world
-from interagent.tracking.reference import clip_qvel
 
 HEAD = C.BODY_INDEX["head"]
 DEFAULT_EXECUTE = 2
@@ -119,22 +120,6 @@ class Episode:
         return MotionClip(clip_id, "episode", texts, qpos[:, :, :3], qpos[:, :, 3:7], qpos[:, :, 7:], float(C.CONTROL_HZ), dict(self.meta))
 
 
-REST_GAP = 1.0
-"""Metres between the pelvises where an episode starts unless told otherwise."""
-GAP_RANGE = (0.4, 4.0)
-
-
-def checked_gap(gap) -> float:
-    """A start gap in metres, refused outside GAP_RANGE (the bodies overlap closer; the
-    data's clips never start further apart)."""
-    if isinstance(gap, bool) or not isinstance(gap, (int, float, np.floating, np.integer)):
-        raise TypeError(f"the start gap must be a number of metres, got {type(gap).__name__}")
-    gap = float(gap)
-    if not GAP_RANGE[0] <= gap <= GAP_RANGE[1]:
-        raise ValueError(f"the start gap must be {GAP_RANGE[0]}-{GAP_RANGE[1]} m, got {gap}")
-    return gap
-
-
 class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
@@ -158,7 +143,21 @@ class Controller:
             sig.record = True
         self.text = torch.zeros(1, cfg.text_dim)
         self.pinned: tuple[int, MotionClip, np.ndarray] | None = None
+        self.checkpoint_meta: dict = {}  # the metadata of the checkpoint it was built from
         self.reset()
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, /, *, sig_ratio: float | None = None, cache=None, progress=None, **settings) -> Controller:
+        """A controller of the Inter-DiT checkpoint at `path`, with the constructor's `settings`
+        (steps, guidance, execute, seed, start_gap, the inference `path`, ...): the one way to
+        build one from a checkpoint. `cache` (a model.checkpoint.LoadedModels) keeps the
+        weights and the text encoder for the next controller; `sig_ratio` is the share of IG
+        edges SIG keeps per query at inference (on a copy of the weights); `progress(fraction,
+        text)` hears how far it got. The checkpoint's metadata is kept as `checkpoint_meta`."""
+        model, norms, meta, encoder = checkpoint_parts(path, sig_ratio, cache, progress)
+        controller = cls(model, norms, encoder, **settings)
+        controller.checkpoint_meta = meta
+        return controller
 
     # ---- set-up --------------------------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None, start_gap: float | None = None) -> None:
@@ -170,7 +169,7 @@ class Controller:
         if start_gap is not None:
             self.start_gap = checked_gap(start_gap)
         if qpos is None:
-            qpos = self.pinned[1].qpos()[0] if self.pinned is not None else _rest_qpos(self.start_gap)
+            qpos = self.pinned[1].qpos()[0] if self.pinned is not None else rest_qpos(self.start_gap)
         self.world.reset(qpos)
         self.generator.manual_seed(self.seed)
         self.history: deque = deque(maxlen=self.cfg.history)
@@ -182,13 +181,10 @@ class Controller:
         self._remember()
 
     def set_prompt(self, text: str) -> None:
-        if not isinstance(text, str):
-            raise TypeError(f"a prompt must be a str, got {type(text).__name__}")
-        if not text.strip():
-            raise ValueError("the prompt is empty")
-        self.text = self.text_encoder.encode([text.strip()])[:1].float()
+        text = check_prompt(text)
+        self.text = self.text_encoder.encode([text])[:1].float()
         self.plan = []  # the new prompt takes over at the next control step
-        self.episode.prompts.append((self.step_count, text.strip()))
+        self.episode.prompts.append((self.step_count, text))
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
         """Replay `clip`'s agent `agent` (0 or 1) kinematically; `pin(None)` releases it."""
@@ -276,7 +272,10 @@ class Controller:
         if not self.plan:
             timings = self.plan_actions()
             sampled = True
-        target = np.clip(self.plan.pop(0), *_limits())
+        target = self.plan.pop(0)
+        if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
+            return self._blown_up(timings, sampled)
+        target = np.clip(target, *_limits())
         t0 = time.perf_counter()
         self.world.step_control(target)
         self.step_count += 1
@@ -298,8 +297,32 @@ class Controller:
         ep.attention.append(self.attention().astype(np.float16))
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
 
+    def _blown_up(self, timings: dict, sampled: bool) -> StepInfo:
+        """The step of a non-finite sampled window: nothing is executed or recorded, the plan
+        is dropped and the step is reported unstable (the caller stops or resets)."""
+        self.plan = []
+        self.episode.events.append((self.step_count, "non-finite actions sampled"))
+        return StepInfo(time=self.world.data.time, fell=(False, False), unstable=True, sampled=sampled, timings=timings)
+
 
 # ---- the pieces every closed loop shares (this controller and batched_control) -----------------
+
+
+def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=None, progress=None) -> tuple:
+    """(model, normalisers, metadata, text encoder) of an Inter-DiT checkpoint, through `cache`
+    (a model.checkpoint.LoadedModels; a new one if None), the model keeping ratio `sig_ratio`
+    of the IG edges per query if given (its own copy: other controllers may share the weights
+    at another ratio); `progress(fraction, text)` hears how far it got."""
+    from interagent.model.checkpoint import LoadedModels, checkpoint_name
+
+    model, norms, meta, encoder = (cache or LoadedModels()).get(path, progress)
+    if sig_ratio is not None:
+        model = copy.deepcopy(model)
+        for sig in model.sig_modules():
+            sig.ratio = sig_ratio
+    if progress is not None:
+        progress(0.9, f"building the {checkpoint_name(path)} world")
+    return model, norms, meta, encoder
 
 
 def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None) -> dict:
@@ -309,6 +332,10 @@ def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXE
     rescale = cfg.guidance_rescale if rescale is None else rescale
     if not 0.0 <= rescale <= 1.0:
         raise ValueError(f"the guidance rescale must be in [0, 1], got {rescale}")
+    if guidance is not None and not (np.isfinite(guidance) and 0.0 <= guidance <= MAX_GUIDANCE):
+        raise ValueError(f"the guidance scale must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
+    if steps is not None and not (isinstance(steps, (int, np.integer)) and 1 <= steps <= MAX_SAMPLE_STEPS):
+        raise ValueError(f"the sampler's steps must be a whole number in [1, {MAX_SAMPLE_STEPS}], got {steps}")
     return {"steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
             "guidance_interval": cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval),
             "execute": max(1, min(execute, cfg.horizon))}  # fmt: skip
@@ -353,22 +380,6 @@ def decode_actions(a: torch.Tensor, norms: dict, cfg, qpos_now: np.ndarray) -> n
     if cfg.action == "residual":
         actions = actions + qpos_now[:, :, None, 7:]
     return actions
-
-
-def fell_from_heights(pelvis_z, head_z) -> np.ndarray:
-    """The fall rule of every closed loop: pelvis below 0.45 m or head below 0.7 m."""
-    return (np.asarray(pelvis_z) < 0.45) | (np.asarray(head_z) < 0.7)
-
-
-def _rest_qpos(gap: float = REST_GAP) -> np.ndarray:
-    return _rest_qpos_at(round(gap, 3)).copy()
-
-
-@functools.cache
-def _rest_qpos_at(gap: float) -> np.ndarray:
-    from interagent.motion.library import rest_pair_qpos
-
-    return rest_pair_qpos(gap)
 
 
 def _limits():

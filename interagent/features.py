@@ -176,3 +176,16 @@ def pair_features_from_qpos(qpos, qvel=None) -> PairFeatures:
     """Pair qpos (..., 2, 35) and qvel (..., 2, 34), numpy or torch -> PairFeatures of the same kind."""
     f = pair_features(forward(qpos, qvel))
     return PairFeatures(*(R.like(x, qpos) for x in (f.proprio, f.rs, f.fig, f.fig_vel)))
+
+
+def extero_of(feats, kind: str) -> torch.Tensor:
+    """The exteroception of PairFeatures in the layout the model takes: (..., 2, E)."""
+    if kind == "rs":
+        return feats.rs
+    return feats.fig.reshape(*feats.fig.shape[:-3], -1)
+
+
+def state_features(qpos, qvel, kind: str) -> dict[str, torch.Tensor]:
+    """Raw states (..., 2, 35) / (..., 2, 34) -> {"p": (..., 2, 223), "e": (..., 2, E)} float32."""
+    f = pair_features_from_qpos(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64))
+    return {"p": f.proprio.float(), "e": extero_of(f, kind).float()}

@@ -7,38 +7,39 @@ before any run gets frame k + 1 (in sync). The worker simulates while the newest
 slowest run is less than `lead` frames ahead of the cursor, so the display plays in real time
 whenever the model keeps up and waits at the newest frame when it does not; the page keeps
 drawing meanwhile. Scrubbing the cursor back replays recorded frames; playing on from the
-newest frame simulates again. Commands (prompt, pin, push, reset) are applied between steps.
+newest frame simulates again. Commands (prompt, pin, push, reset, guidance, start gap) are
+applied between steps. A step that comes out unstable (a non-finite state, or non-finite
+sampled actions) resets the episode and pauses the session with a message saying so.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+import unicodedata
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from interagent.control import Controller
 from interagent.metrics import PhysicalMetrics
 from interagent.motion.clip import MotionClip
+from interagent.rules import check_prompt, checked_gap
 from interagent.sim import constants as C
 
-MAX_PROMPT_CHARS = 300
 MAX_SECONDS = 180.0
 """An episode holds at most this much simulated time (the attention of every step is kept);
 then the run stops and asks to be saved or reset."""
+ENGLISH_ONLY = "The text encoder reads English only: this prompt may be ignored."
 
 
-def check_prompt(text) -> str:
-    """The prompt, stripped; a clear ValueError / TypeError for anything else."""
-    if not isinstance(text, str):
-        raise TypeError(f"a prompt must be text, got {type(text).__name__}")
-    text = text.strip()
-    if not text:
-        raise ValueError("the prompt is empty: type what the two people should do")
-    if len(text) > MAX_PROMPT_CHARS:
-        raise ValueError(f"the prompt has {len(text)} characters; at most {MAX_PROMPT_CHARS} are allowed")
-    return text
+def english_only_notice(text: str) -> str | None:
+    """ENGLISH_ONLY where the text encoder cannot read `text`: it has no letters, or fewer than
+    half of its letters are ASCII (Chinese, Cyrillic, ...); None for an English-looking prompt."""
+    letters = [ch for ch in text if unicodedata.category(ch).startswith("L")]
+    ascii_letters = sum(ch.isascii() for ch in letters)
+    return ENGLISH_ONLY if 2 * ascii_letters <= len(letters) else None
 
 
 @dataclass
@@ -58,20 +59,23 @@ class LiveRun:
         ep = self.controller.episode
         return min(len(ep.qpos), len(ep.attention))
 
-    def step(self) -> None:
+    def step(self) -> bool:
+        """One control step; True when it came out unstable (then nothing more is measured)."""
         t0 = time.perf_counter()
         info = self.controller.step()
         self.compute_s += time.perf_counter() - t0
         for k, v in info.timings.items():
             self.timings[k] = self.timings.get(k, 0.0) + v
-        k = self.frames - 1
+        k = max(self.frames - 1, 0)
         for a in (0, 1):
             if info.fell[a] and self.fell_at[a] is None:
                 self.fell_at[a] = k
-        if info.unstable and self.unstable_at is None:
-            self.unstable_at = k
+        if info.unstable:
+            self.unstable_at = k if self.unstable_at is None else self.unstable_at
+            return True
         d = self.controller.world.data
         self.metrics.add(np.stack([d.xpos[a.body_ids] for a in self.controller.world.agents]))
+        return False
 
     def reset(self) -> None:
         self.controller.reset()
@@ -104,6 +108,8 @@ class LiveSession:
         self.running = False
         self.prompt: str | None = None
         self.message = ""
+        self._said = 0  # messages given so far; take_message hands each one out once
+        self._taken = 0
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._work, name="live-session", daemon=True)
@@ -119,6 +125,15 @@ class LiveSession:
     def stopped(self) -> bool:
         return any(r.unstable_at is not None for r in self.runs) or self.head >= self.max_frames
 
+    @property
+    def names(self) -> list[str]:
+        return [r.name for r in self.runs]
+
+    @property
+    def start_gap(self) -> float:
+        """Metres between the pelvises where the episode starts."""
+        return self.runs[0].controller.start_gap
+
     def frame(self, run: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """qpos (2, 35) and attention (layers, 2, heads, 15, 15) of frame k of run `run`."""
         c = self.runs[run].controller
@@ -128,6 +143,24 @@ class LiveSession:
             return c.world.get_qpos(), np.zeros((2, 2, c.cfg.sig_heads, C.N_BODIES, C.N_BODIES), np.float16)
         k = int(np.clip(k, 0, n - 1))
         return ep.qpos[k], ep.attention[k]
+
+    def recent_attention(self, frames: int, run: int = 0) -> tuple[int, list]:
+        """The attention of run `run`'s last `frames` recorded frames, and the index of the first."""
+        ep = self.runs[run].controller.episode
+        n = len(ep.attention)  # read once: the worker may append meanwhile
+        first = max(n - frames, 0)
+        return first, ep.attention[first:n]
+
+    def figures(self) -> list[dict]:
+        """Every run's live numbers (LiveRun.figures)."""
+        return [r.figures() for r in self.runs]
+
+    def take_message(self) -> str | None:
+        """The session's newest message (why it stopped or started over) once, else None."""
+        if self._taken == self._said:
+            return None
+        self._taken = self._said
+        return self.message or None
 
     # The display thread moves the cursor without the lock (a worker step can take a while).
     def advance_cursor(self, frames: int) -> int:
@@ -142,12 +175,14 @@ class LiveSession:
 
     # ---- commands ------------------------------------------------------------------------
     def set_prompt(self, text) -> str:
+        """Every run acts `text` out from its next step on (a stopped episode keeps its message)."""
         text = check_prompt(text)
         with self.lock:
             for r in self.runs:
                 r.controller.set_prompt(text)
             self.prompt = text
             self.running = True
+            self.message = self._stop_reason() if self.stopped else ""
             self._wake.set()
         return text
 
@@ -156,12 +191,27 @@ class LiveSession:
             self.running = bool(running) and self.prompt is not None
             self._wake.set()
 
+    def set_guidance(self, guidance: float) -> None:
+        """The guidance scale every run samples with from its next sampling on."""
+        for r in self.runs:
+            r.controller.guidance = float(guidance)
+
+    def set_start_gap(self, gap: float) -> bool:
+        """Where the episodes start (metres between the pelvises, checked); True if it changed.
+        It applies from the next reset."""
+        gap = checked_gap(gap)
+        if self.start_gap == gap:
+            return False
+        with self.lock:
+            for r in self.runs:
+                r.controller.start_gap = gap
+        return True
+
     def step_once(self) -> None:
         """One control step (paused): simulate it if needed and show it."""
         with self.lock:
             if self.cursor >= self.head - 1 and not self.stopped and self.prompt is not None:
-                for r in self.runs:
-                    r.step()
+                self._step_runs()
             self.cursor = max(0, min(self.cursor + 1, self.head - 1))
 
     def reset(self) -> None:
@@ -186,26 +236,60 @@ class LiveSession:
             self.running = self.prompt is not None
             self._wake.set()
 
+    def episode_clip(self, clip_id: str = "last episode", run: int = 0) -> MotionClip | None:
+        """Run `run`'s episode so far as a clip (to pin an agent to it); None before its first frame."""
+        with self.lock:
+            ep = self.runs[run].controller.episode
+            return ep.to_clip(clip_id) if ep.qpos else None
+
+    def save(self, folder: str | Path, stem: str, **meta) -> list[Path]:
+        """Every run's episode as `folder/<stem>-<run name>.npz`, its figures and `meta` in its
+        metadata; the paths written."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        out = []
+        with self.lock:
+            for r in self.runs:
+                ep = r.controller.episode
+                ep.meta.update(variant=r.name, figures=r.figures(), **meta)
+                path = folder / f"{stem}-{r.name}.npz"
+                ep.save(path)
+                out.append(path)
+        return out
+
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=5.0)
 
     # ---- the worker ----------------------------------------------------------------------
+    def _say(self, text: str) -> None:
+        self.message = text
+        self._said += 1
+
+    def _step_runs(self) -> None:
+        """One step of every run (in sync). An unstable one resets the episode, pauses the
+        session and says so; a full episode stops it."""
+        unstable = [r.step() for r in self.runs]
+        if any(unstable):
+            reason = self._stop_reason()
+            self.reset()
+            self.running = False
+            self._say(f"{reason}; the episode started again from its start: press Play to run it again")
+        elif self.stopped:
+            self.running = False
+            self._say(self._stop_reason())
+
     def _work(self) -> None:
         while not self._stop.is_set():
             with self.lock:
                 due = self.running and not self.stopped and self.head < self.cursor + 1 + self.lead
                 if due:
                     try:
-                        for r in self.runs:
-                            r.step()
-                    except Exception as err:  # keep the session (and the studio) alive, and say why it stopped
-                        self.running, self.message = False, f"the simulation stopped: {type(err).__name__}: {err}"
-                        continue
-                    if self.stopped:
+                        self._step_runs()
+                    except Exception as err:  # noqa: BLE001  keep the session (and the studio) alive, and say why it stopped
                         self.running = False
-                        self.message = self._stop_reason()
+                        self._say(f"the simulation stopped: {type(err).__name__}: {err}")
             if not due:
                 self._wake.wait(0.05)
                 self._wake.clear()
@@ -213,5 +297,5 @@ class LiveSession:
     def _stop_reason(self) -> str:
         for r in self.runs:
             if r.unstable_at is not None:
-                return f"{r.name}: the simulation became unstable at {r.unstable_at / C.CONTROL_HZ:.1f} s; reset to go on"
+                return f"{r.name}: the simulation became unstable at {r.unstable_at / C.CONTROL_HZ:.1f} s (a non-finite state or action)"
         return f"the episode is full ({self.max_frames / C.CONTROL_HZ:.0f} s): save it or reset"

@@ -28,3 +28,15 @@ def world():
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def tiny_variants(tmp_path):
+    """A variant store of two tiny untrained Inter-DiT checkpoints (sig3, fig3)."""
+    from test_control import save_tiny_checkpoint
+
+    from ui.variants import VariantStore
+
+    save_tiny_checkpoint(tmp_path / "inter_dit_sig3.safetensors", "sig3")
+    save_tiny_checkpoint(tmp_path / "inter_dit_fig3.safetensors", "fig3")
+    return VariantStore(tmp_path)

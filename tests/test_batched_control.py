@@ -8,7 +8,7 @@ import torch
 
 from interagent.batched_control import BatchedController, Job, run_jobs
 from interagent.control import run_episode
-from interagent.motion import library as L
+from interagent.motion import generator as G
 from tests.test_control import _controller
 
 torch.set_num_threads(1)
@@ -36,7 +36,7 @@ def _batched(pairs: int) -> BatchedController:
 
 
 def test_each_pair_of_a_batch_lives_the_single_controllers_episode():
-    clip, _ = L.generate("wave", L.sample_params("wave", np.random.default_rng(0)), "w", ["one waves."])
+    clip, _ = G.generate("wave", G.sample_params("wave", np.random.default_rng(0)), "w", ["one waves."])
     jobs = [Job("two people shake hands.", 1.0, 4), Job("one person kicks the other.", 1.6, 7),
             Job("one waves.", 1.0, 2, pin=(0, clip)), Job("two people hug.", 0.8, 4, pushes=[(10, 1, (0.0, 1.5, 0.0))])]  # fmt: skip
     results = _batched(len(jobs)).run(jobs, 1.0)

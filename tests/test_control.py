@@ -13,7 +13,8 @@ from interagent.control import Controller, Episode, run_episode
 from interagent.features import Normalizer
 from interagent.model.config import named_config
 from interagent.model.inter_dit import InterDiT
-from interagent.motion import library as L
+from interagent.motion import generator as G
+from interagent.motion.rest_pose import rest_pair_qpos
 
 torch.set_num_threads(1)
 TINY = dict(depth=1, width=32, heads=2, sig_heads=4, mlp_ratio=1.0, text_dim=384)
@@ -84,7 +85,7 @@ def test_a_new_prompt_switches_the_behaviour():
 
 
 def test_reactive_mode_replays_the_pinned_agent():
-    clip, _ = L.generate("wave", L.sample_params("wave", np.random.default_rng(0)), "w", [])
+    clip, _ = G.generate("wave", G.sample_params("wave", np.random.default_rng(0)), "w", [])
     c = _controller()
     c.pin(1, clip)
     c.reset(clip.qpos()[0])
@@ -97,7 +98,7 @@ def test_prompt_errors_are_named():
     c = _controller()
     with pytest.raises(ValueError, match="empty"):
         c.set_prompt("   ")
-    with pytest.raises(TypeError, match="str"):
+    with pytest.raises(TypeError, match="must be text"):
         c.set_prompt(42)
     with pytest.raises(ValueError, match="guidance rescale"):
         Controller(c.model, c.norms, c.text_encoder, rescale=1.5)
@@ -132,12 +133,10 @@ def save_tiny_checkpoint(path, name="sig3"):
     from dataclasses import asdict
 
     from interagent import checkpoint
+    from interagent.model.checkpoint import KIND, inter_dit_tensors
 
     c = _controller(name=name)
-    tensors = {f"model.{k}": v for k, v in c.model.state_dict().items()}
-    for k, n in c.norms.items():
-        tensors[f"norm.{k}.mean"], tensors[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
-    checkpoint.save(path, tensors, {"kind": "inter_dit", "model_config": asdict(c.cfg), "step": 0})
+    checkpoint.save(path, inter_dit_tensors(c.model.state_dict(), c.norms), {"kind": KIND, "model_config": asdict(c.cfg), "step": 0})
 
 
 @pytest.mark.slow
@@ -170,7 +169,7 @@ def test_predicted_actions_are_decoded_as_the_model_was_trained(action):
 
 def test_the_closed_loop_starts_in_the_rest_pose_of_the_clips():
     c = _controller()
-    np.testing.assert_allclose(c.history[-1][0], L.rest_pair_qpos(), atol=1e-9)
+    np.testing.assert_allclose(c.history[-1][0], rest_pair_qpos(), atol=1e-9)
 
 
 def test_an_episode_starts_at_the_gap_asked_for_and_keeps_it_on_reset():
@@ -179,7 +178,7 @@ def test_an_episode_starts_at_the_gap_asked_for_and_keeps_it_on_reset():
     c = _controller()
     assert pelvis_gap(c.history[-1][0]) == pytest.approx(1.0, abs=1e-6)
     c.reset(start_gap=2.8)  # where the approach clips start
-    np.testing.assert_allclose(c.history[-1][0], L.rest_pair_qpos(2.8), atol=1e-9)
+    np.testing.assert_allclose(c.history[-1][0], rest_pair_qpos(2.8), atol=1e-9)
     run_episode(c, "two people walk towards each other.", 0.2)
     c.reset()  # the same gap again
     assert pelvis_gap(c.history[-1][0]) == pytest.approx(2.8, abs=1e-6)
@@ -193,10 +192,10 @@ def test_an_episode_starts_at_the_gap_asked_for_and_keeps_it_on_reset():
 @pytest.mark.slow
 def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, capsys):
     from interagent.metrics import pelvis_gap
-    from interagent.motion.dataset import MotionLibrary, build_dataset
+    from interagent.motion.library import MotionLibrary, build_dataset
 
     monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "data"))
-    build_dataset(tmp_path / "data" / "motions" / "v3", n_clips=4 * len(L.KINDS), seed=0, workers=1, progress=False)
+    build_dataset(tmp_path / "data" / "motions" / "v3", n_clips=4 * len(G.KINDS), seed=0, workers=1, progress=False)
     save_tiny_checkpoint(tmp_path / "tiny.safetensors")
     common = ["dit", "eval", "--checkpoint", str(tmp_path / "tiny.safetensors"), "--seconds", "0.1", "--threads", "1", "--json"]
     assert main([*common, "--start-gap", "data"]) == 0
@@ -217,8 +216,9 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     assert set(res["per_kind"]) == {"approach", "hug"} and res["acted_out_and_standing"] == 0.0  # 0.1 s: nothing acted out yet
     assert all(e["acted_out_and_standing"] is False and "acted_out" in e for e in res["episodes_detail"])
     assert main([*common, "--kinds", "moonwalk"]) != 0 and "no held_out texts of kind moonwalk" in capsys.readouterr().err
-    assert main([*common, "--start-gap", "far"]) != 0
-    assert "--start-gap must be a number of metres or 'data'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:
+        main([*common, "--start-gap", "far"])
+    assert refused.value.code == 2 and "argument --start-gap: must be a number of metres in [0.4, 4] or 'data'" in capsys.readouterr().err
     assert main([*common, "--texts", "val", "--pairs", "3"]) == 0  # the val clips' first texts: what models are chosen on
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     val = [lib.get(c) for c in lib.clip_ids("val")]

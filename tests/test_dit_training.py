@@ -8,10 +8,12 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from interagent.model.config import named_config
-from interagent.model.data import Rollouts, WindowSampler, state_features
 from interagent.diffusion import CosineSchedule
-from interagent.model.train import InterDiTTrainer, TrainConfig, global_batch, load_inter_dit
+from interagent.features import state_features
+from interagent.model.checkpoint import load_inter_dit
+from interagent.model.config import named_config
+from interagent.model.data import Rollouts, WindowSampler
+from interagent.model.train import InterDiTTrainer, TrainConfig, global_batch
 from interagent.tracking.collect import write_shard
 
 torch.set_num_threads(1)
@@ -209,7 +211,7 @@ def test_teacher_forced_error_compares_the_first_action_with_the_recorded_one(tm
 def test_a_run_saved_before_residual_actions_resumes_as_absolute(tmp_path):
     import json as _json
 
-    from interagent.model.train import saved_config
+    from interagent.model.checkpoint import saved_config
 
     folder = _rollouts(tmp_path / "roll", n=2)
     cfg = replace(named_config("fig3"), **TINY, action="absolute")

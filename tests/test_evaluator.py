@@ -9,11 +9,11 @@ import torch
 
 from interagent.evaluation import evaluator as E
 from interagent.metrics import body_positions_from_qpos
-from interagent.motion import library as L
+from interagent.motion import generator as G
 
 
 def _clip_pos(kind="handshake", seed=0):
-    clip, _ = L.generate(kind, L.sample_params(kind, np.random.default_rng(seed)), "c", ["t."])
+    clip, _ = G.generate(kind, G.sample_params(kind, np.random.default_rng(seed)), "c", ["t."])
     return body_positions_from_qpos(clip.qpos())
 
 
@@ -105,12 +105,18 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     from test_control import save_tiny_checkpoint
 
     from interagent.cli import main
-    from interagent.evaluation.evaluator import EvaluatorConfig, MotionSet, library_items, save_evaluator, train_evaluator
-    from interagent.motion.dataset import MotionLibrary, build_dataset
+    from interagent.evaluation.evaluator import (
+        EvaluatorConfig,
+        MotionSet,
+        library_items,
+        save_evaluator,
+        train_evaluator,
+    )
+    from interagent.motion.library import MotionLibrary, build_dataset
     from interagent.tracking.collect import write_shard
 
     monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "data"))
-    build_dataset(tmp_path / "data" / "motions" / "v3", n_clips=4 * len(L.KINDS), seed=0, workers=1, progress=False)
+    build_dataset(tmp_path / "data" / "motions" / "v3", n_clips=4 * len(G.KINDS), seed=0, workers=1, progress=False)
     lib = MotionLibrary.open_default()
     # "Phys-GT": the clips' own kinematics stand in for the tracker's rollouts, one clip left out
     ids = [c for c in lib.clip_ids() if c != lib.clip_ids("test")[0]]

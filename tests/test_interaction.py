@@ -8,19 +8,20 @@ import pytest
 from interagent.evaluation import interaction as I
 from interagent.evaluation.closed_loop import summarise
 from interagent.metrics import body_positions_from_qpos
-from interagent.motion import library as L
+from interagent.motion import generator as G
+from interagent.motion.rest_pose import rest_pair_qpos
 from interagent.sim import constants as C
 
 
 def _clip_positions(kind: str, seed: int = 3) -> np.ndarray:
     rng = np.random.default_rng(seed)
-    params = L.sample_params(kind, rng)
-    clip, _ = L.generate(kind, params, f"{kind}_test", ["a text."])
+    params = G.sample_params(kind, rng)
+    clip, _ = G.generate(kind, params, f"{kind}_test", ["a text."])
     return body_positions_from_qpos(clip.qpos())
 
 
 def _still(gap: float, seconds: float = 4.0) -> np.ndarray:
-    q = L.rest_pair_qpos(gap)
+    q = rest_pair_qpos(gap)
     return body_positions_from_qpos(np.repeat(q[None], int(seconds * C.CONTROL_HZ), 0))
 
 
@@ -30,10 +31,10 @@ def still_positions():
 
 
 def test_there_is_one_test_per_kind_of_the_library():
-    assert set(I.TESTS) == set(L.KINDS)
+    assert set(I.TESTS) == set(G.KINDS)
 
 
-@pytest.mark.parametrize("kind", list(L.KINDS))
+@pytest.mark.parametrize("kind", list(G.KINDS))
 def test_a_generated_clip_of_the_kind_passes_and_a_pair_standing_still_fails(kind, still_positions):
     assert I.acted_out(kind, _clip_positions(kind))
     for gap, pos in still_positions.items():
@@ -67,7 +68,7 @@ def test_a_handshake_needs_the_hands_held_together_for_half_a_second():
 def test_an_approach_needs_the_gap_to_close():
     def walking(start: float, end: float) -> np.ndarray:
         gaps = np.linspace(start, end, 90)
-        return np.stack([body_positions_from_qpos(L.rest_pair_qpos(g)[None])[0] for g in gaps])
+        return np.stack([body_positions_from_qpos(rest_pair_qpos(g)[None])[0] for g in gaps])
 
     assert I.approach(walking(2.7, 1.0))
     assert not I.approach(walking(2.7, 2.2))  # 0.5 m closer: not up to each other

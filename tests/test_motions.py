@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from interagent.cli import main
-from interagent.motion import library as L
+from interagent.motion import generator as G
 from interagent.motion import rig
 from interagent.motion.clip import MotionClip, MotionFormatError
-from interagent.motion.dataset import MotionLibrary, build_dataset, split_of
+from interagent.motion.library import MotionLibrary, build_dataset, split_of
 from interagent.motion.texts import HELD_OUT, TRAIN
 from interagent.motion.validate import PENETRATION_TOL, ClipChecker
 from interagent.sim.kinematics import skeleton
 
-N_SMALL = 2 * len(L.KINDS)
+N_SMALL = 2 * len(G.KINDS)
 
 
 @pytest.fixture(scope="module")
@@ -25,9 +25,9 @@ def small_lib(tmp_path_factory):
 
 
 def test_at_least_15_kinds_each_with_texts_and_paraphrases():
-    assert len(L.KINDS) >= 15
+    assert len(G.KINDS) >= 15
     train = {t for v in TRAIN.values() for t in v}
-    for kind in L.KINDS:
+    for kind in G.KINDS:
         assert len(TRAIN[kind]) >= 3 and len(HELD_OUT[kind]) >= 1
         assert not set(HELD_OUT[kind]) & train
 
@@ -36,17 +36,17 @@ def test_library_layout_counts_and_texts(small_lib):
     summary = small_lib.summary()
     assert summary["clips"] == N_SMALL
     assert sum(summary["splits"].values()) == N_SMALL
-    assert set(summary["kinds"]) == set(L.KINDS)
+    assert set(summary["kinds"]) == set(G.KINDS)
     for cid in small_lib.clip_ids():
         clip = small_lib.get(cid)
         assert len(set(clip.texts)) >= 3
         assert clip.fps == 30 and clip.dof.shape == (clip.num_frames, 2, 28)
         index = int(cid.rsplit("_", 1)[1])
         assert small_lib.split(cid) == split_of(index)
-    for kind in L.KINDS:  # a kind's clips, by split
+    for kind in G.KINDS:  # a kind's clips, by split
         ids = small_lib.clip_ids("train", kind=kind)
         assert all(small_lib.get(c).kind == kind and small_lib.split(c) == "train" for c in ids)
-    assert sum(len(small_lib.clip_ids(kind=k)) for k in L.KINDS) == N_SMALL
+    assert sum(len(small_lib.clip_ids(kind=k)) for k in G.KINDS) == N_SMALL
 
 
 def test_held_out_paraphrases_never_appear_in_training_texts(small_lib):
@@ -84,8 +84,8 @@ def test_one_text_is_never_one_fixed_motion():
     rng = np.random.default_rng(0)
     clips = []
     for i in range(2):
-        p = L.sample_params("handshake", rng)
-        clips.append(L.generate("handshake", p, f"h{i}", ["two people shake hands."])[0])
+        p = G.sample_params("handshake", rng)
+        clips.append(G.generate("handshake", p, f"h{i}", ["two people shake hands."])[0])
     assert clips[0].params["distance"] != clips[1].params["distance"]
     n = min(c.num_frames for c in clips)
     assert np.abs(clips[0].dof[:n] - clips[1].dof[:n]).max() > 0.05
@@ -93,17 +93,17 @@ def test_one_text_is_never_one_fixed_motion():
 
 def test_interactions_really_interact():
     """Hands meet in a handshake; the pushed agent ends up further away."""
-    from interagent.sim.kinematics import forward
     from interagent.sim import constants as C
+    from interagent.sim.kinematics import forward
 
     rng = np.random.default_rng(1)
-    p = dict(L.sample_params("handshake", rng), hand="right")
-    clip, _ = L.generate("handshake", p, "h", [])
+    p = dict(G.sample_params("handshake", rng), hand="right")
+    clip, _ = G.generate("handshake", p, "h", [])
     bs = forward(clip.qpos())
     hand = C.BODY_INDEX["right_hand"]
     gap = np.linalg.norm((bs.pos[:, 0, hand] - bs.pos[:, 1, hand]).numpy(), axis=-1)
     assert gap.min() < 0.15 and gap[0] > 0.4
-    clip, _ = L.generate("push", L.sample_params("push", rng), "p", [])
+    clip, _ = G.generate("push", G.sample_params("push", rng), "p", [])
     d = np.linalg.norm(clip.root_pos[:, 0, :2] - clip.root_pos[:, 1, :2], axis=-1)
     assert d[-1] > d[0] + 0.2
 
@@ -112,14 +112,14 @@ def test_generator_version_2_changes_the_approach_walk_only():
     """Version 2 walks with double support, sway and at walking pace; every other kind is the
     same clip as in version 1 (the library the shipped Inter-DiT rollouts came from)."""
     for kind in ("handshake", "circle", "kick"):
-        p = L.sample_params(kind, np.random.default_rng(4))
-        old, new = (L.generate(kind, p, "c", [], version=v)[0] for v in (1, 2))
+        p = G.sample_params(kind, np.random.default_rng(4))
+        old, new = (G.generate(kind, p, "c", [], version=v)[0] for v in (1, 2))
         np.testing.assert_array_equal(old.dof, new.dof)
         np.testing.assert_array_equal(old.root_pos, new.root_pos)
-    p = L.sample_params("approach", np.random.default_rng(4))
+    p = G.sample_params("approach", np.random.default_rng(4))
     gait = {}
     for v in (1, 2):
-        clip, diag = L.generate("approach", p, "a", [], version=v)
+        clip, diag = G.generate("approach", p, "a", [], version=v)
         planted = diag["planted"][:, 0]  # (T, 2 feet) of agent 0
         speed = np.linalg.norm(np.diff(clip.root_pos[:, 0, :2], axis=0), axis=-1) * clip.fps
         swings = np.flatnonzero(np.diff((~planted).any(1).astype(int)) == 1)  # frames a swing starts
@@ -129,7 +129,7 @@ def test_generator_version_2_changes_the_approach_walk_only():
     assert gait[2]["peak"] < 1.0 < gait[1]["peak"]
     assert 0.4 < gait[2]["walked"] < gait[1]["walked"]
     with pytest.raises(ValueError, match="generator version 7"):
-        L.generate("approach", p, "a", [], version=7)
+        G.generate("approach", p, "a", [], version=7)
 
 
 def test_generator_version_3_walks_as_a_balanced_pendulum_can():
@@ -142,10 +142,10 @@ def test_generator_version_3_walks_as_a_balanced_pendulum_can():
     from interagent.sim import constants as C
     from interagent.tracking.reference import ReferenceBank
 
-    p = L.sample_params("approach", np.random.default_rng(4))
+    p = G.sample_params("approach", np.random.default_rng(4))
     outside = {}
     for v in (2, 3):
-        clip, _ = L.generate("approach", p, "a", [], version=v)
+        clip, _ = G.generate("approach", p, "a", [], version=v)
         bank = ReferenceBank.from_clips([clip])
         pelvis = bank.body_pos[:, 0, 0, :2].astype(float)
         ankles = bank.body_pos[:, 0, [C.BODY_INDEX["right_foot"], C.BODY_INDEX["left_foot"]], :2].astype(float)
@@ -160,14 +160,14 @@ def test_generator_version_3_walks_as_a_balanced_pendulum_can():
     assert max(outside[3][:2]) < 0.005 and outside[3][2] < 0.101  # the stance ankle is 0.1 m out from the path
     assert outside[2][0] > 0.1 and outside[2][2] > 0.3
     for kind in ("handshake", "dance"):
-        q = L.sample_params(kind, np.random.default_rng(5))
-        old, new = (L.generate(kind, q, "c", [], version=v)[0] for v in (2, 3))
+        q = G.sample_params(kind, np.random.default_rng(5))
+        old, new = (G.generate(kind, q, "c", [], version=v)[0] for v in (2, 3))
         np.testing.assert_array_equal(old.dof, new.dof)
 
 
 def test_unknown_kind_and_clip_are_named():
     with pytest.raises(KeyError, match="dragon_dance"):
-        L.sample_params("dragon_dance", np.random.default_rng(0))
+        G.sample_params("dragon_dance", np.random.default_rng(0))
 
 
 def test_unknown_clip_missing_and_corrupt_library(small_lib, tmp_path):
@@ -200,7 +200,7 @@ def test_clip_file_round_trip_and_errors(small_lib, tmp_path):
 def test_motions_list_json(small_lib, capsys):
     assert main(["motions", "list", "--path", str(small_lib.path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(out["kinds"]) == set(L.KINDS)
+    assert set(out["kinds"]) == set(G.KINDS)
     assert sum(sum(v.values()) for v in out["kinds"].values()) == N_SMALL
     assert main(["motions", "show", "bogus_0000", "--path", str(small_lib.path)]) == 2
     assert "bogus_0000" in capsys.readouterr().err

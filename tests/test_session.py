@@ -1,5 +1,6 @@
 """Live sessions: the worker runs ahead of the display cursor by a bounded lead, side-by-side
-runs stay in sync, commands reach every run, and bad input or a failing step is reported."""
+runs stay in sync, commands reach every run, and bad input, a failing or an unstable step is
+reported (an unstable one also starts the episode over)."""
 
 import time
 
@@ -7,7 +8,8 @@ import numpy as np
 import pytest
 from test_control import _controller
 
-from interagent.session import MAX_PROMPT_CHARS, LiveRun, LiveSession, check_prompt
+from interagent.rules import MAX_PROMPT_CHARS, check_prompt
+from interagent.session import ENGLISH_ONLY, LiveRun, LiveSession, english_only_notice
 
 
 def wait_for(predicate, timeout=20.0):
@@ -63,7 +65,7 @@ def test_side_by_side_runs_are_in_sync_and_equal_with_the_same_variant_and_seed(
 
 
 def test_reset_and_pin_start_over_with_the_prompt_kept(session):
-    from interagent.motion import library as L
+    from interagent.motion import generator as L
 
     clip, _ = L.generate("wave", L.sample_params("wave", np.random.default_rng(0)), "w", [])
     s = session(lead=2)
@@ -105,3 +107,81 @@ def test_a_full_episode_stops_and_says_so(session):
     s.set_prompt("two people bow.")
     assert wait_for(lambda: not s.running)
     assert s.head == 6 and "full" in s.message
+
+
+def test_prompts_the_english_only_encoder_cannot_read_are_flagged():
+    for text in ("两个人握手", "два человека обнимаются", "123 !!", "ok 两个人握手了吗"):
+        assert english_only_notice(text) == ENGLISH_ONLY, text
+    for text in ("two people shake hands.", "Zwei Personen schütteln sich die Hände", "two people 握手 and bow."):
+        assert english_only_notice(text) is None, text
+
+
+def nan_plans_after(controller, steps: int) -> None:
+    """From control step `steps` on, every sampled plan is NaN (what a diverged model gives)."""
+    plan = controller.plan_actions
+
+    def planned():
+        out = plan()
+        if controller.step_count >= steps:
+            controller.plan = [np.full_like(p, np.nan) for p in controller.plan]
+        return out
+
+    controller.plan_actions = planned
+
+
+def next_message(s, timeout=20.0):
+    """The session's next message (take_message hands each one out once), or None."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if (message := s.take_message()) is not None:
+            return message
+        time.sleep(0.01)
+    return None
+
+
+def test_an_unstable_step_resets_the_episode_pauses_and_says_so(session):
+    s = session(runs=2, lead=3)
+    nan_plans_after(s.runs[1].controller, 2)
+    s.set_prompt("two people bow.")
+    message = next_message(s)
+    assert "r1: the simulation became unstable at" in message and "started again" in message and not s.running
+    assert s.head == 0 and s.cursor == 0 and not s.stopped  # both runs start over, in sync
+    assert all(r.unstable_at is None for r in s.runs) and s.prompt == "two people bow."
+    assert all(r.controller.episode.prompts == [(0, "two people bow.")] for r in s.runs)  # the prompt is kept
+    s.set_running(True)  # Play: it runs again (and meets the same NaN plan)
+    assert "unstable" in next_message(s) and not s.running and s.head == 0
+
+
+def test_a_message_is_handed_out_once_and_a_new_prompt_clears_it(session):
+    s = session(lead=2)
+    nan_plans_after(s.runs[0].controller, 2)
+    s.set_prompt("two people bow.")
+    assert "unstable" in next_message(s) and s.take_message() is None
+    del s.runs[0].controller.plan_actions  # the model's own plans again
+    s.set_prompt("two people hug.")
+    assert s.message == "" and wait_for(lambda: s.head == 3) and s.take_message() is None
+
+
+def test_the_studio_calls_reach_every_run(session, tmp_path):
+    s = session(runs=2, lead=2)
+    assert s.names == ["r0", "r1"] and s.episode_clip() is None and s.recent_attention(10) == (0, [])
+    s.set_guidance(3.5)
+    assert [r.controller.guidance for r in s.runs] == [3.5, 3.5]
+    assert s.set_start_gap(2.0) and not s.set_start_gap(2.0) and s.start_gap == 2.0
+    assert [r.controller.start_gap for r in s.runs] == [2.0, 2.0]
+    with pytest.raises(ValueError, match="start gap"):
+        s.set_start_gap(9.0)
+    s.set_prompt("two people wave.")
+    assert wait_for(lambda: s.head == 3)
+    s.set_running(False)
+    first, attention = s.recent_attention(2)
+    assert first == s.runs[0].frames - 2 and len(attention) == 2 and attention[0].shape[:2] == (2, 2)
+    clip = s.episode_clip("mine")
+    assert clip.clip_id == "mine" and clip.num_frames == s.runs[0].frames
+    paths = s.save(tmp_path / "eps", "stamp-wave", seed=5)
+    assert [p.name for p in paths] == ["stamp-wave-r0.npz", "stamp-wave-r1.npz"] and all(p.is_file() for p in paths)
+    assert [f["variant"] for f in s.figures()] == ["r0", "r1"]
+    from interagent.control import Episode
+
+    meta = Episode.load(paths[1]).meta
+    assert meta["variant"] == "r1" and meta["seed"] == 5 and meta["figures"]["frames"] >= 3

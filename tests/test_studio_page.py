@@ -12,9 +12,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-
 import viser
 
+from interagent.control import Episode
 from interagent.motion.clip import MotionClip
 from interagent.sim import constants as C
 from interagent.sim.scene import build_world
@@ -29,6 +29,7 @@ CHROMIUM_ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
     "--enable-unsafe-swiftshader",
 ]  # fmt: skip
+PROMPT_INPUT = "xpath=//label[text()='Prompt']/following::input[1]"  # viser's text input is not tied to its label: the one after it
 
 
 def hand_clip(clip_id: str, text: str, wave: bool, frames: int = 60) -> MotionClip:
@@ -120,8 +121,8 @@ def test_studio_playback_state():
         assert app.clip_id == "tiny_wave" and app.frame == 0
         app.seek(10)
         assert app.frame == 10 and app.gui.frame.value == 10
-        drawn, _ = app.draw.drawn_poses()
-        np.testing.assert_allclose(drawn, app.world.data.geom_xpos[app.draw.geom_ids], atol=1e-5)
+        drawn, _ = app.stage.draw.drawn_poses()
+        np.testing.assert_allclose(drawn, app.world.data.geom_xpos[app.stage.draw.geom_ids], atol=1e-5)
 
         app.start()
         assert wait_for(lambda: app.frame not in (10, 11), timeout=5.0), "frame does not advance"
@@ -157,7 +158,7 @@ def test_app_opens_a_library_or_a_preview(tmp_path, monkeypatch):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path))
-    from interagent.motion.library import KINDS
+    from interagent.motion.generator import KINDS
 
     preview = module.open_clips(None)
     assert {cid.rsplit("_", 1)[0] for cid in preview.clip_ids()} == set(KINDS)
@@ -222,7 +223,7 @@ def looks_drawn(rgb: np.ndarray) -> tuple[float, int, int]:
 def test_studio_page_in_chromium():
     app = create_studio(HandClips(), port=free_port(), verbose=False).start()
     try:
-        with studio_in_chromium(app) as (browser, page):
+        with studio_in_chromium(app) as (_browser, page):
             page.get_by_role("tab", name="Library").click()
             page.get_by_text("A waves at B.").wait_for(timeout=15_000)
             width, height, webgl2 = page.evaluate(TAG_SCENE_CANVAS)
@@ -252,7 +253,7 @@ def test_studio_page_in_chromium():
 
 
 def test_top_edges_pick_the_heaviest_kept_edges():
-    from ui.edges import top_edges
+    from interagent.sig_edges import top_edges
 
     rng = np.random.default_rng(0)
     bodies = rng.normal(size=(2, 15, 3))
@@ -283,11 +284,11 @@ def test_episode_playback_draws_the_sig_edges(tmp_path):
     app = create_studio(source, port=free_port(), verbose=False)
     try:
         app.seek(10)
-        assert app.edges_drawn == 2
+        assert app.stage.edges_drawn == 2
         app.gui.edges_agent.value = "agent 1"
-        assert app.edges_drawn == 1
+        assert app.stage.edges_drawn == 1
         app.gui.edges_shown.value = False
-        assert app.edges_drawn == 0
+        assert app.stage.edges_drawn == 0
     finally:
         app.close()
 
@@ -310,17 +311,6 @@ def test_kind_filter_narrows_the_clip_picker():
 
 
 # -- the live studio -------------------------------------------------------------------------
-@pytest.fixture
-def tiny_variants(tmp_path):
-    from test_control import save_tiny_checkpoint
-
-    from ui.variants import VariantStore
-
-    save_tiny_checkpoint(tmp_path / "inter_dit_sig3.safetensors", "sig3")
-    save_tiny_checkpoint(tmp_path / "inter_dit_fig3.safetensors", "fig3")
-    return VariantStore(tmp_path)
-
-
 def test_live_studio_without_a_browser(tiny_variants, tmp_path):
     """Run, compare, pin, push, save and load through the app's own calls."""
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
@@ -331,6 +321,10 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert wait_for(lambda: app.mode == "live" and app.session.head > 10, timeout=60.0)
         assert wait_for(lambda: app.frame > 5, timeout=10.0)  # the display follows the simulation
         assert app.gui.recent.options[0] == "two people shake hands."
+        assert app.gui.status.content == ""  # the earlier error went once a run succeeded
+        assert not app.run_prompt("   ") and "empty" in app.gui.status.content
+        assert app.run_prompt("两个人握手") and "English only" in app.gui.status.content and app.session.prompt == "两个人握手"
+        assert app.run_prompt("two people shake hands.") and app.gui.status.content == ""
         app.gui.guidance.value = 4.5  # applies to the live run from its next sampling on
         assert wait_for(lambda: app.session.runs[0].controller.guidance == 4.5, timeout=5.0)
         app.gui.start_gap.value = 2.8  # the live episode starts again, 2.8 m apart
@@ -350,15 +344,35 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert [r.name for r in app.session.runs] == ["sig3", "fig3"]
         assert [r.controller.guidance for r in app.session.runs] == [4.5, 4.5]  # new runs take the sliders' values
         assert [r.controller.start_gap for r in app.session.runs] == [2.8, 2.8]
-        assert wait_for(lambda: app.pair_b.visible, timeout=10.0)  # drawn by the display thread
+        assert wait_for(lambda: app.stage.pair_b.visible, timeout=10.0)  # drawn by the display thread
 
         app.apply_pin("agent 1", "tiny_wave")
         assert app.pinned_agent == 1 and app.run_prompt("one person waves back.")
         assert wait_for(lambda: app.session.head > 5, timeout=30.0)
-        assert wait_for(lambda: (app.draw.colors[app._agent_rows[1]] == [150, 150, 150]).all(), timeout=10.0)  # drawn grey
+        assert wait_for(lambda: (app.stage.draw.colors[app.stage.agent_rows[1]] == [150, 150, 150]).all(), timeout=10.0)  # drawn grey
 
         assert app.load_episode(saved[0].name) and app.mode == "clip" and app.clip.num_frames >= 10
         assert not app.load_episode("missing.npz") and "Cannot load" in app.gui.status.content
+    finally:
+        app.close()
+
+
+def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
+    from test_session import nan_plans_after
+
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants).start()
+    try:
+        assert app.run_prompt("two people shake hands.")
+        assert wait_for(lambda: app.mode == "live" and app.session.head > 3, timeout=60.0)
+        controller = app.session.runs[0].controller
+        nan_plans_after(controller, 0)  # the next sampled plan is NaN
+        assert wait_for(lambda: "unstable" in app.gui.status.content, timeout=30.0)
+        assert "started again" in app.gui.status.content
+        assert wait_for(lambda: not app.playing and app.gui.play.label == "Play", timeout=5.0)  # the button offers Play
+        assert app.session.head == 0 and app.frame == 0 and app.session.prompt == "two people shake hands."
+        del controller.plan_actions  # the model's own plans again
+        app.toggle_play()
+        assert app.gui.status.content == "" and wait_for(lambda: app.session.head > 3 and app.frame > 0, timeout=30.0)
     finally:
         app.close()
 
@@ -394,8 +408,7 @@ def test_live_studio_in_chromium(tiny_variants, tmp_path):
 
             app.set_playing(False)
             before = scene_pixels(page)
-            # viser's text input is not tied to its label: the input that follows the label
-            page.locator("xpath=//label[text()='Prompt']/following::input[1]").fill("two people shake hands.")
+            page.locator(PROMPT_INPUT).fill("two people shake hands.")
             page.get_by_role("button", name="Run").click()
             assert wait_for(lambda: app.mode == "live" and app.session is not None and app.session.head > 30, timeout=60.0)
             assert wait_for(lambda: app.frame > 20, timeout=20.0)
@@ -430,6 +443,37 @@ def test_live_studio_in_chromium(tiny_variants, tmp_path):
         app.close()
 
 
+@pytest.mark.browser
+@pytest.mark.slow
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="/usr/bin/chromium is not installed (apt-get install chromium)")
+def test_messages_in_chromium_clear_on_a_later_run_and_flag_a_prompt_the_encoder_cannot_read(tiny_variants):
+    """An error goes once a later Run succeeds; a Chinese prompt runs with the English-only notice, which an English one drops."""
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants).start()
+
+    def run(prompt: str) -> None:
+        page.locator(PROMPT_INPUT).fill(prompt)
+        page.get_by_role("button", name="Run").click()
+
+    try:
+        with studio_in_chromium(app, (1000, 640)) as (_browser, page):
+            page.get_by_role("button", name="Run").wait_for(timeout=15_000)
+            run("two people shake hands.")
+            assert wait_for(lambda: app.mode == "live" and app.session is not None and app.session.head > 5, timeout=60.0)
+            run("")
+            page.get_by_text("the prompt is empty").wait_for(timeout=10_000)
+            run("两个人握手")  # the loaded session goes on with it
+            page.get_by_text("the prompt is empty").wait_for(state="hidden", timeout=10_000)
+            page.get_by_text("The text encoder reads English only").wait_for(timeout=10_000)
+            assert wait_for(lambda: app.session.prompt == "两个人握手" and app.mode == "live", timeout=10.0)
+            shown = app.frame
+            assert wait_for(lambda: app.frame > shown, timeout=20.0)  # and it runs
+            run("two people hug.")
+            page.get_by_text("The text encoder reads English only").wait_for(state="hidden", timeout=10_000)
+            assert wait_for(lambda: app.session.prompt == "two people hug.", timeout=10.0)
+    finally:
+        app.close()
+
+
 def test_variants_offer_inference_time_sig_ratios(tiny_variants):
     names = tiny_variants.names()
     assert names[:2] == ["sig3", "fig3"] and "sig3@1/4" in names
@@ -441,3 +485,23 @@ def test_variants_offer_inference_time_sig_ratios(tiny_variants):
         tiny_variants.controller("rs3")
     with pytest.raises(ValueError, match="keep ratio"):
         tiny_variants.controller("sig3@2/3")
+
+
+@pytest.mark.slow
+def test_record_saves_the_live_episode_and_writes_its_video(tiny_variants, tmp_path):
+    import imageio.v3 as iio
+
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
+    try:
+        assert app.record_video() is None and "Nothing to save" in app.gui.status.content
+        assert app.run_prompt("two people shake hands.")
+        assert wait_for(lambda: app.mode == "live" and app.session.head > 6, timeout=60.0)
+        app.set_playing(False)
+        out = app.record_video()
+        assert out == tmp_path / "videos" / out.name and "rendering" in app.gui.status.content
+        assert app.recorder.wait(timeout=120) == 0
+        assert wait_for(lambda: "Video written" in app.gui.status.content, timeout=10.0)
+        frames = iio.imread(out)
+        assert len(frames) == len(Episode.load(tmp_path / "eps" / f"{out.stem}.npz").qpos) and frames.shape[-1] == 3
+    finally:
+        app.close()

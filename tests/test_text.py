@@ -7,7 +7,7 @@ import socket
 import pytest
 import torch
 
-from interagent.model.text import (CLIP_ENV, ClipEncoder, MiniLMEncoder, TextEncoderError, make_text_encoder)
+from interagent.model.text import CLIP_ENV, ClipEncoder, MiniLMEncoder, TextEncoderError, make_text_encoder
 
 
 @pytest.fixture(scope="module")

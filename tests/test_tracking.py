@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from interagent import checkpoint
-from interagent.motion import library as L
+from interagent.motion import generator as G
 from interagent.motion.clip import MotionClip
 from interagent.sim.kinematics import BodyState
 from interagent.tracking.env import OBS_DIM, EnvConfig, TrackingEnv
@@ -21,8 +21,8 @@ def _clips(kinds=("handshake", "wave", "bow"), seed=0) -> list[MotionClip]:
     rng = np.random.default_rng(seed)
     out = []
     for k in kinds:
-        p = L.sample_params(k, rng)
-        out.append(L.generate(k, p, f"{k}_0", ["t"])[0])
+        p = G.sample_params(k, rng)
+        out.append(G.generate(k, p, f"{k}_0", ["t"])[0])
     return out
 
 
@@ -175,7 +175,7 @@ def test_resume_continues_the_step_count_and_refuses_other_data(tmp_path):
 
 
 def test_missing_and_wrong_checkpoints_are_refused(tmp_path):
-    from interagent.cli import load_tracker
+    from interagent.tracking.policy import load_tracker
 
     with pytest.raises(FileNotFoundError, match="interagent track train"):
         load_tracker(str(tmp_path / "absent.safetensors"))
@@ -261,7 +261,8 @@ def test_ar1_noise_keeps_unit_variance_with_the_asked_correlation():
 
 
 def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
-    from interagent.cli import load_tracker, main
+    from interagent.cli import main
+    from interagent.tracking.policy import load_tracker
 
     bank = ReferenceBank.from_clips(_clips(("bow",)))
     trainer = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16), tmp_path / "run")
@@ -278,8 +279,8 @@ def test_export_ships_the_policy_without_critic_or_optimiser(tmp_path, capsys):
 
 
 def test_snapshots_of_a_run_export_as_one_averaged_policy(tmp_path, capsys):
-    from interagent.cli import load_tracker, main
-    from interagent.tracking.ppo import KIND
+    from interagent.cli import main
+    from interagent.tracking.policy import KIND, load_tracker
 
     bank = ReferenceBank.from_clips(_clips(("bow",)))
     trainer = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16 * 4, snapshot_every=2), tmp_path / "run")
@@ -304,10 +305,10 @@ def test_snapshots_of_a_run_export_as_one_averaged_policy(tmp_path, capsys):
 def test_a_stored_config_rebuilds_exactly():
     from dataclasses import asdict
 
-    from interagent.tracking.ppo import _jsonable, config_from_dict
+    from interagent.tracking.ppo import config_from_dict, jsonable
 
     cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3, curriculum_floor=0.05), lr=1e-4, hidden=(32, 16))
-    stored = json.loads(json.dumps(_jsonable(asdict(cfg))))
+    stored = json.loads(json.dumps(jsonable(asdict(cfg))))
     assert config_from_dict(stored) == cfg
     stored["env"]["velocity_lead"] = 0.0  # a setting of an older or newer version
     with pytest.raises(checkpoint.CheckpointError, match="env settings velocity_lead=0.0 are unknown"):
@@ -378,7 +379,7 @@ def test_warm_start_from_a_shipped_policy(tmp_path, capsys):
 
 
 def _with_meta(path, **changes):
-    from interagent.tracking.ppo import KIND
+    from interagent.tracking.policy import KIND
 
     tensors, meta = checkpoint.load(path, KIND)
     return tensors, {**meta, **changes}
@@ -386,23 +387,23 @@ def _with_meta(path, **changes):
 
 @pytest.fixture(scope="module")
 def tiny_lib(tmp_path_factory):
-    from interagent.motion.dataset import build_dataset
+    from interagent.motion.library import build_dataset
 
-    return build_dataset(tmp_path_factory.mktemp("motions") / "v1", n_clips=3 * len(L.KINDS), seed=0, workers=1, progress=False)["path"]
+    return build_dataset(tmp_path_factory.mktemp("motions") / "v1", n_clips=3 * len(G.KINDS), seed=0, workers=1, progress=False)["path"]
 
 
 def test_track_train_takes_some_kinds_only(tiny_lib):
-    from interagent.cli import _bank
+    from interagent.tracking.reference import library_bank
 
-    bank, version = _bank("train", path=tiny_lib, kinds=["hug", "kick"])
-    assert set(bank.kinds) == {"hug", "kick"} and version == f"v{L.GENERATOR_VERSION}"
+    bank, version = library_bank("train", path=tiny_lib, kinds=["hug", "kick"])
+    assert set(bank.kinds) == {"hug", "kick"} and version == f"v{G.GENERATOR_VERSION}"
     with pytest.raises(ValueError, match="no train clips of kind.*moonwalk"):
-        _bank("train", path=tiny_lib, kinds=["hug", "moonwalk"])
+        library_bank("train", path=tiny_lib, kinds=["hug", "moonwalk"])
 
 
 def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_splits(tiny_lib, tmp_path, capsys):
     from interagent.cli import main
-    from interagent.tracking.ppo import KIND
+    from interagent.tracking.policy import KIND
 
     run = str(tmp_path / "run")
     args = ["track", "train", "--run", run, "--motions", tiny_lib, "--clips", "3", "--envs", "4", "--threads", "1", "--json"]
@@ -549,14 +550,14 @@ def test_a_blown_up_simulation_ends_its_episode_with_finite_numbers(bank):
 
 
 def test_collection_defaults_to_the_library_its_tracker_learnt(tmp_path, monkeypatch):
-    from interagent.motion.dataset import build_dataset
+    from interagent.motion.library import build_dataset
     from interagent.tracking.collect import tracker_library
-    from interagent.tracking.ppo import KIND
+    from interagent.tracking.policy import KIND
 
     monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path))
-    newest = f"v{L.GENERATOR_VERSION}"
-    for v in (1, L.GENERATOR_VERSION):
-        build_dataset(tmp_path / "motions" / f"v{v}", n_clips=len(L.KINDS), seed=0, workers=1, progress=False, version=v)
+    newest = f"v{G.GENERATOR_VERSION}"
+    for v in (1, G.GENERATOR_VERSION):
+        build_dataset(tmp_path / "motions" / f"v{v}", n_clips=len(G.KINDS), seed=0, workers=1, progress=False, version=v)
     ckpt = tmp_path / "t.safetensors"
     for version, expected in (("v1", "v1"), ("", newest)):  # no version recorded: the newest library
         checkpoint.save(ckpt, {"x": torch.zeros(1)}, {"kind": KIND, "data_version": version})

@@ -1,7 +1,6 @@
 """`interagent bench studio`: the studio running a variant live, measured from one client.
 
-A websocket client speaks viser's wire format (per message: decompressed and compressed sizes,
-zstd msgpack, raw buffers) and counts the pose updates of the first body batch it receives:
+A websocket client (`ui.wire`) counts the pose updates of the first body batch it receives:
 that is the number of frames delivered to it, after viser drops frames a slow client cannot
 take. The server's CPU share is its process CPU time over the wall time (1.0 = one core busy).
 """
@@ -12,43 +11,28 @@ import os
 import socket
 import time
 
-import msgspec
-import viser
-import zstandard
-from websockets.sync.client import connect
+from ui.wire import BODY_NODE, WireClient
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def count_frames(port: int, seconds: float, node: str = "/mujoco/batch0") -> dict:
-    """Receive for `seconds`; frames = updates of `node`'s positions."""
-    zstd = zstandard.ZstdDecompressor()
-    frames = windows = 0
-    nbytes = 0
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
-        deadline = time.monotonic() + 2.0  # the initial scene first
-        while time.monotonic() < deadline:
-            ws.recv(timeout=5)
-        start = time.monotonic()
-        while (now := time.monotonic()) - start < seconds:
-            raw = ws.recv(timeout=5)
-            size, csize = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
-            inner = msgspec.msgpack.decode(zstd.decompress(raw[16 : 16 + csize], max_output_size=size))
-            windows += 1
-            nbytes += len(raw)
-            frames += sum(1 for m in inner["messages"] if m.get("name") == node and "batched_positions" in m.get("updates", {}))
-        wall = now - start
-    return {"fps": round(frames / wall, 1), "messages_per_s": round(windows / wall, 1), "kbytes_per_s": round(nbytes / wall / 1024, 1)}
+def count_frames(port: int, seconds: float, node: str = BODY_NODE) -> dict:
+    """Receive for `seconds` after the initial scene; frames = updates of `node`'s positions."""
+    with WireClient(port, node) as c:
+        c.receive(2.0)  # the initial scene first
+        got = c.receive(seconds)
+    wall = got["seconds"]
+    return {"fps": round(got["frames"] / wall, 1), "messages_per_s": round(got["messages"] / wall, 1), "kbytes_per_s": round(got["bytes"] / wall / 1024, 1)}
 
 
 def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | None = None, threads: int = 2) -> dict:
     import torch
 
-    from interagent.motion.dataset import MotionLibrary, PreviewLibrary
+    from interagent.motion.library import MotionLibrary, PreviewLibrary
     from ui.studio import create_studio
     from ui.variants import VariantStore
 
@@ -57,7 +41,7 @@ def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | No
         source = MotionLibrary.open_default()
     except FileNotFoundError:
         source = PreviewLibrary()
-    port = _free_port()
+    port = free_port()
     app = create_studio(source, port=port, verbose=False, variants=VariantStore())
     try:
         app.start()
@@ -73,7 +57,7 @@ def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | No
         delivered = count_frames(port, seconds)
         cpu1, wall = os.times(), time.monotonic() - wall0
         sim_frames = app.session.head - frames0
-        figures = [r.figures() for r in app.session.runs]
+        figures = app.session.figures()
     finally:
         app.close()
     cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 import json
 import threading
 from pathlib import Path
@@ -55,9 +54,9 @@ class VariantStore:
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None):
         """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
         controller's); FileNotFoundError names the command that makes it."""
-        from interagent.control import DEFAULT_EXECUTE, REST_GAP, Controller
-        from interagent.model.text import make_text_encoder
-        from interagent.model.train import load_inter_dit
+        from interagent.control import DEFAULT_EXECUTE, Controller
+        from interagent.model.checkpoint import LoadedModels
+        from interagent.rules import REST_GAP
 
         variant, _, ratio = variant.partition("@")
         if ratio and ratio not in RATIOS:
@@ -65,18 +64,6 @@ class VariantStore:
         path = self.path(variant)
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({path}); {make_hint(variant)}")
-        with self._lock:
-            if variant not in self._models:
-                progress(0.2, f"loading {variant} weights")
-                self._models[variant] = load_inter_dit(path)
-            model, norms, _ = self._models[variant]
-            name = model.cfg.text_encoder
-            if name not in self._encoders:
-                progress(0.6, f"loading the {name} text encoder")
-                self._encoders[name] = make_text_encoder(name)
-        if ratio:  # its own copy: another run may use the same weights at another ratio
-            model = copy.deepcopy(model)
-            for sig in model.sig_modules():
-                sig.ratio = RATIOS[ratio]
-        progress(0.9, f"building the {variant} world")
-        return Controller(model, norms, self._encoders[name], seed=seed, execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap)
+        loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
+        return Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
+                                          execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap)

@@ -14,6 +14,7 @@ import numpy as np
 
 from interagent.evaluation.interaction import acted_out
 from interagent.metrics import body_positions_from_qpos, motion_extent, pelvis_gap, physical_metrics
+from interagent.rules import REST_GAP
 from interagent.sim import constants as C
 
 
@@ -80,7 +81,6 @@ def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start
     figures (`episodes_detail`; with `keep_qpos` each also holds its qpos), the summary
     (`summarise`) and the data's reference figures."""
     from interagent.batched_control import Job, run_jobs
-    from interagent.control import REST_GAP
 
     data_extent, data_gaps = data_reference(lib, [k for k, _ in texts])
     gap = lambda kind: (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)  # noqa: E731
@@ -92,6 +92,21 @@ def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start
             fig["qpos"] = res["qpos"]
         per.append(fig)
     return {**summarise(per), "data_gaps": data_gaps, "episodes_detail": per}
+
+
+def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None, seconds: float = 10.0,
+                         start_gap: float | str = REST_GAP, pairs: int = 32, seed: int = 0, progress: bool = True) -> dict:  # fmt: skip
+    """What `dit eval` prints: one episode from the standing start per text of `eval_texts`,
+    run `pairs` at a time by the `BatchedController` `build(pairs)` makes (its checkpoint's
+    step and its sampler's settings are reported), with the figures of `run_episodes`."""
+    from interagent.motion.library import MotionLibrary
+
+    lib = MotionLibrary.open_default()
+    texts = eval_texts(which, kinds, limit, lib)
+    controller = build(min(pairs, len(texts)))
+    res = run_episodes(controller, texts, seconds, start_gap, lib, seed=seed, progress=progress)
+    return {"step": controller.checkpoint_meta.get("step"), "texts": which, "seconds": seconds, "guidance": controller.guidance,
+            "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap, **res}  # fmt: skip
 
 
 def summarise(per: list[dict]) -> dict:

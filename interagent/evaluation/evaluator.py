@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from tqdm import tqdm
 
 from interagent import checkpoint
 from interagent.sim import constants as C
@@ -269,7 +270,8 @@ def _text_table(encoder, sets: list[MotionSet]) -> dict[str, torch.Tensor]:
 
 
 def train_evaluator(train: MotionSet, val: MotionSet, text_encoder, cfg: EvaluatorConfig = EvaluatorConfig(), steps: int = 3000,
-                    batch: int = 128, lr: float = 3e-4, eval_every: int = 250, seed: int = 0, log=print) -> tuple[TextMotionEvaluator, dict]:
+                    batch: int = 128, lr: float = 3e-4, eval_every: int = 250, seed: int = 0, log=print,
+                    progress: bool = False) -> tuple[TextMotionEvaluator, dict]:
     """Train on `train` (swapped copies included by the caller), keep the val-best snapshot.
     Returns the model and a history of val figures."""
     torch.manual_seed(seed)
@@ -288,7 +290,9 @@ def train_evaluator(train: MotionSet, val: MotionSet, text_encoder, cfg: Evaluat
     for ts, k in zip(val.texts, val.kinds):
         kind_texts.setdefault(k, set()).update(ts)
     kind_texts = {k: sorted(v) for k, v in kind_texts.items()}
-    for step in range(1, steps + 1):
+    bar = tqdm(range(1, steps + 1), desc="evaluator train", unit="step", disable=not progress)
+    log = bar.write if progress else log  # the val figures above the bar
+    for step in bar:
         model.train()
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=False)
         chosen = [train.texts[i][rng.integers(len(train.texts[i]))] for i in idx]
@@ -346,7 +350,7 @@ def kind_texts_of(lib) -> dict[str, list[str]]:
     return {k: sorted(v) for k, v in sorted(out.items())}
 
 
-def fit(lib, rollouts_dir=None, steps: int = 3000, batch: int = 128, seed: int = 0, log=print) -> tuple[TextMotionEvaluator, dict]:
+def fit(lib, rollouts_dir=None, steps: int = 3000, batch: int = 128, seed: int = 0, log=print, progress: bool = False) -> tuple[TextMotionEvaluator, dict]:
     """Train the evaluator on the library's train clips and, with `rollouts_dir`, the tracker's
     rollouts of them (each also with the agents swapped); choose on the val clips; measure on
     the test clips and the rollouts of the test clips. Returns the model and its metadata."""
@@ -368,7 +372,7 @@ def fit(lib, rollouts_dir=None, steps: int = 3000, batch: int = 128, seed: int =
     test = MotionSet.from_positions(library_items(lib, "test"))
     log(f"training on {len(train)} motions (swapped copies included), choosing on {len(val)} val clips")
     start = time.time()
-    model, info = train_evaluator(train, val, encoder, cfg, steps=steps, batch=batch, seed=seed, log=log)
+    model, info = train_evaluator(train, val, encoder, cfg, steps=steps, batch=batch, seed=seed, log=log, progress=progress)
     kinds = kind_texts_of(lib)
     emb = Embedder(model, encoder)
     quality = {"test_clips": retrieval(emb, test, kinds), "test_clips_duplicate_cap": duplicate_cap(test)}

@@ -20,23 +20,21 @@ Protocol (InterGen's, with the deviations said here):
   gives the single pair's). Physical metrics as the paper's physics table (metrics.py) plus the
   penetration between the two agents.
 
-Generations are cached on disk (`data/generations/<variant>-<checkpoint hash>/`), so a rerun
-only computes what is missing.
+Generations are cached on disk (generations.py), so a rerun only computes what is missing.
 """
 
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
-import sys
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from interagent import paths
+from interagent.evaluation.generations import generate
 from interagent.sim import constants as C
 
 TABLES = ("main", "physics", "evaluator", "interactions", "reactive")
@@ -90,71 +88,6 @@ def test_clip_ids(lib, limit: int | None = None) -> list[str]:
     return ids
 
 
-def file_hash(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
-
-
-@lru_cache(maxsize=2)
-def _controller(checkpoint: str, pairs: int):
-    import torch
-
-    from interagent.batched_control import BatchedController
-    from interagent.model.text import make_text_encoder
-    from interagent.model.train import load_inter_dit
-
-    torch.set_num_threads(2)
-    model, norms, _ = load_inter_dit(checkpoint)
-    return BatchedController(model, norms, make_text_encoder(model.cfg.text_encoder), pairs=pairs)
-
-
-@lru_cache(maxsize=1)
-def _library():
-    from interagent.motion.dataset import MotionLibrary
-
-    return MotionLibrary.open_default()
-
-
-def _read_cached(path: Path) -> dict:
-    with np.load(path, allow_pickle=False) as z:
-        return {"qpos": z["qpos"], **json.loads(bytes(z["info"]).decode())}
-
-
-def _write_cached(path: Path, qpos: np.ndarray, info: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, qpos=np.asarray(qpos, dtype=np.float32), info=np.frombuffer(json.dumps(info).encode(), np.uint8))
-    tmp.rename(path)
-
-
-def generate(checkpoint, prompts: list[tuple], pairs: int = 32, progress: bool = True, name: str = "", seconds: float = SECONDS) -> list[dict]:
-    """Episodes of `seconds` for (text, start gap, seed[, pin]) prompts, from the cache where
-    present, the missing ones `pairs` at a time in one batched closed loop
-    (batched_control.py); pin: (agent, clip id) replayed by that agent."""
-    from interagent.batched_control import Job, run_jobs
-
-    ckpt = str(checkpoint)
-    folder = paths.data_dir() / "generations" / f"{Path(ckpt).stem}-{file_hash(ckpt)}"
-    jobs, files = [], []
-    for text, gap, seed, *pin in prompts:
-        pin = tuple(pin[0]) if pin and pin[0] is not None else None
-        key = hashlib.sha1(json.dumps([text, round(gap, 3), seed, seconds] + ([list(pin)] if pin else [])).encode()).hexdigest()[:16]
-        jobs.append((text, round(gap, 3), seed, pin))
-        files.append(folder / f"{key}.npz")
-    todo = [i for i, f in enumerate(files) if not f.is_file()]
-    if todo:
-        lib = _library() if any(jobs[i][3] for i in todo) else None
-        batch = [Job(jobs[i][0], jobs[i][1], jobs[i][2], (jobs[i][3][0], lib.get(jobs[i][3][1])) if jobs[i][3] else None) for i in todo]
-
-        def save(k: int, res: dict) -> None:
-            text, gap, seed, pin = jobs[todo[k]]
-            info = {"fell": bool(res["unstable"] or res["fell"]), "rtf": res["rtf"], "batch_rtf": res["batch_rtf"], "text": text, "gap": gap, "seed": seed,
-                    "pin": list(pin) if pin else None}  # fmt: skip
-            _write_cached(files[todo[k]], res["qpos"], info)
-
-        run_jobs(_controller(ckpt, min(pairs, len(todo))), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
-    return [_read_cached(f) for f in files]
-
-
 def variant_rows(lib, checkpoint, name: str, opts: TableOptions) -> dict[str, Motions]:
     """A variant's episodes: one per test clip with its first text (train phrasing) and with its
     held-out paraphrase, and `mm_repeats` seeds of `mm_texts` texts for multimodality."""
@@ -166,12 +99,12 @@ def variant_rows(lib, checkpoint, name: str, opts: TableOptions) -> dict[str, Mo
     para = lib.paraphrases["test_clips"]
     rows = {}
     for label, texts in (("train texts", [c.texts[0] for c in clips]), ("held-out texts", [para[c.clip_id] for c in clips])):
-        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.pairs, opts.progress, f"{name}, {label}", opts.seconds)
+        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.seconds, opts.pairs, opts.progress, f"{name}, {label}")
         rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], [e["rtf"] for e in eps])
     if opts.mm_repeats >= 2 and opts.mm_texts > 0:
         picks = _one_per_kind(clips)[: opts.mm_texts]
         prompts = [(clips[i].texts[0], gaps[i], s) for i in picks for s in range(opts.mm_repeats)]
-        eps = generate(checkpoint, prompts, opts.pairs, opts.progress, f"{name}, multimodality", opts.seconds)
+        eps = generate(checkpoint, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, multimodality")
         rows["mm"] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], [p[0] for p in prompts], [clips[i].kind for i in picks for _ in range(opts.mm_repeats)],
                              [e["fell"] for e in eps], [e["rtf"] for e in eps])  # fmt: skip
     return rows
@@ -391,7 +324,14 @@ def evaluator_table(lib, opts: TableOptions) -> dict:
     them, FID between halves of GT and of Phys-GT against GT, and what duplicate texts cap
     R-precision at."""
     from interagent.evaluation import scores
-    from interagent.evaluation.evaluator import MotionSet, duplicate_cap, information_cap, kind_texts_of, load_evaluator, retrieval
+    from interagent.evaluation.evaluator import (
+        MotionSet,
+        duplicate_cap,
+        information_cap,
+        kind_texts_of,
+        load_evaluator,
+        retrieval,
+    )
 
     embedder, meta = load_evaluator(opts.evaluator)
     kinds = kind_texts_of(lib)
@@ -432,7 +372,7 @@ def interactions_table(lib, opts: TableOptions) -> dict:
     a pair standing still at the kind's start gap (median of its test clips)."""
     from interagent.evaluation.interaction import TESTS, acted_out
     from interagent.metrics import body_positions_from_qpos, pelvis_gap
-    from interagent.motion.library import rest_pair_qpos
+    from interagent.motion.rest_pose import rest_pair_qpos
 
     gt, phys = gt_row(lib, opts.limit), phys_gt_row(lib, opts.rollouts, opts.limit)
     header = ["Kind", "Test clips", "Passes", "Tracker's rollouts", "Passes (of the rollouts)", "Passes (of the clips)", "Standing still passes"]
@@ -470,7 +410,7 @@ def reactive_table(lib, opts: TableOptions) -> dict:
     for p in _variant_paths(opts):
         name = p.stem.removeprefix("inter_dit_")
         prompts = [(c.texts[0], 1.0, 0, (int(c.params.get("actor", 0)), c.clip_id)) for c in clips]
-        eps = generate(p, prompts, opts.pairs, opts.progress, f"{name}, reactive", opts.seconds)
+        eps = generate(p, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, reactive")
         rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
                                    [e["fell"] for e in eps], [e["rtf"] for e in eps])))  # fmt: skip
     embedder, _ = load_evaluator(opts.evaluator)
@@ -507,7 +447,7 @@ def reacted_share(row: Motions, actors: list[int]) -> float:
 
 
 def run_table(name: str, opts: TableOptions) -> dict:
-    from interagent.motion.dataset import MotionLibrary
+    from interagent.motion.library import MotionLibrary
 
     if name not in TABLES:
         raise ValueError(f"unknown table {name!r}; tables: {', '.join(TABLES)}")

@@ -18,21 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from interagent.features import Normalizer, pair_features_from_qpos
+from interagent.features import Normalizer, state_features
 from interagent.model.config import InterDiTConfig
-
-
-def extero_of(feats, kind: str) -> torch.Tensor:
-    """The exteroception of PairFeatures in the layout the model takes: (..., 2, E)."""
-    if kind == "rs":
-        return feats.rs
-    return feats.fig.reshape(*feats.fig.shape[:-3], -1)
-
-
-def state_features(qpos, qvel, kind: str) -> dict[str, torch.Tensor]:
-    """Raw states (..., 2, 35) / (..., 2, 34) -> {"p": (..., 2, 223), "e": (..., 2, E)} float32."""
-    f = pair_features_from_qpos(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64))
-    return {"p": f.proprio.float(), "e": extero_of(f, kind).float()}
 
 
 @dataclass
@@ -86,6 +73,19 @@ class Rollouts:
     @property
     def texts(self) -> list[str]:
         return sorted({t for m in self.meta for t in m["texts"]})
+
+    def spread(self, count: int) -> list[int]:
+        """`count` rollout indices spread evenly over the rollouts (all of them if fewer)."""
+        return np.linspace(0, len(self.meta) - 1, min(count, len(self.meta))).round().astype(int).tolist()
+
+
+def collection_info(folder: str | Path) -> dict | None:
+    """What made a rollout folder (from its manifest): tracker hash, collection config, counts."""
+    path = Path(folder) / "manifest.json"
+    if not path.is_file():
+        return None
+    m = json.loads(path.read_text())
+    return {k: m.get(k) for k in ("tracker_hash", "config", "motions", "rollouts", "frames")}
 
 
 class WindowSampler:

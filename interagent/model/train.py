@@ -19,14 +19,23 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from tqdm import tqdm
 
 from interagent import checkpoint
 from interagent.diffusion import CosineSchedule, q_sample
-from interagent.features import Normalizer
+from interagent.model.checkpoint import (
+    KIND,
+    check_resumable,
+    check_warm_start,
+    ema_of,
+    inter_dit_tensors,
+    load,
+    normalizers_of,
+    run_settings,
+    weights_of,
+)
 from interagent.model.config import InterDiTConfig, named_config
 from interagent.model.inter_dit import InterDiT
-
-KIND = "inter_dit"
 
 
 @dataclass(frozen=True)
@@ -136,11 +145,14 @@ class InterDiTTrainer:
             stats /= self.world
         return {"step": self.step, "loss": stats[0].item(), **{f"loss/{k}": v.item() for k, v in zip(per, stats[1:])}, "lr": lr_at(self.step - 1, self.cfg)}
 
-    def run(self, log=print, stop_after_s: float | None = None, until: int | None = None) -> dict:
+    def run(self, log=print, stop_after_s: float | None = None, until: int | None = None, progress: bool = False) -> dict:
         """Train to the end of the schedule, or to step `until` (the schedule stays the same,
-        so a later run resumes it), or for `stop_after_s` seconds."""
+        so a later run resumes it), or for `stop_after_s` seconds. With `progress` a bar with
+        the loss and an ETA replaces the log lines."""
         start, rec = time.time(), {}
-        while self.step < min(self.cfg.iterations, until or self.cfg.iterations):
+        end = min(self.cfg.iterations, until or self.cfg.iterations)
+        bar = tqdm(total=end, initial=self.step, desc="dit train", unit="step", disable=not progress or self.rank != 0)
+        while self.step < end:
             t0 = time.time()
             rec = self.train_step()
             rec["s_per_step"] = round(time.time() - t0, 3)
@@ -151,25 +163,26 @@ class InterDiTTrainer:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
                 with (self.run_dir / "log.jsonl").open("a") as f:
                     f.write(json.dumps(rec) + "\n")
+                bar.update(1)
                 if self.step % 50 == 0:
-                    log(f"step {self.step}/{self.cfg.iterations} loss {rec['loss']:.4f} lr {rec['lr']:.2e} {rec['s_per_step']:.2f} s/step")
+                    if progress:
+                        bar.set_postfix_str(f"loss {rec['loss']:.4f} lr {rec['lr']:.2e}")
+                    else:
+                        log(f"step {self.step}/{self.cfg.iterations} loss {rec['loss']:.4f} lr {rec['lr']:.2e} {rec['s_per_step']:.2f} s/step")
                 if self.step % self.cfg.save_every == 0:
                     self.save()
                 if self.cfg.snapshot_every and self.step % self.cfg.snapshot_every == 0:
                     self.save(self.run_dir / f"step_{self.step}.safetensors")
             if stop_after_s is not None and time.time() - start > stop_after_s:
                 break
+        bar.close()
         if self.rank == 0:
             self.save()
         return rec
 
     # ---- checkpoints ---------------------------------------------------------------------
     def tensors(self, with_optimizer: bool = True) -> dict[str, torch.Tensor]:
-        out = {f"model.{k}": v for k, v in self.model.state_dict().items()}
-        if self.ema is not None:
-            out |= {f"ema.{k}": v for k, v in self.ema.items()}
-        for k, n in self.sampler.norm.items():
-            out[f"norm.{k}.mean"], out[f"norm.{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
+        out = inter_dit_tensors(self.model.state_dict(), self.sampler.norm, self.ema)
         return out | (checkpoint.optimizer_tensors(self.opt) if with_optimizer else {})
 
     def meta(self) -> dict:
@@ -183,11 +196,10 @@ class InterDiTTrainer:
 
     def _resume(self) -> None:
         tensors, meta = checkpoint.load(self.run_dir / "last.safetensors", KIND)
-        if saved_config(meta) != self.model_cfg:
-            raise checkpoint.CheckpointError(f"{self.run_dir} holds a different model config; use a new --run folder")
+        check_resumable(meta, self.model_cfg, self.run_dir)
         self.model.load_state_dict(weights_of(tensors))
         if self.ema is not None:  # a run saved without an average starts one from its weights
-            self.ema = {k: tensors.get(f"ema.{k}", v).detach().clone() for k, v in self.model.state_dict().items()}
+            self.ema = ema_of(tensors, self.model.state_dict())
         checkpoint.load_optimizer(self.opt, tensors)
         self.sampler.norm = normalizers_of(tensors)  # the run's own, even on other rollouts
         self.step = meta["step"]
@@ -196,41 +208,44 @@ class InterDiTTrainer:
     def _warm_start(self, path: str | Path) -> None:
         """Start from a trained model's weights (a shipped checkpoint or a run's state) and its
         normalisers, which the weights were fitted to: new data is normalised as the old was."""
-        tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
-        sampling = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps")
-        theirs, ours = (replace(c, **{k: getattr(self.model_cfg, k) for k in sampling}) for c in (saved_config(meta), self.model_cfg))
-        if theirs != ours:
-            diff = ", ".join(f"{k}={getattr(theirs, k)!r}" for k in asdict(ours) if getattr(theirs, k) != getattr(ours, k))
-            raise checkpoint.CheckpointError(f"{path} holds another model ({diff}); start from a checkpoint of this variant")
+        tensors, meta = load(path)
+        check_warm_start(meta, self.model_cfg, path)
         self.model.load_state_dict(weights_of(tensors))
         if self.ema is not None:
             self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
         self.sampler.norm = normalizers_of(tensors)
 
 
-def weights_of(tensors: dict) -> dict[str, torch.Tensor]:
-    """The model weights stored in an Inter-DiT checkpoint, as float32 (shipped ones are half)."""
-    return {k[len("model.") :]: v.float() for k, v in tensors.items() if k.startswith("model.")}
+def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = None, run: str | None = None, action: str | None = None,
+                 lr: float | None = None, warmup: int | None = None, init: str | None = None, hold_weight: float | None = None,
+                 **settings) -> InterDiTTrainer:  # fmt: skip
+    """A trainer of the named variant (at size `base`, cpu or paper) on the pooled rollout
+    folders (default: data/rollouts/v2), in the folder `run` (default: runs/dit_<variant>).
+    An existing run is resumed with its own model config, and `lr`, `warmup`, `init` and
+    `hold_weight` left None take its own values; a new run warm-started from `init` takes that
+    checkpoint's model config. `settings` are the other TrainConfig fields (batch, iterations,
+    seed, history_noise, snapshot_every, action_weight)."""
+    from interagent import paths
+    from interagent.model.data import Rollouts, WindowSampler, collection_info
+    from interagent.model.text import make_text_encoder
 
-
-def normalizers_of(tensors: dict) -> dict[str, Normalizer]:
-    """The normalisers stored in an Inter-DiT checkpoint."""
-    return {k: Normalizer(tensors[f"norm.{k}.mean"].float().numpy(), tensors[f"norm.{k}.std"].float().numpy()) for k in ("p", "e", "a")}
-
-
-def saved_config(meta: dict) -> InterDiTConfig:
-    """The model config a checkpoint was written with (older ones, without `action`, hold
-    absolute PD targets)."""
-    return InterDiTConfig(**{"action": "absolute", **meta["model_config"]})
-
-
-def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], dict]:
-    """A trained Inter-DiT, its normalisers and metadata (for the controller and the studio)."""
-    tensors, meta = checkpoint.load(path, KIND, hint="interagent dit train")
-    cfg = saved_config(meta)
-    model = InterDiT(cfg)
-    model.load_state_dict(weights_of(tensors))
-    return model.eval(), normalizers_of(tensors), meta
+    folders = rollouts or [str(paths.rollouts_dir())]
+    data = Rollouts.load_many(folders, split="train")
+    model_cfg = named_config(variant if "-" in variant or base == "cpu" else f"{base}-{variant}")
+    if action:
+        model_cfg = replace(model_cfg, action=action)
+    run_dir = Path(run or f"runs/dit_{variant}")
+    given = {"lr": lr, "warmup": warmup, "init": init, "hold_weight": hold_weight}
+    model_cfg, own = run_settings(run_dir, model_cfg, given, asdict(TrainConfig()))
+    encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
+    table = dict(zip(data.texts, encoder.encode(data.texts)))
+    model_cfg = replace(model_cfg, text_dim=encoder.dim)
+    sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"])
+    cfg = TrainConfig(model=variant, **settings, **dict(own, init=str(own["init"])))
+    shown = [paths.shown(f) for f in folders]
+    data_info = {"rollouts": shown[0] if len(shown) == 1 else shown, "rollouts_count": len(data.meta), "hold_share": round(sampler.hold_share(), 3),
+                 "collection": collection_info(folders[0]) if len(folders) == 1 else [collection_info(f) for f in folders]}  # fmt: skip
+    return InterDiTTrainer(sampler, cfg, run_dir, data_info=data_info, model_cfg=model_cfg)
 
 
 def init_distributed() -> None:

@@ -62,6 +62,11 @@ class MotionClip:
         """MuJoCo generalised positions per frame and agent, (T, 2, 35), float64."""
         return np.concatenate([self.root_pos, self.root_quat, self.dof], axis=-1).astype(np.float64)
 
+    def summary(self) -> dict:
+        """What `motions show` prints: id, kind, texts, length and parameters."""
+        return {"clip_id": self.clip_id, "kind": self.kind, "texts": self.texts, "frames": self.num_frames,
+                "seconds": round(self.seconds, 3), "params": self.params}  # fmt: skip
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         meta = {"clip_id": self.clip_id, "kind": self.kind, "texts": self.texts, "fps": self.fps, "params": self.params}
         return {
@@ -105,3 +110,21 @@ class MotionClip:
             if isinstance(err, MotionFormatError):
                 raise
             raise MotionFormatError(f"{path}: not a readable motion clip ({err})") from err
+
+
+def clip_qvel(clip: MotionClip) -> np.ndarray:
+    """Generalised velocities (T, 2, 34) of a clip by finite differences (last frame repeated),
+    in MuJoCo's conventions: root linear velocity in the world, root angular velocity in the
+    pelvis frame, hinge rates."""
+    import torch
+
+    from interagent import rotations as R
+
+    fps = clip.fps
+    q = torch.from_numpy(clip.root_quat.astype(np.float64))
+    dq = R.quat_mul(R.quat_conj(q[:-1]), q[1:])  # pelvis-frame rotation from t to t + 1
+    ang = R.quat_to_axis_angle(dq).numpy() * fps
+    lin = np.diff(clip.root_pos.astype(np.float64), axis=0) * fps
+    dof = np.diff(clip.dof.astype(np.float64), axis=0) * fps
+    v = np.concatenate([lin, ang, dof], -1)
+    return np.concatenate([v, v[-1:]], 0)

@@ -21,6 +21,7 @@ from interagent.sim import constants as C
 SIDES = ("right", "left")
 REST_ARM = {"right": np.array([0.05, -0.12, 0.0, 0.25]), "left": np.array([0.05, 0.12, 0.0, 0.25])}
 _ARM_DOFS = {s: [f"{s}_shoulder_y", f"{s}_shoulder_x", f"{s}_shoulder_z", f"{s}_elbow"] for s in SIDES}
+FACE = np.array([0.0, 0.0, 0.44])  # the face, in the torso frame (head pivot 0.34 + 0.1)
 _LEG_DOFS = {s: [f"{s}_hip_y", f"{s}_hip_x", f"{s}_hip_z", f"{s}_knee", f"{s}_ankle_y", f"{s}_ankle_x", f"{s}_ankle_z"] for s in SIDES}
 
 
@@ -190,6 +191,19 @@ class Performer:
         if self.balance == "lipm":
             return _pendulum_offset(self.xy, feet, planted, dt / self.playback, float(np.mean(self.height)))
         return _support_shift(self.xy, self.yaw, feet, planted, dt)
+
+
+def face_to_face(t, d: float, height: float) -> tuple[Performer, Performer]:
+    """Two performers over `t` standing `d` m apart, facing each other: the actor at x = -d/2
+    facing +x, the partner at +d/2 facing -x."""
+    a = Performer(t, [-d / 2, 0.0], 0.0, height)
+    b = Performer(t, [d / 2, 0.0], np.pi, height)
+    return a, b
+
+
+def look_at_each_other(a: Performer, b: Performer) -> None:
+    a.look_at = b.torso_point(FACE)
+    b.look_at = a.torso_point(FACE)
 
 
 def _support_centre(feet, planted) -> np.ndarray:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from interagent.rules import REST_GAP
 from interagent.sim import constants as C
 
 
@@ -14,7 +15,7 @@ from interagent.sim import constants as C
 class WorldConfig:
     """How the two-humanoid world is built."""
 
-    distance: float = 1.0
+    distance: float = REST_GAP
     """Initial distance between the two pelvises along x, metres."""
     physics_hz: int = C.PHYSICS_HZ
     """Physics rate; the control rate is fixed at C.CONTROL_HZ."""
@@ -46,6 +47,14 @@ class World:
     @property
     def mass_per_agent(self) -> float:
         return float(self.model.body_subtreemass[self.agents[0].body_ids[0]])
+
+    def facts(self) -> dict:
+        """What `interagent world` prints: sizes, mass, rates, the distance and the contacts at rest."""
+        m, first = self.model, self.agents[0]
+        return {"agents": C.N_AGENTS, "bodies_per_agent": len(first.body_ids), "actuators_per_agent": first.ctrl.stop - first.ctrl.start,
+                "dof_per_agent": C.N_DOF, "mass_kg": round(self.mass_per_agent, 3), "physics_hz": round(1.0 / m.opt.timestep),
+                "control_hz": C.CONTROL_HZ, "distance_m": self.config.distance, "nq": m.nq, "nv": m.nv, "ngeom": m.ngeom,
+                "contacts_at_rest": int(self.data.ncon)}  # fmt: skip
 
     def reset(self, qpos: np.ndarray | None = None) -> None:
         """Reset to the standing pose (or to `qpos`, shape (2, 35)) with zero velocity."""

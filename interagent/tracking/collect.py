@@ -42,15 +42,14 @@ one by one; a rerun skips the shards that exist, so an interrupted collection re
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing
-import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 
 @dataclass(frozen=True)
@@ -83,10 +82,6 @@ class CollectConfig:
     """Speed range of a shove, m/s added to the pelvis."""
 
 
-def file_hash(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
 def ar1_step(state: np.ndarray, rho: float, rng: np.random.Generator) -> np.ndarray:
     """Unit-variance AR(1) noise: n_t = rho n_{t-1} + sqrt(1 - rho^2) eps_t (rho = 0: white)."""
     return rho * state + np.sqrt(1.0 - rho**2) * rng.standard_normal(state.shape)
@@ -107,126 +102,152 @@ def with_hold(clip, until_s: float):
 
 def rollout_clips(model, env_cfg, clips, cfg: CollectConfig, seed: int) -> tuple[list[dict], dict[str, int]]:
     """Run the clips (MotionClip list) until each has `rollouts` successes or `max_tries` attempts."""
-    import torch
+    return _Collection(model, env_cfg, clips, cfg, seed).run()
 
-    from interagent.tracking.env import TrackingEnv
-    from interagent.tracking.evaluate import SUCCESS_MPJPE_M
-    from interagent.tracking.reference import ReferenceBank
 
-    clips = [with_hold(c, cfg.hold_until_s) for c in clips]
-    bank = ReferenceBank.from_clips(clips)
-    n_envs = min(cfg.envs, cfg.max_tries * len(clips))
-    env = TrackingEnv(bank, replace(env_cfg, num_envs=n_envs, random_start=False), seed=seed)
-    rng = np.random.default_rng(seed)
-    kept: dict[int, list[dict]] = {c: [] for c in range(len(clips))}
-    tries = {c: 0 for c in range(len(clips))}
+class _Collection:
+    """The state of `rollout_clips`: per env the clip it rolls out (-1: none left), the record
+    of its attempt, its noise level and AR(1) noise state, its shove, and with a driver whose
+    turn it is; per clip the kept rollouts and the attempts."""
 
-    def next_clip() -> int:
-        open_ = [c for c in kept if len(kept[c]) < cfg.rollouts and tries[c] < cfg.max_tries]
-        return min(open_, key=lambda c: (len(kept[c]) + sum(1 for e in slot if e == c), tries[c])) if open_ else -1
+    def __init__(self, model, env_cfg, clips, cfg: CollectConfig, seed: int):
+        from interagent.tracking.env import TrackingEnv
+        from interagent.tracking.reference import ReferenceBank
 
-    slot = np.full(n_envs, -1)
-    rec = [None] * n_envs
-    levels = np.atleast_1d(np.asarray(cfg.noise, dtype=np.float64))
-    sigma = np.zeros((n_envs, 1, 1))
-    state = np.zeros((n_envs, 2, 28))
-    rho = float(cfg.noise_rho)
+        self.model, self.cfg, self.seed = model, cfg, seed
+        self.clips = [with_hold(c, cfg.hold_until_s) for c in clips]
+        bank = ReferenceBank.from_clips(self.clips)
+        n = self.n_envs = min(cfg.envs, cfg.max_tries * len(self.clips))
+        self.env = TrackingEnv(bank, replace(env_cfg, num_envs=n, random_start=False), seed=seed)
+        self.rng = np.random.default_rng(seed)
+        self.kept: dict[int, list[dict]] = {c: [] for c in range(len(self.clips))}
+        self.tries = {c: 0 for c in range(len(self.clips))}
+        self.slot, self.rec = np.full(n, -1), [None] * n
+        self.levels = np.atleast_1d(np.asarray(cfg.noise, dtype=np.float64))
+        self.sigma, self.state = np.zeros((n, 1, 1)), np.zeros((n, 2, 28))
+        self.planner = _driver_planner(cfg.driver, n) if cfg.driver else None
+        self.driving, self.turn_left = np.zeros(n, bool), np.zeros(n, np.int64)
+        self.push_at, self.push_v, self.push_agent = np.full(n, -1), np.zeros((n, 3)), np.zeros(n, np.int64)
 
-    planner = _driver_planner(cfg.driver, n_envs) if cfg.driver else None
-    driving = np.zeros(n_envs, bool)
-    turn_left = np.zeros(n_envs, np.int64)
-    turn = lambda k: rng.integers(int(round(cfg.drive_s[0] * 30)), int(round(cfg.drive_s[1] * 30)) + 1, size=k)  # noqa: E731
+    def turn(self, k: int) -> np.ndarray:
+        """Lengths (control steps) of k driving turns."""
+        lo, hi = self.cfg.drive_s
+        return self.rng.integers(int(round(lo * 30)), int(round(hi * 30)) + 1, size=k)
 
-    push_at = np.full(n_envs, -1)
-    push_v = np.zeros((n_envs, 3))
-    push_agent = np.zeros(n_envs, np.int64)
+    def next_clip(self) -> int:
+        """The open clip with the fewest kept and running rollouts, then the fewest attempts; -1 if none."""
+        kept, tries = self.kept, self.tries
+        open_ = [c for c in kept if len(kept[c]) < self.cfg.rollouts and tries[c] < self.cfg.max_tries]
+        return min(open_, key=lambda c: (len(kept[c]) + sum(1 for e in self.slot if e == c), tries[c])) if open_ else -1
 
-    def start(i: int) -> None:
-        c = next_clip()
-        slot[i] = c
+    def start(self, i: int) -> None:
+        """Env i's next attempt: its clip, shove, noise level and state, and driver's turn."""
+        cfg, rng, env = self.cfg, self.rng, self.env
+        c = self.next_clip()
+        self.slot[i] = c
         if c >= 0 and cfg.push_share > 0:
             pushed = rng.random() < cfg.push_share
-            push_at[i] = rng.integers(30, 181) if pushed else -1
+            self.push_at[i] = rng.integers(30, 181) if pushed else -1
             angle, speed = rng.uniform(0, 2 * np.pi), rng.uniform(*cfg.push_mps)
-            push_v[i] = speed * np.cos(angle), speed * np.sin(angle), 0.0
-            push_agent[i] = rng.integers(2)
-        if c >= 0:
-            sigma[i] = levels[tries[c] % levels.size]
-            state[i] = rng.standard_normal((2, 28))
-            tries[c] += 1
-            env.reset_envs(np.array([i]), clips=np.array([c]))
-            rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": tries[c], "noise": float(sigma[i, 0, 0]),
-                      "push": [int(push_at[i]), int(push_agent[i]), *push_v[i].round(3).tolist()] if push_at[i] >= 0 else None}
-            if planner is not None:
-                text = clips[c].texts[tries[c] % len(clips[c].texts)]
-                planner.reset_rows([i], env.qpos[i : i + 1, env.qpos_idx], env.qvel[i : i + 1, env.qvel_idx], [text], [seed * 1009 + tries[c]])
-                driving[i], turn_left[i] = rng.random() < 0.5, turn(1)[0]
+            self.push_v[i] = speed * np.cos(angle), speed * np.sin(angle), 0.0
+            self.push_agent[i] = rng.integers(2)
+        if c < 0:
+            return
+        self.sigma[i] = self.levels[self.tries[c] % self.levels.size]
+        self.state[i] = rng.standard_normal((2, 28))
+        self.tries[c] += 1
+        env.reset_envs(np.array([i]), clips=np.array([c]))
+        push = [int(self.push_at[i]), int(self.push_agent[i]), *self.push_v[i].round(3).tolist()] if self.push_at[i] >= 0 else None
+        self.rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": self.tries[c], "noise": float(self.sigma[i, 0, 0]), "push": push}
+        if self.planner is not None:
+            texts = self.clips[c].texts
+            qpos, qvel = env.qpos[i : i + 1, env.qpos_idx], env.qvel[i : i + 1, env.qvel_idx]
+            self.planner.reset_rows([i], qpos, qvel, [texts[self.tries[c] % len(texts)]], [self.seed * 1009 + self.tries[c]])
+            self.driving[i], self.turn_left[i] = rng.random() < 0.5, self.turn(1)[0]
 
-    env.pop_finished()
-    for i in range(n_envs):
-        start(i)
-    obs = env.observe()
-    while (slot >= 0).any():
-        with torch.no_grad():
-            clean = model.act(obs, deterministic=True).numpy().astype(np.float64)
-        state = ar1_step(state, rho, rng)
-        noisy = clean + sigma * state
+    def run(self) -> tuple[list[dict], dict[str, int]]:
+        import torch
+
+        env = self.env
+        env.pop_finished()
+        for i in range(self.n_envs):
+            self.start(i)
+        obs = env.observe()
+        while (self.slot >= 0).any():
+            with torch.no_grad():
+                clean = self.model.act(obs, deterministic=True).numpy().astype(np.float64)
+            obs, _, _, _, info = env.step(self.actions(clean))
+            self.after_step(info)
+            obs = env.observe()
+        return self.results()
+
+    def actions(self, clean: np.ndarray) -> np.ndarray:
+        """The step's actions (the tracker's with noise, or the driver's), with the states and
+        clean targets recorded and the shoves due applied."""
+        env, running = self.env, self.slot >= 0
+        self.state = ar1_step(self.state, float(self.cfg.noise_rho), self.rng)
+        noisy = clean + self.sigma * self.state
         qpos, qvel, target = env.qpos[:, env.qpos_idx].copy(), env.qvel[:, env.qvel_idx].copy(), env.targets(clean)
-        drive = np.flatnonzero(driving & (slot >= 0)) if planner is not None else np.zeros(0, np.int64)
+        drive = np.flatnonzero(self.driving & running) if self.planner is not None else np.zeros(0, np.int64)
         if len(drive):  # Inter-DiT's PD targets, as the tracker's residual action units
             ref = env.bank.qpos[env.bank.frame(env.clip[drive], env.t[drive] + 1)][..., 7:]
-            noisy[drive] = (np.clip(planner.targets(drive, 0), env.dof_lo, env.dof_hi) - ref) / env.cfg.action_scale
-        for i in np.flatnonzero(slot >= 0):
-            rec[i]["qpos"].append(qpos[i])
-            rec[i]["qvel"].append(qvel[i])
-            rec[i]["target"].append(target[i])
-            rec[i]["driver"].append(bool(driving[i]))
-        for i in np.flatnonzero((push_at >= 0) & (env.t - env.t0 == push_at) & (slot >= 0)):  # a shove before this step
+            noisy[drive] = (np.clip(self.planner.targets(drive, 0), env.dof_lo, env.dof_hi) - ref) / env.cfg.action_scale
+        for i in np.flatnonzero(running):
+            for k, v in (("qpos", qpos[i]), ("qvel", qvel[i]), ("target", target[i]), ("driver", bool(self.driving[i]))):
+                self.rec[i][k].append(v)
+        for i in np.flatnonzero((self.push_at >= 0) & (env.t - env.t0 == self.push_at) & running):  # a shove before this step
             qv = env.qvel[i]
-            qv[env.qvel_idx[push_agent[i]][:3]] += push_v[i]
+            qv[env.qvel_idx[self.push_agent[i]][:3]] += self.push_v[i]
             env.qvel[i] = qv
-        obs, _, _, _, info = env.step(noisy)
-        if planner is not None:
-            planner.remember(env.qpos[:, env.qpos_idx], env.qvel[:, env.qvel_idx])
-            turn_left -= 1
-            switch = turn_left <= 0
-            driving[switch] = ~driving[switch]
-            turn_left[switch] = turn(int(switch.sum()))
-            planner.plan_pos[switch] = planner.execute  # a new turn of Inter-DiT plans afresh
-        for ep, i in zip(env.pop_finished(), info.get("done_ids", [])):
-            c = slot[i]
+        return noisy
+
+    def after_step(self, info: dict) -> None:
+        """Switch the driving turns that end, keep the successful attempts that ended and start
+        the next attempts."""
+        from interagent.tracking.evaluate import SUCCESS_MPJPE_M
+
+        if self.planner is not None:
+            self.planner.remember(self.env.qpos[:, self.env.qpos_idx], self.env.qvel[:, self.env.qvel_idx])
+            self.turn_left -= 1
+            switch = self.turn_left <= 0
+            self.driving[switch] = ~self.driving[switch]
+            self.turn_left[switch] = self.turn(int(switch.sum()))
+            self.planner.plan_pos[switch] = self.planner.execute  # a new turn of Inter-DiT plans afresh
+        for ep, i in zip(self.env.pop_finished(), info.get("done_ids", [])):
+            c, rec = self.slot[i], self.rec[i]
             if c < 0:
                 continue
-            limit = SUCCESS_MPJPE_M * (2 if any(rec[i]["driver"]) else 1)
-            if not ep["failed"] and ep["mpjpe_m"] < limit and len(kept[c]) < cfg.rollouts:
-                kept[c].append({k: np.asarray(v, dtype=np.float32) for k, v in rec[i].items() if k in ("qpos", "qvel", "target")}
-                              | {"driver": np.asarray(rec[i]["driver"], dtype=np.uint8), "try": rec[i]["try"], "noise": rec[i]["noise"], "push": rec[i]["push"]})
-            start(i)
-        obs = env.observe()
-    out = []
-    for c, eps in kept.items():
-        for k, ep in enumerate(eps):
-            out.append(dict(ep, clip_id=clips[c].clip_id, kind=clips[c].kind, texts=clips[c].texts, rollout=k,
-                            hold_from_frame=clips[c].params.get("hold_from_frame")))  # fmt: skip
-    return out, {clips[c].clip_id: tries[c] for c in kept}
+            limit = SUCCESS_MPJPE_M * (2 if any(rec["driver"]) else 1)
+            if not ep["failed"] and ep["mpjpe_m"] < limit and len(self.kept[c]) < self.cfg.rollouts:
+                states = {k: np.asarray(rec[k], dtype=np.float32) for k in ("qpos", "qvel", "target")}
+                self.kept[c].append(states | {"driver": np.asarray(rec["driver"], dtype=np.uint8), **{k: rec[k] for k in ("try", "noise", "push")}})
+            self.start(i)
+
+    def results(self) -> tuple[list[dict], dict[str, int]]:
+        out = []
+        for c, eps in self.kept.items():
+            clip = self.clips[c]
+            for k, ep in enumerate(eps):
+                out.append(dict(ep, clip_id=clip.clip_id, kind=clip.kind, texts=clip.texts, rollout=k,
+                                hold_from_frame=clip.params.get("hold_from_frame")))  # fmt: skip
+        return out, {self.clips[c].clip_id: self.tries[c] for c in self.kept}
 
 
 def _driver_planner(path: str, rows: int):
     """Inter-DiT's batched sampler (batched_control.Planner) for the driving turns."""
     from interagent.batched_control import Planner
-    from interagent.model.text import make_text_encoder
-    from interagent.model.train import load_inter_dit
+    from interagent.control import checkpoint_parts
 
-    model, norms, _ = load_inter_dit(path)
-    return Planner(model, norms, make_text_encoder(model.cfg.text_encoder), rows)
+    model, norms, _, encoder = checkpoint_parts(path)
+    return Planner(model, norms, encoder, rows)
 
 
 def _shard_job(job) -> dict:
     shard, clip_ids, split_of, ckpt, motions, cfg, out_dir = job
     import torch
 
-    from interagent.cli import load_tracker
-    from interagent.motion.dataset import MotionLibrary
+    from interagent.motion.library import MotionLibrary
+    from interagent.tracking.policy import load_tracker
 
     torch.set_num_threads(1)
     path = Path(out_dir) / f"shard_{shard:04d}.npz"
@@ -264,16 +285,17 @@ def tracker_library(checkpoint_path: str | Path):
     """The motion library a tracker learnt (its data version under data/motions), whichever
     version is newest: a collection's default, so a tracker rolls out the clips it tracks."""
     from interagent import checkpoint
-    from interagent.motion.dataset import MotionLibrary
-    from interagent.tracking.ppo import KIND
+    from interagent.motion.library import MotionLibrary
+    from interagent.tracking.policy import HINT, KIND
 
-    version = checkpoint.load(checkpoint_path, KIND, hint="interagent track train")[1].get("data_version")
+    version = checkpoint.load(checkpoint_path, KIND, hint=HINT)[1].get("data_version")
     return MotionLibrary.open_version(version) if version else MotionLibrary.open_default()
 
 
 def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = CollectConfig(), splits=("train", "val", "test"),
             motions: str | None = None, workers: int = 2, limit: int | None = None, progress: bool = True) -> dict:
-    from interagent.motion.dataset import MotionLibrary
+    from interagent.checkpoint import file_hash
+    from interagent.motion.library import MotionLibrary
 
     lib = MotionLibrary.open(motions) if motions else tracker_library(checkpoint_path)
     motions = str(lib.path)
@@ -297,14 +319,9 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     manifest_path.write_text(json.dumps(dict(header, complete=False), indent=1))
     jobs = [(k, ids[i : i + cfg.clips_per_shard], split_of, str(checkpoint_path), motions, cfg, str(out_dir))
             for k, i in enumerate(range(0, len(ids), cfg.clips_per_shard))]  # fmt: skip
-    start, summaries = time.time(), []
-    with multiprocessing.get_context("spawn").Pool(max(1, workers)) as pool:  # spawned: see motion.dataset.build_dataset
-        for k, s in enumerate(pool.imap(_shard_job, jobs)):
-            summaries.append(s)
-            if progress:
-                print(f"\rshard {k + 1}/{len(jobs)} ({time.time() - start:.0f} s)", end="", file=sys.stderr)
-    if progress:
-        print(file=sys.stderr)
+    start = time.time()
+    with multiprocessing.get_context("spawn").Pool(max(1, workers)) as pool:  # spawned: see motion.library.build_dataset
+        summaries = list(tqdm(pool.imap(_shard_job, jobs), total=len(jobs), desc="collect shards", unit="shard", disable=not progress))
     kept = {c: n for s in summaries for c, n in s["kept"].items()}
     tries = {c: n for s in summaries for c, n in s["tries"].items()}
     kinds: dict[str, dict] = {}

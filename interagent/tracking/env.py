@@ -12,7 +12,7 @@ driven by one shared policy, so the policy sees 2 * num_envs samples per step.
   other agent (675), and the next reference: body position, orientation (6D) and velocity
   offsets of its own bodies (45 + 90 + 45), the other agent's reference bodies relative to its
   pelvis (45) and its reference pelvis height (1): 1124 numbers.
-* Termination: a pelvis below 0.45 m or a head below 0.7 m (a fall), or a mean body position
+* Termination: a fall (`rules.fell_from_heights`: the pelvis or the head too low), or a mean body position
   error above `max_drift` (lost track), or a blow-up (a non-finite state, or one MuJoCo
   reset as unstable); reaching the clip's last frame truncates the episode. Both agents end
   together, as they share one world.
@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from interagent import features as F
+from interagent.rules import fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState, skeleton
 from interagent.sim.scene import build_world
@@ -145,7 +146,7 @@ def assess(sim: BodyState, ref: BodyState, cfg: RewardConfig) -> tuple[dict, tor
     """Reward terms, mean body position error (N, 2) in m and fall flags (N,) of stepped
     states against their reference frames."""
     err = (sim.pos - ref.pos).norm(dim=-1).mean(-1)
-    fell = (sim.pos[:, :, 0, 2] < 0.45).any(1) | (sim.pos[:, :, HEAD, 2] < 0.7).any(1)
+    fell = fell_from_heights(sim.pos[:, :, 0, 2], sim.pos[:, :, HEAD, 2]).any(1)
     return tracking_reward(sim, ref, cfg), err, fell
 
 

@@ -60,3 +60,29 @@ def by_kind(bank: ReferenceBank, result: dict) -> dict[str, dict[str, float]]:
         "success": {k: float(np.mean([s for s, _ in v])) for k, v in sorted(kinds.items())},
         "tracked": {k: round(float(np.mean([t for _, t in v])), 3) for k, v in sorted(kinds.items())},
     }
+
+
+def evaluate_splits(checkpoint: str, splits=("train", "test"), clips: int | None = None, motions: str | None = None,
+                    kinds: list[str] | None = None) -> dict:  # fmt: skip
+    """What `track eval` prints: per split of the motion library (`clips` N spread over it, of
+    some kinds only if given) the success rate, MPJPE (None without a success), clip count and
+    the success and tracked share per kind; `mpjpe_mm` is the test split's."""
+    import math
+
+    from interagent.tracking.policy import load_tracker
+    from interagent.tracking.reference import library_bank
+
+    model, env_cfg, meta = load_tracker(checkpoint)
+    out = {"checkpoint": checkpoint, "env_steps": meta.get("env_steps")}
+    for split in splits:
+        bank, _ = library_bank(split, clips, motions, kinds)
+        res = evaluate(model, bank, env_cfg)
+        per_kind = by_kind(bank, res)
+        out[f"success_rate_{split}"] = round(res["success_rate"], 4)
+        out[f"mpjpe_mm_{split}"] = None if math.isnan(res["mpjpe_mm"]) else round(res["mpjpe_mm"], 1)
+        out[f"clips_{split}"] = res["clips"]
+        out[f"success_by_kind_{split}"] = per_kind["success"]
+        out[f"tracked_by_kind_{split}"] = per_kind["tracked"]
+    if "test" in splits:
+        out["mpjpe_mm"] = out["mpjpe_mm_test"]
+    return out

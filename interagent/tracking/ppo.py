@@ -1,7 +1,7 @@
 """PPO for the interaction tracking policy, written to be read top to bottom (after CleanRL's
 ppo_continuous_action, but importable and resumable).
 
-One Gaussian policy and one value function serve both agents: every env step gives two
+One Gaussian policy and one value function (policy.ActorCritic) serve both agents: every env step gives two
 samples. Observations are normalised with running statistics, advantages per minibatch.
 GAE bootstraps through time-limit truncations (the value of the last observation) but not
 through terminations (falls).
@@ -11,18 +11,17 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from interagent import checkpoint
-from interagent.sim import constants as C
-from interagent.tracking.env import OBS_DIM, EnvConfig, TrackingEnv
-
-KIND = "tracker"
+from interagent.tracking.env import EnvConfig, TrackingEnv
+from interagent.tracking.policy import HINT, KIND, ActorCritic
 
 
 @dataclass
@@ -56,63 +55,6 @@ class PPOConfig:
     """If set, iterations between snapshots: the full state also kept as
     `snapshots/<env steps>.safetensors`, to choose among on val or to average."""
     seed: int = 0
-
-
-class RunningNorm(nn.Module):
-    """Running mean and variance of the observations (Chan et al. parallel update)."""
-
-    def __init__(self, dim: int, clip: float = 10.0):
-        super().__init__()
-        self.register_buffer("mean", torch.zeros(dim))
-        self.register_buffer("var", torch.ones(dim))
-        self.register_buffer("count", torch.tensor(1e-4))
-        self.clip = clip
-
-    @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        x = x.reshape(-1, x.shape[-1])
-        b_mean, b_var, b_count = x.mean(0), x.var(0, unbiased=False), x.shape[0]
-        delta, total = b_mean - self.mean, self.count + b_count
-        self.mean += delta * b_count / total
-        self.var = (self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total) / total
-        self.count = total
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return ((x - self.mean) / torch.sqrt(self.var + 1e-8)).clamp(-self.clip, self.clip)
-
-
-def _mlp(sizes: list[int], out_gain: float) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        lin = nn.Linear(sizes[i], sizes[i + 1])
-        last = i == len(sizes) - 2
-        nn.init.orthogonal_(lin.weight, out_gain if last else np.sqrt(2))
-        nn.init.zeros_(lin.bias)
-        layers += [lin] if last else [lin, nn.ELU()]
-    return nn.Sequential(*layers)
-
-
-class ActorCritic(nn.Module):
-    """a = pi(s_t, s_ref_{t+1}): the observation holds both (see env.py)."""
-
-    def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = C.N_DOF, hidden=(512, 256), init_log_std: float = -1.8):
-        super().__init__()
-        self.norm = RunningNorm(obs_dim)
-        self.actor = _mlp([obs_dim, *hidden, act_dim], 0.01)
-        self.critic = _mlp([obs_dim, *hidden, 1], 1.0)
-        self.log_std = nn.Parameter(torch.full((act_dim,), init_log_std))
-
-    def dist(self, obs: torch.Tensor) -> torch.distributions.Normal:
-        mean = self.actor(self.norm(obs))
-        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
-
-    def value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.critic(self.norm(obs)).squeeze(-1)
-
-    @torch.no_grad()
-    def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        d = self.dist(obs)
-        return d.mean if deterministic else d.sample()
 
 
 def gae(rewards, values, next_values, terminated, done, gamma: float, lam: float) -> torch.Tensor:
@@ -167,12 +109,12 @@ class Trainer:
 
     # ---- checkpoints ---------------------------------------------------------------------
     def state(self) -> tuple[dict, dict]:
-        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()} | checkpoint.optimizer_tensors(self.opt)
+        tensors = checkpoint.prefixed(checkpoint.MODEL, self.model.state_dict()) | checkpoint.optimizer_tensors(self.opt)
         tensors["env.fail_rate"] = torch.from_numpy(self.env.fail_rate)
         meta = {
-            "kind": KIND, "config": _jsonable(asdict(self.cfg)), "data_version": self.data_version,
+            "kind": KIND, "config": jsonable(asdict(self.cfg)), "data_version": self.data_version,
             "iteration": self.iteration, "env_steps": self.env_steps, "lr": self.lr, "clip_ids": self.env.bank.clip_ids,
-            "rng": _jsonable(self.env.rng.bit_generator.state), "history_tail": self.history[-20:],
+            "rng": jsonable(self.env.rng.bit_generator.state), "history_tail": self.history[-20:],
             "warm_start_from": self.warm_start_from,
         }  # fmt: skip
         return tensors, meta
@@ -184,13 +126,12 @@ class Trainer:
         run on some kinds only starts from a policy of all of them); a policy of another motion
         library version is refused unless `other_library` (fine-tuning a policy onto a new
         library: its inputs are the same)."""
-        tensors, meta = checkpoint.load(path, KIND, hint="interagent track train")
+        tensors, meta = checkpoint.load(path, KIND, hint=HINT)
         version = meta.get("data_version")
         if not other_library and self.data_version and version != self.data_version:
             raise checkpoint.CheckpointError(f"{path} was trained on motion library {version!r}, this run uses {self.data_version!r}"
                                              " (--init-other-library fine-tunes it onto this one)")  # fmt: skip
-        state = {k[6:]: v.float() for k, v in tensors.items() if k.startswith("model.")}
-        self.model.load_state_dict(state, strict=False)
+        self.model.load_state_dict(checkpoint.unprefixed(checkpoint.MODEL, tensors, as_float=True), strict=False)
         if "env.fail_rate" in tensors:  # a run's full state: its curriculum carries over, clip by clip
             rates = dict(zip(meta["clip_ids"], tensors["env.fail_rate"].double().numpy()))
             self.env.fail_rate[:] = [rates.get(c, r) for c, r in zip(self.env.bank.clip_ids, self.env.fail_rate)]
@@ -215,7 +156,7 @@ class Trainer:
         tensors, meta = checkpoint.load(self.run_dir / "last.safetensors", KIND)
         if meta["clip_ids"] != self.env.bank.clip_ids:
             raise checkpoint.CheckpointError(f"checkpoint in {self.run_dir} was trained on other clips (data version {meta.get('data_version')!r}); use a new --run folder")
-        self.model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        self.model.load_state_dict(checkpoint.unprefixed(checkpoint.MODEL, tensors))
         checkpoint.load_optimizer(self.opt, tensors)
         self.env.fail_rate[:] = tensors["env.fail_rate"].numpy()
         self.env.rng.bit_generator.state = meta["rng"]
@@ -287,12 +228,15 @@ class Trainer:
         model.norm.update(obs)
         return stats
 
-    def run(self, log=print, stop_after_s: float | None = None) -> dict:
+    def run(self, log=print, stop_after_s: float | None = None, progress: bool = False) -> dict:
+        """Train to cfg.total_env_steps or for `stop_after_s` seconds, saving as it goes. With
+        `progress` a bar over the env steps (reward, MPJPE, fail rate, ETA) replaces the log lines."""
         cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.run_dir / "log.jsonl"
         start = time.time()
         episodes: list[dict] = []
+        bar = tqdm(total=cfg.total_env_steps, initial=self.env_steps, desc="track train", unit="env step", unit_scale=True, disable=not progress)
         while self.env_steps < cfg.total_env_steps:
             t0 = time.time()
             roll = self.collect()
@@ -317,36 +261,23 @@ class Trainer:
             self.history.append(rec)
             with log_path.open("a") as f:
                 f.write(json.dumps(rec) + "\n")
+            bar.update(self.env_steps - bar.n)
             if self.iteration % 5 == 0:
-                log(f"it {self.iteration} steps {self.env_steps} reward {rec['charts/reward']:.3f} mpjpe {rec['charts/mpjpe_mm']:.0f} mm "
-                    f"fail {rec.get('charts/fail_rate', float('nan')):.2f} sps {rec['charts/sps']} std {rec['charts/action_std']:.3f}")
+                line = (f"it {self.iteration} steps {self.env_steps} reward {rec['charts/reward']:.3f} mpjpe {rec['charts/mpjpe_mm']:.0f} mm "
+                        f"fail {rec.get('charts/fail_rate', float('nan')):.2f} sps {rec['charts/sps']} std {rec['charts/action_std']:.3f}")
+                if progress:
+                    bar.set_postfix_str(line.split(" reward ", 1)[1])
+                else:
+                    log(line)
             if self.iteration % cfg.save_every == 0:
                 self.save()
             if cfg.snapshot_every and self.iteration % cfg.snapshot_every == 0:
                 self.save(self.run_dir / "snapshots" / f"{self.env_steps}.safetensors")
             if stop_after_s is not None and time.time() - start > stop_after_s:
                 break
+        bar.close()
         self.save()
         return self.history[-1] if self.history else {}
-
-
-POLICY_TENSORS = ("model.actor.", "model.norm.", "model.log_std")
-"""What a shipped policy keeps of a run's state: no critic, no optimiser."""
-
-
-def average_policies(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    """The mean, tensor by tensor, of the policies of several snapshots of one run: actor
-    weights, action spread and observation statistics (stochastic weight averaging, Izmailov
-    et al. 2018: the snapshots of one run stay near one another, so their mean is a policy
-    too, often a steadier one). The observation count is the first one's."""
-    policies = [{k: v for k, v in s.items() if k.startswith(POLICY_TENSORS)} for s in states]
-    first = policies[0]
-    for i, p in enumerate(policies[1:], 1):
-        if p.keys() != first.keys() or any(p[k].shape != first[k].shape for k in p):
-            raise checkpoint.CheckpointError(f"snapshot {i} of the average holds a policy of another shape")
-    out = {k: torch.stack([p[k].float() for p in policies]).mean(0).to(first[k].dtype) for k in first}
-    out["model.norm.count"] = first["model.norm.count"]
-    return out
 
 
 def config_from_dict(d: dict) -> PPOConfig:
@@ -368,11 +299,47 @@ def config_from_dict(d: dict) -> PPOConfig:
     return PPOConfig(env=EnvConfig(**env), **out)
 
 
-def _jsonable(x):
+def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int = 2, seed: int = 0, clips: int | None = None,
+                    motions: str | None = None, kinds: list[str] | None = None, lr: float | None = None, target_kl: float | None = None,
+                    curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
+                    init_other_library: bool = False, say=print) -> Trainer:  # fmt: skip
+    """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
+    some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
+    state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor` and
+    `snapshot_every` replace the settings where given, also a resumed run's. A new run starts
+    from the policy `init` if given (`Trainer.warm_start`). `say` reports a warm start or a
+    resumption."""
+    from interagent.tracking.reference import library_bank
+
+    bank, version = library_bank("train", clips, motions, kinds)
+    last = Path(run) / "last.safetensors"
+    if last.is_file():  # resuming keeps the run's own settings; only the step budget is new
+        _, meta = checkpoint.load(last, KIND)
+        cfg = replace(config_from_dict(meta["config"]), total_env_steps=steps)
+    else:
+        cfg = PPOConfig(env=EnvConfig(num_envs=envs, threads=threads), total_env_steps=steps, seed=seed)
+    if lr is not None or target_kl is not None:  # new settings, also for a resumed run
+        cfg = replace(cfg, lr=lr if lr is not None else cfg.lr, target_kl=target_kl if target_kl is not None else cfg.target_kl)
+    if curriculum_floor is not None:
+        cfg = replace(cfg, env=replace(cfg.env, curriculum_floor=curriculum_floor))
+    if snapshot_every is not None:
+        cfg = replace(cfg, snapshot_every=snapshot_every)
+    trainer = Trainer(bank, cfg, run, data_version=version)
+    if lr is not None:
+        trainer.set_lr(lr)
+    if init and not trainer.iteration:
+        trainer.warm_start(init, other_library=init_other_library)
+        say(f"warm start from {init} ({trainer.env_steps} env steps of experience)")
+    if trainer.iteration:
+        say(f"resuming {run} at iteration {trainer.iteration} ({trainer.env_steps} env steps)")
+    return trainer
+
+
+def jsonable(x):
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.integer,)):
         return int(x)
     if isinstance(x, (np.floating,)):

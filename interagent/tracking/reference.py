@@ -11,23 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
-from interagent import rotations as R
-from interagent.motion.clip import MotionClip
+from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.sim.kinematics import forward
-
-
-def clip_qvel(clip: MotionClip) -> np.ndarray:
-    """Generalised velocities (T, 2, 34) of a clip by finite differences (last frame repeated)."""
-    fps = clip.fps
-    q = torch.from_numpy(clip.root_quat.astype(np.float64))
-    dq = R.quat_mul(R.quat_conj(q[:-1]), q[1:])  # pelvis-frame rotation from t to t + 1
-    ang = R.quat_to_axis_angle(dq).numpy() * fps
-    lin = np.diff(clip.root_pos.astype(np.float64), axis=0) * fps
-    dof = np.diff(clip.dof.astype(np.float64), axis=0) * fps
-    v = np.concatenate([lin, ang, dof], -1)
-    return np.concatenate([v, v[-1:]], 0)
 
 
 @dataclass
@@ -73,3 +59,22 @@ class ReferenceBank:
     def frame(self, clip: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Global frame index of frame t of each clip, clamped to the clip's last frame."""
         return self.start[clip] + np.minimum(t, self.length[clip] - 1)
+
+
+def library_bank(split: str, limit: int | None = None, path: str | None = None, kinds: list[str] | None = None) -> tuple[ReferenceBank, str]:
+    """The reference bank of one split of the motion library at `path` (default: the newest),
+    of some interaction kinds only if given (an unknown or empty kind is refused by name), and
+    with `limit` N clips spread evenly over the split (and so over the kinds); with the
+    library's version."""
+    from interagent.motion.library import MotionLibrary
+
+    lib = MotionLibrary.open(path) if path else MotionLibrary.open_default()
+    ids = lib.clip_ids(split)
+    if kinds:
+        by_kind = {k: lib.clip_ids(split, kind=k) for k in kinds}
+        if unknown := [k for k, v in by_kind.items() if not v]:
+            raise ValueError(f"no {split} clips of kind(s) {', '.join(unknown)} in the motion library")
+        ids = [c for v in by_kind.values() for c in v]
+    if limit and limit < len(ids):
+        ids = [ids[i] for i in np.unique(np.linspace(0, len(ids) - 1, limit).round().astype(int))]
+    return ReferenceBank.from_clips([lib.get(c) for c in ids]), lib.manifest["version"]

@@ -1,0 +1,76 @@
+"""What the commands share: the user-facing error, adding a command, the sampling flags of
+every command that drives the pair with Inter-DiT, and building its controller."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+from pathlib import Path
+
+from interagent.cli import flags
+
+
+class CliError(Exception):
+    """A user-facing error: printed without a traceback, exit status 2."""
+
+
+def add_command(parent, name: str, fn: Callable, help: str) -> argparse.ArgumentParser:
+    """A subcommand `name` of the subparsers `parent` that runs `fn(args)` (a dict to print),
+    with --json."""
+    sp = parent.add_parser(name, help=help, description=help)
+    sp.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    sp.set_defaults(fn=fn)
+    return sp
+
+
+def quiet_log(args: argparse.Namespace):
+    """A training run's log: print, or nothing with --json."""
+    return (lambda *_: None) if args.json else print
+
+
+def stop_after_s(args: argparse.Namespace) -> float | None:
+    """--hours as seconds (None: no limit)."""
+    return args.hours * 3600 if args.hours else None
+
+
+def control_args(sp: argparse.ArgumentParser) -> None:
+    """The flags of a command that drives the pair with a shipped Inter-DiT."""
+    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>)")
+    sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
+    sp.add_argument("--steps", type=flags.sample_steps, default=None, help="DDIM steps (default: the model's)")
+    sp.add_argument("--guidance", type=flags.guidance, default=None, help="classifier-free guidance scale (default: the model's own: 9 for the main model, 7 for the other shipped ones, else 3.5)")
+    sp.add_argument("--rescale", type=flags.share, default=None, help="guidance rescale phi in [0, 1] (default: the model's own, else 0)")
+    sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
+                    help="guide only the sampling steps of noise level t/T in [LO, HI] (default: the model's own, else 0 1: every step)")
+    sp.add_argument("--execute", type=flags.count, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
+    sp.add_argument("--threads", type=flags.threads, default=2)
+    sp.add_argument("--seed", type=flags.seed, default=0)
+
+
+def dit_checkpoint(args: argparse.Namespace) -> str:
+    """The checkpoint --checkpoint names, else the shipped one of --variant."""
+    from interagent import paths
+
+    return args.checkpoint or str(paths.checkpoint_dir() / f"inter_dit_{args.variant}.safetensors")
+
+
+def sampling(args: argparse.Namespace) -> dict:
+    """The sampler's settings the flags give (None: the model's own)."""
+    return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval}
+
+
+def build_controller(args: argparse.Namespace, pairs: int | None = None):
+    """The checkpoint's closed loop with the sampling flags: a `Controller`, or a
+    `BatchedController` of `pairs` pairs; a missing checkpoint's error names --variant."""
+    from interagent.batched_control import BatchedController
+    from interagent.control import Controller
+
+    path = dit_checkpoint(args)
+    try:
+        if pairs is None:
+            return Controller.from_checkpoint(path, seed=args.seed, **sampling(args))
+        return BatchedController.from_checkpoint(path, pairs=pairs, threads=args.threads, **sampling(args))
+    except FileNotFoundError as err:
+        if Path(path).is_file():
+            raise
+        raise FileNotFoundError(f"{err} --variant {args.variant}") from err

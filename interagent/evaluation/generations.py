@@ -1,0 +1,73 @@
+"""A variant's closed-loop episodes for the evaluation tables, cached on disk
+(`data/generations/<variant>-<checkpoint hash>/`, one file per prompt, start gap, seed, length
+and pinned agent), so that a rerun only runs what is missing."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from interagent import paths
+from interagent.checkpoint import file_hash
+
+
+@lru_cache(maxsize=2)
+def _controller(checkpoint: str, pairs: int):
+    import torch
+
+    from interagent.batched_control import BatchedController
+
+    torch.set_num_threads(2)
+    return BatchedController.from_checkpoint(checkpoint, pairs=pairs)
+
+
+@lru_cache(maxsize=1)
+def _library():
+    from interagent.motion.library import MotionLibrary
+
+    return MotionLibrary.open_default()
+
+
+def _read_cached(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return {"qpos": z["qpos"], **json.loads(bytes(z["info"]).decode())}
+
+
+def _write_cached(path: Path, qpos: np.ndarray, info: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, qpos=np.asarray(qpos, dtype=np.float32), info=np.frombuffer(json.dumps(info).encode(), np.uint8))
+    tmp.rename(path)
+
+
+def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, progress: bool = True, name: str = "") -> list[dict]:
+    """Episodes of `seconds` for (text, start gap, seed[, pin]) prompts, from the cache where
+    present, the missing ones `pairs` at a time in one batched closed loop
+    (batched_control.py); pin: (agent, clip id) replayed by that agent."""
+    from interagent.batched_control import Job, run_jobs
+
+    ckpt = str(checkpoint)
+    folder = paths.data_dir() / "generations" / f"{Path(ckpt).stem}-{file_hash(ckpt, 12)}"
+    jobs, files = [], []
+    for text, gap, seed, *pin in prompts:
+        pin = tuple(pin[0]) if pin and pin[0] is not None else None
+        key = hashlib.sha1(json.dumps([text, round(gap, 3), seed, seconds] + ([list(pin)] if pin else [])).encode()).hexdigest()[:16]
+        jobs.append((text, round(gap, 3), seed, pin))
+        files.append(folder / f"{key}.npz")
+    todo = [i for i, f in enumerate(files) if not f.is_file()]
+    if todo:
+        lib = _library() if any(jobs[i][3] for i in todo) else None
+        batch = [Job(jobs[i][0], jobs[i][1], jobs[i][2], (jobs[i][3][0], lib.get(jobs[i][3][1])) if jobs[i][3] else None) for i in todo]
+
+        def save(k: int, res: dict) -> None:
+            text, gap, seed, pin = jobs[todo[k]]
+            info = {"fell": bool(res["unstable"] or res["fell"]), "rtf": res["rtf"], "batch_rtf": res["batch_rtf"], "text": text, "gap": gap, "seed": seed,
+                    "pin": list(pin) if pin else None}  # fmt: skip
+            _write_cached(files[todo[k]], res["qpos"], info)
+
+        run_jobs(_controller(ckpt, min(pairs, len(todo))), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
+    return [_read_cached(f) for f in files]

@@ -1,0 +1,180 @@
+"""Inter-DiT checkpoints: what a run's state or a shipped model holds (the weights, their
+moving average, the normalisers, the model config in the metadata), loading one, shipping a
+run (`dit export`), and what a resumed or warm-started run takes from its checkpoint.
+
+A run's state (`runs/<run>/last.safetensors`) also holds the optimiser; a shipped model
+(`checkpoints/inter_dit_<variant>.safetensors`) holds one set of weights, maybe in float16,
+under the same names as a run's raw weights.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import torch
+
+from interagent import checkpoint
+from interagent.checkpoint import EMA, MODEL, NORM
+from interagent.features import Normalizer
+from interagent.model.config import InterDiTConfig
+from interagent.model.inter_dit import InterDiT
+
+KIND = "inter_dit"
+"""The kind an Inter-DiT checkpoint's metadata names."""
+HINT = "interagent dit train"
+"""How to make an Inter-DiT checkpoint (named when one is missing)."""
+MODALITIES = ("p", "e", "a")
+"""The normalised streams: proprioception, exteroception, actions."""
+SAMPLING = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps")
+"""The model config's sampling defaults: a warm start may differ in these, not in the model."""
+
+
+def load(path: str | Path) -> tuple[dict[str, torch.Tensor], dict]:
+    """The tensors and metadata of an Inter-DiT checkpoint (a run's state or a shipped model)."""
+    return checkpoint.load(path, KIND, hint=HINT)
+
+
+def inter_dit_tensors(weights: dict, norms: dict[str, Normalizer], ema: dict | None = None) -> dict[str, torch.Tensor]:
+    """A checkpoint's tensors: the model's weights (a state dict), their moving average if
+    kept, and the normalisers."""
+    out = checkpoint.prefixed(MODEL, weights)
+    if ema is not None:
+        out |= checkpoint.prefixed(EMA, ema)
+    for k, n in norms.items():
+        out[f"{NORM}{k}.mean"], out[f"{NORM}{k}.std"] = torch.from_numpy(n.mean), torch.from_numpy(n.std)
+    return out
+
+
+def weights_of(tensors: dict) -> dict[str, torch.Tensor]:
+    """The model weights stored in an Inter-DiT checkpoint, as float32 (shipped ones are half)."""
+    return checkpoint.unprefixed(MODEL, tensors, as_float=True)
+
+
+def ema_of(tensors: dict, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The moving average of the weights stored in a run's state, as copies; a weight it has no
+    average of (a run saved without one) starts from `state`'s."""
+    return {k: tensors.get(f"{EMA}{k}", v).detach().clone() for k, v in state.items()}
+
+
+def normalizers_of(tensors: dict) -> dict[str, Normalizer]:
+    """The normalisers stored in an Inter-DiT checkpoint."""
+    return {k: Normalizer(tensors[f"{NORM}{k}.mean"].float().numpy(), tensors[f"{NORM}{k}.std"].float().numpy()) for k in MODALITIES}
+
+
+def saved_config(meta: dict) -> InterDiTConfig:
+    """The model config a checkpoint was written with (older ones, without `action`, hold
+    absolute PD targets)."""
+    return InterDiTConfig(**{"action": "absolute", **meta["model_config"]})
+
+
+def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], dict]:
+    """A trained Inter-DiT, its normalisers and metadata (for the controllers and the studio)."""
+    tensors, meta = load(path)
+    model = InterDiT(saved_config(meta))
+    model.load_state_dict(weights_of(tensors))
+    return model.eval(), normalizers_of(tensors), meta
+
+
+# ---- resuming and warm starts ------------------------------------------------------------------
+
+
+def check_resumable(meta: dict, model_cfg: InterDiTConfig, run_dir: str | Path) -> None:
+    """Refuse to resume a run's state of another model config."""
+    if saved_config(meta) != model_cfg:
+        raise checkpoint.CheckpointError(f"{run_dir} holds a different model config; use a new --run folder")
+
+
+def check_warm_start(meta: dict, model_cfg: InterDiTConfig, path: str | Path) -> None:
+    """Refuse a warm start from a checkpoint of another model, naming the settings that differ
+    (the sampling defaults may differ)."""
+    theirs, ours = (replace(c, **{k: getattr(model_cfg, k) for k in SAMPLING}) for c in (saved_config(meta), model_cfg))
+    if theirs != ours:
+        diff = ", ".join(f"{k}={getattr(theirs, k)!r}" for k in asdict(ours) if getattr(theirs, k) != getattr(ours, k))
+        raise checkpoint.CheckpointError(f"{path} holds another model ({diff}); start from a checkpoint of this variant")
+
+
+def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, defaults: dict) -> tuple[InterDiTConfig, dict]:
+    """The model config and training settings of a run: a run folder that holds a state is
+    resumed with its own model config, and each setting of `given` left None takes the run's
+    own value; a new run warm-started from `given["init"]` takes that checkpoint's model
+    config. Other settings left None take `defaults` (the TrainConfig's)."""
+    last = Path(run_dir) / "last.safetensors"
+    resuming = last.is_file()
+    source = last if resuming else given.get("init")
+    saved = {}
+    if source:
+        meta = load(source)[1]
+        model_cfg = saved_config(meta)
+        saved = meta.get("train_config", {}) if resuming else {}
+    return model_cfg, {k: v if v is not None else saved.get(k, defaults[k]) for k, v in given.items()}
+
+
+# ---- shipping ----------------------------------------------------------------------------------
+
+
+def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weights: str = "ema", quality: str | Path | None = None,
+                     guidance: float | None = None, rescale: float | None = None, guidance_interval=None) -> dict:  # fmt: skip
+    """Ship a run: the model's weights (`weights` "ema": their moving average, "raw": the last
+    ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
+    measured figures of the JSON file `quality` if given, and the sampling defaults the model
+    ships with (guidance scale, rescale, interval; else the run's). `run` is a run folder (its
+    last state) or one of its checkpoint files."""
+    from interagent.model.data import collection_info
+
+    source = Path(run) if Path(run).is_file() else Path(run) / "last.safetensors"
+    tensors, meta = load(source)
+    prefix = EMA if weights == "ema" else MODEL
+    if not any(k.startswith(prefix) for k in tensors):
+        raise checkpoint.CheckpointError(f"{source} holds no {weights} weights (a run trained with ema 0); use --weights raw")
+    shipped_weights = checkpoint.prefixed(MODEL, checkpoint.unprefixed(prefix, tensors))  # the average ships as the weights
+    keep = {k: v.half() if half and v.is_floating_point() else v for k, v in shipped_weights.items()}
+    keep |= {k: v for k, v in tensors.items() if k.startswith(NORM)}
+    figures = json.loads(Path(quality).read_text()) if quality else {}
+    data = meta.get("data") or {}
+    if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
+        meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
+    sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval}
+    meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
+    checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, source_run=str(run), weights=weights))
+    return {"out": out, "bytes": Path(out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if half else torch.float32)}
+
+
+# ---- loaded once -------------------------------------------------------------------------------
+
+
+class LoadedModels:
+    """Inter-DiT checkpoints and their text encoders, each loaded once and kept (thread-safe):
+    what the controllers of one checkpoint share. `models` / `encoders` / `lock` let a caller
+    keep them in its own dicts."""
+
+    def __init__(self, models: dict | None = None, encoders: dict | None = None, lock=None):
+        self.models = {} if models is None else models
+        self.encoders = {} if encoders is None else encoders
+        self.lock = lock if lock is not None else threading.Lock()
+
+    def get(self, path: str | Path, progress=None) -> tuple[InterDiT, dict[str, Normalizer], dict, object]:
+        """The model, normalisers, metadata and text encoder of the checkpoint at `path`;
+        `progress(fraction, text)` hears of what is loaded."""
+        from interagent.model.text import make_text_encoder
+
+        progress = progress or (lambda fraction, text: None)
+        key = str(path)
+        with self.lock:
+            if key not in self.models:
+                progress(0.2, f"loading {checkpoint_name(path)} weights")
+                self.models[key] = load_inter_dit(path)
+            model, norms, meta = self.models[key]
+            name = model.cfg.text_encoder
+            if name not in self.encoders:
+                progress(0.6, f"loading the {name} text encoder")
+                self.encoders[name] = make_text_encoder(name)
+        return model, norms, meta, self.encoders[name]
+
+
+def checkpoint_name(path: str | Path) -> str:
+    """How a checkpoint is named to the user: its variant for a shipped one
+    (`inter_dit_<variant>.safetensors`), else its file name's stem."""
+    return Path(path).stem.removeprefix("inter_dit_")

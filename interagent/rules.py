@@ -1,0 +1,63 @@
+"""The rules every layer shares, each defined once: what counts as a fall, what a prompt may
+be, where an episode may start and how long it may last, and what the sampler accepts.
+
+The tracking env, the controllers (single and batched), the live session, the studio and the
+command line all read these; nothing else restates them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FALL_PELVIS_M = 0.45
+"""A humanoid has fallen once its pelvis is below this height (m)..."""
+FALL_HEAD_M = 0.7
+"""...or its head below this one (m)."""
+
+
+def fell_from_heights(pelvis_z, head_z):
+    """The fall rule: pelvis below FALL_PELVIS_M or head below FALL_HEAD_M. Works on floats,
+    numpy arrays and torch tensors alike (element-wise)."""
+    if isinstance(pelvis_z, (int, float, np.floating, list, tuple)):
+        pelvis_z, head_z = np.asarray(pelvis_z), np.asarray(head_z)
+    return (pelvis_z < FALL_PELVIS_M) | (head_z < FALL_HEAD_M)
+
+
+MAX_PROMPT_CHARS = 300
+
+
+def check_prompt(text) -> str:
+    """The prompt, stripped; a TypeError for anything but a str, a ValueError for an empty or
+    over-long one (more than MAX_PROMPT_CHARS characters)."""
+    if not isinstance(text, str):
+        raise TypeError(f"a prompt must be text, got {type(text).__name__}")
+    text = text.strip()
+    if not text:
+        raise ValueError("the prompt is empty: type what the two people should do")
+    if len(text) > MAX_PROMPT_CHARS:
+        raise ValueError(f"the prompt has {len(text)} characters; at most {MAX_PROMPT_CHARS} are allowed")
+    return text
+
+
+REST_GAP = 1.0
+"""Metres between the pelvises where an episode starts unless told otherwise."""
+GAP_RANGE = (0.4, 4.0)
+"""Start gaps allowed (m): the bodies overlap closer; the data's clips never start further apart."""
+
+
+def checked_gap(gap) -> float:
+    """A start gap in metres, refused outside GAP_RANGE."""
+    if isinstance(gap, bool) or not isinstance(gap, (int, float, np.floating, np.integer)):
+        raise TypeError(f"the start gap must be a number of metres, got {type(gap).__name__}")
+    gap = float(gap)
+    if not np.isfinite(gap) or not GAP_RANGE[0] <= gap <= GAP_RANGE[1]:
+        raise ValueError(f"the start gap must be {GAP_RANGE[0]}-{GAP_RANGE[1]} m, got {gap}")
+    return gap
+
+
+MAX_EPISODE_S = 600.0
+"""The longest single episode a command simulates (s)."""
+MAX_GUIDANCE = 50.0
+"""The largest classifier-free guidance scale a controller accepts (the models use 3.5-9)."""
+MAX_SAMPLE_STEPS = 1000
+"""The most DDIM steps a sampling may take (the models train on 1000 noise levels)."""

@@ -1,0 +1,227 @@
+"""The live player: Inter-DiT variants loaded into a LiveSession (interagent/session.py) and
+played from its display cursor, with the panel's live figures and the edge-share plot."""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from interagent.motion.clip import MotionClip
+from interagent.rules import check_prompt
+from interagent.session import LiveRun, LiveSession
+from interagent.sig_edges import select_attention
+from interagent.sim import constants as C
+from ui.gui import BODY_PARTS, StudioGui, edge_choice, no_checkpoint_message
+from ui.stage import PAIR_OFFSET
+from ui.variants import VariantStore
+
+PLOT_SECONDS = 10.0
+FIGURE_ROWS = (
+    ("real-time factor", lambda f: f["rtf"]), ("floating (mm)", lambda f: f["floating_mm"]),
+    ("skating (mm/frame)", lambda f: f["skating_mm"]), ("jerk (m/s³)", lambda f: f["jerk"]), ("simulated (s)", lambda f: f["seconds"]),
+)  # fmt: skip
+
+
+def slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")[:40] or "episode"
+
+
+def fell(figures: dict) -> str:
+    return ", ".join(f"agent {a} at {t} s" for a, t in enumerate(figures["fell_at_s"]) if t is not None) or "no"
+
+
+class LivePlayer:
+    """The live session (none until the first Run), its loading and its pin. `say(text, error)`
+    puts a message in the page."""
+
+    mode = "live"
+
+    def __init__(self, gui: StudioGui, variants: VariantStore, seed: int, say: Callable[..., None]):
+        self.gui, self.variants, self.seed, self.say = gui, variants, seed, say
+        self.session: LiveSession | None = None
+        self._key: tuple | None = None
+        self.loading = False
+        self._acc = 0.0
+        self._shown: tuple | None = None
+        self._last_figures = 0.0
+        self.recent: list[str] = []
+        self.pinned_agent: int | None = None
+        self.pin_clip: MotionClip | None = None
+
+    # ---- the Player interface ----------------------------------------------------------
+    @property
+    def frame(self) -> int:
+        return self.session.cursor if self.session is not None else 0
+
+    @property
+    def grey_agent(self) -> int | None:
+        return self.pinned_agent
+
+    @property
+    def halted(self) -> bool:
+        """The session stopped by itself (unstable and reset, full, failed) and all of it is shown."""
+        s = self.session
+        return s is not None and s.prompt is not None and not s.running and s.cursor >= s.head - 1
+
+    def pairs(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        s = self.session
+        return [s.frame(r, s.cursor) for r in range(len(s.runs))]
+
+    def root_xy(self) -> np.ndarray:
+        """Every pair's start, pair b at its offset."""
+        s = self.session
+        return np.stack([s.frame(r, 0)[0][:, :2] + PAIR_OFFSET[:2] * r for r in range(len(s.runs))])
+
+    def tick(self, dt: float, playing: bool, speed: float) -> bool:
+        s = self.session
+        if s is None:
+            return False
+        if playing:
+            self._acc += dt * speed * C.CONTROL_HZ
+            n = int(self._acc)
+            before = s.cursor
+            s.advance_cursor(n)
+            self._acc = self._acc - n if s.cursor - before == n else 0.0
+        shown = (s.cursor, s.head if s.cursor >= s.head - 1 else -1)
+        redraw, self._shown = shown != self._shown, shown
+        if time.monotonic() - self._last_figures > 0.5:
+            self._last_figures = time.monotonic()
+            self.update_panel()
+        return redraw
+
+    def seek(self, frame: int) -> None:
+        self.session.seek(frame)
+
+    def step(self) -> None:
+        self.session.step_once()
+
+    def restart(self) -> bool:
+        self.session.reset()
+        return True
+
+    def set_running(self, running: bool) -> None:
+        if self.session is not None:
+            self.session.set_running(running)
+
+    def leave(self) -> None:
+        self.set_running(False)
+
+    # ---- going live ----------------------------------------------------------------------
+    def wanted_variants(self) -> tuple[str, ...]:
+        a = self.gui.variant.value
+        return (a, self.gui.variant_b.value) if self.gui.compare.value else (a,)
+
+    def run(self, text, on_ready: Callable[[str], None]) -> bool:
+        """Check the prompt; call on_ready(prompt) once the wanted variants are loaded (in a
+        loading thread where they are not yet). False, with a message, where it cannot run."""
+        try:
+            text = check_prompt(text)
+        except (TypeError, ValueError) as err:
+            self.say(f"**Cannot run:** {err}.", error=True)
+            return False
+        if not self.variants.names():
+            self.say(no_checkpoint_message(self.variants), error=True)
+            return False
+        if self.loading:
+            self.say("Still loading the model; one moment.", error=True)
+            return False
+        key = self.wanted_variants()
+        if self.session is None or self._key != key:
+            self.loading = True
+            threading.Thread(target=self._load_and_run, args=(key, text, on_ready), name="studio-load", daemon=True).start()
+            return True
+        on_ready(text)
+        return True
+
+    def _load_and_run(self, key: tuple, text: str, on_ready: Callable[[str], None]) -> None:
+        bar = self.gui.loading
+        bar.visible, bar.value = True, 5.0
+        try:
+            runs = []
+            for i, name in enumerate(key):
+                def progress(fraction, what, i=i):
+                    bar.value = 100.0 * (i + fraction) / len(key)
+                    self.say(f"Loading: {what}…")
+                runs.append(LiveRun(name, self.variants.controller(name, seed=self.seed, progress=progress, start_gap=self.gui.start_gap.value)))
+            old, self.session = self.session, LiveSession(runs)
+            if old is not None:
+                old.close()
+            self._key = key
+            if self.pinned_agent is not None:
+                self.session.pin(self.pinned_agent, self.pin_clip)
+            self.say("")
+            on_ready(text)
+        except Exception as err:  # noqa: BLE001  a missing or corrupt checkpoint: say so, keep the studio usable
+            self.say(f"**Cannot load the model:** {err}", error=True)
+        finally:
+            bar.visible = False
+            self.loading = False
+
+    def start_prompt(self, text: str) -> None:
+        """The loaded session acts `text` out; the prompt joins the recent ones."""
+        self.session.set_prompt(text)
+        self.gui.prompt.value = text
+        if text in self.recent:
+            self.recent.remove(text)
+        self.recent.insert(0, text)
+        self.recent = self.recent[:10]
+        self.gui.recent.options = self.recent
+        self.gui.info.content = f"**Live:** {' vs '.join(self.session.names)}"
+        self._shown = None
+
+    # ---- commands ------------------------------------------------------------------------
+    def set_guidance(self, value: float) -> None:
+        if self.session is not None:
+            self.session.set_guidance(value)
+
+    def set_start_gap(self, value: float) -> bool:
+        """True when the session's start gap changed (a new session takes the slider's value)."""
+        return self.session is not None and self.session.set_start_gap(float(value))
+
+    def pin(self, agent: int | None, clip: MotionClip | None) -> None:
+        self.pinned_agent, self.pin_clip = agent, clip
+        if self.session is not None:
+            self.session.pin(agent, clip)
+
+    def last_episode(self) -> MotionClip | None:
+        return self.session.episode_clip("last episode") if self.session is not None else None
+
+    def save(self, folder: Path) -> list[Path]:
+        """Every run's episode in `folder` (none before the first frame)."""
+        if self.session is None or self.session.head == 0:
+            return []
+        stem = f"{time.strftime('%Y%m%d-%H%M%S')}-{slug(self.session.prompt or '')}"
+        return self.session.save(folder, stem, seed=self.seed)
+
+    # ---- the panel -----------------------------------------------------------------------
+    def update_panel(self) -> None:
+        """The live figures, the session's news, the timeline's length and the edge-share plot."""
+        s = self.session
+        figs = s.figures()
+        rows = ["| | " + " | ".join(s.names) + " |", "|---|" + "---|" * len(s.runs)]
+        for label, fn in (("fallen", fell), *FIGURE_ROWS):
+            rows.append(f"| {label} | " + " | ".join(str(fn(f)) for f in figs) + " |")
+        self.gui.figures.content = "\n".join(rows)
+        message = s.take_message()
+        if message:
+            self.say(message, error=True)
+        self.gui.frame.max = max(s.head - 1, 1)
+        self._plot_shares()
+
+    def _plot_shares(self) -> None:
+        """The partner-body-part share of the kept weight over the last seconds."""
+        first, attention = self.session.recent_attention(int(PLOT_SECONDS * C.CONTROL_HZ))
+        if len(attention) < 2:
+            return
+        choice = edge_choice(self.gui)
+        att = np.stack([select_attention(a, choice["layer"], choice["head"]) for a in attention]).astype(np.float32)
+        att = att[:, list(choice["agents"])].sum(1)  # (n, own j, other i)
+        per_part = np.stack([att[:, :, list(idx)].sum((1, 2)) for idx in BODY_PARTS.values()], 1)
+        share = per_part / np.maximum(per_part.sum(1, keepdims=True), 1e-9)
+        t = (np.arange(first, first + len(attention)) / C.CONTROL_HZ).astype(np.float64)
+        self.gui.mass_plot.data = (t, *share.T.astype(np.float64))
