@@ -27,7 +27,7 @@ class _Text:
         return torch.stack([torch.randn(384, generator=torch.Generator().manual_seed(sum(map(ord, t)))) for t in texts])
 
 
-def _controller(seed=0, name="sig3"):
+def tiny_controller(seed=0, name="sig3"):
     cfg = replace(named_config(name), **TINY)
     torch.manual_seed(3)
     model = InterDiT(cfg).eval()
@@ -42,7 +42,7 @@ def _controller(seed=0, name="sig3"):
 def test_closed_loop_runs_records_and_is_deterministic():
     results, eps = [], []
     for _ in range(2):
-        c = _controller(seed=4)
+        c = tiny_controller(seed=4)
         results.append(run_episode(c, "two people shake hands.", 1.0))
         eps.append(c.episode)
     assert results[0]["steps"] == 30 and not results[0]["unstable"]
@@ -55,7 +55,7 @@ def test_closed_loop_runs_records_and_is_deterministic():
 
 
 def test_reset_with_the_same_seed_repeats_the_episode_and_a_push_is_recorded():
-    c = _controller(seed=2)
+    c = tiny_controller(seed=2)
     run_episode(c, "two people hug.", 0.3)
     first = np.asarray(c.episode.qpos)
     c.reset()
@@ -73,7 +73,7 @@ def test_reset_with_the_same_seed_repeats_the_episode_and_a_push_is_recorded():
 
 
 def test_a_new_prompt_switches_the_behaviour():
-    a, b = _controller(), _controller()
+    a, b = tiny_controller(), tiny_controller()
     run_episode(a, "two people hug.", 0.5)
     run_episode(b, "two people hug.", 0.5)
     a.set_prompt("one person kicks the other.")
@@ -86,7 +86,7 @@ def test_a_new_prompt_switches_the_behaviour():
 
 def test_reactive_mode_replays_the_pinned_agent():
     clip, _ = G.generate("wave", G.sample_params("wave", np.random.default_rng(0)), "w", [])
-    c = _controller()
+    c = tiny_controller()
     c.pin(1, clip)
     c.reset(clip.qpos()[0])
     run_episode(c, "one person waves back.", 0.5)
@@ -95,7 +95,7 @@ def test_reactive_mode_replays_the_pinned_agent():
 
 
 def test_prompt_errors_are_named():
-    c = _controller()
+    c = tiny_controller()
     with pytest.raises(ValueError, match="empty"):
         c.set_prompt("   ")
     with pytest.raises(TypeError, match="must be text"):
@@ -108,7 +108,7 @@ def test_prompt_errors_are_named():
 
 
 def test_episode_round_trip_and_corrupt_file(tmp_path):
-    c = _controller()
+    c = tiny_controller()
     run_episode(c, "two people bow.", 0.3)
     c.episode.save(tmp_path / "ep.npz")
     back = Episode.load(tmp_path / "ep.npz")
@@ -135,7 +135,7 @@ def save_tiny_checkpoint(path, name="sig3"):
     from interagent import checkpoint
     from interagent.model.checkpoint import KIND, inter_dit_tensors
 
-    c = _controller(name=name)
+    c = tiny_controller(name=name)
     checkpoint.save(path, inter_dit_tensors(c.model.state_dict(), c.norms), {"kind": KIND, "model_config": asdict(c.cfg), "step": 0})
 
 
@@ -168,14 +168,14 @@ def test_predicted_actions_are_decoded_as_the_model_was_trained(action):
 
 
 def test_the_closed_loop_starts_in_the_rest_pose_of_the_clips():
-    c = _controller()
+    c = tiny_controller()
     np.testing.assert_allclose(c.history[-1][0], rest_pair_qpos(), atol=1e-9)
 
 
 def test_an_episode_starts_at_the_gap_asked_for_and_keeps_it_on_reset():
     from interagent.metrics import pelvis_gap
 
-    c = _controller()
+    c = tiny_controller()
     assert pelvis_gap(c.history[-1][0]) == pytest.approx(1.0, abs=1e-6)
     c.reset(start_gap=2.8)  # where the approach clips start
     np.testing.assert_allclose(c.history[-1][0], rest_pair_qpos(2.8), atol=1e-9)

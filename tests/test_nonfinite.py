@@ -10,27 +10,27 @@ import torch
 
 from interagent.batched_control import BatchedController, Job
 from interagent.control import Controller
-from tests.test_control import _controller
+from test_control import tiny_controller
 
 torch.set_num_threads(1)
 
 
 @pytest.mark.parametrize("guidance", [math.nan, math.inf, -1.0, 1e6])
 def test_a_guidance_scale_that_is_not_a_sane_number_is_refused(guidance):
-    c = _controller()
+    c = tiny_controller()
     with pytest.raises(ValueError, match="guidance scale"):
         Controller(c.model, c.norms, c.text_encoder, guidance=guidance)
 
 
 @pytest.mark.parametrize("steps", [0, -3, 2.5])
 def test_sampler_steps_must_be_a_whole_positive_number(steps):
-    c = _controller()
+    c = tiny_controller()
     with pytest.raises(ValueError, match="steps"):
         Controller(c.model, c.norms, c.text_encoder, steps=steps)
 
 
 def test_non_finite_sampled_actions_are_reported_unstable_and_not_executed():
-    c = _controller()
+    c = tiny_controller()
     c.set_prompt("two people shake hands.")
     for _ in range(3):
         assert not c.step().unstable
@@ -44,7 +44,7 @@ def test_non_finite_sampled_actions_are_reported_unstable_and_not_executed():
 
 
 def test_the_batched_loop_stops_only_the_pair_whose_actions_are_not_finite(monkeypatch):
-    c = _controller()
+    c = tiny_controller()
     batch = BatchedController(c.model, c.norms, c.text_encoder, pairs=2, execute=c.execute, threads=1)
     targets = batch.planner.targets
 

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 import pytest
-from test_control import _controller
+from test_control import tiny_controller
 
 from interagent.rules import MAX_PROMPT_CHARS, check_prompt
 from interagent.session import ENGLISH_ONLY, LiveRun, LiveSession, english_only_notice
@@ -24,7 +24,7 @@ def session():
     made = []
 
     def make(runs=1, **kw):
-        s = LiveSession([LiveRun(f"r{i}", _controller(seed=5)) for i in range(runs)], **kw)
+        s = LiveSession([LiveRun(f"r{i}", tiny_controller(seed=5)) for i in range(runs)], **kw)
         made.append(s)
         return s
 

@@ -69,26 +69,20 @@ def _act(app, rng: random.Random, errors: list, counts: dict) -> None:
         errors.append(f"{what}: {type(err).__name__}: {err}")
 
 
-def soak(minutes: float = 30.0, tabs: int = 5, variant: str = "sig3", every_s: float = 4.0, seed: int = 0, threads: int = 2,
-         log=print, variants=None, source=None) -> dict:  # fmt: skip
-    """Run the soak for `minutes` with `tabs` clients (the shipped checkpoints and the motion
-    library unless `variants` / `source` are given); returns `report`'s figures."""
-    import torch
-
+def _studio(variants, source, errors: list):
+    """The studio on a free port, its display errors also written to `errors`."""
     from interagent.motion.library import MotionLibrary, PreviewLibrary
     from ui.bench import free_port
     from ui.studio import create_studio
     from ui.variants import VariantStore
 
-    torch.set_num_threads(threads)
     if source is None:
         try:
             source = MotionLibrary.open_default()
         except FileNotFoundError:
             source = PreviewLibrary()
-    port, proc, rng = free_port(), psutil.Process(), random.Random(seed)
+    port = free_port()
     app = create_studio(source, port=port, verbose=False, variants=variants or VariantStore())
-    errors: list[str] = []
     said = app.say
 
     def say(text: str, error: bool = False) -> None:  # display errors are findings; refusals of bad input are not
@@ -97,21 +91,38 @@ def soak(minutes: float = 30.0, tabs: int = 5, variant: str = "sig3", every_s: f
         said(text, error)
 
     app.say = say
-    stop = threading.Event()
+    return app, port
+
+
+def _go_live(app, variant: str) -> None:
+    """Run the first prompt and wait until the pair moves (the model and the text encoder load first)."""
+    app.gui.variant.value = variant
+    if not app.run_prompt(GOOD[0]):
+        raise RuntimeError(app.gui.status.content)
+    deadline = time.monotonic() + 180
+    while (app.session is None or app.session.head < 2) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if app.session is None:
+        raise RuntimeError(f"the studio did not go live: {app.gui.status.content}")
+
+
+def soak(minutes: float = 30.0, tabs: int = 5, variant: str = "sig3", every_s: float = 4.0, seed: int = 0, threads: int = 2,
+         log=print, variants=None, source=None) -> dict:  # fmt: skip
+    """Run the soak for `minutes` with `tabs` clients (the shipped checkpoints and the motion
+    library unless `variants` / `source` are given); returns `report`'s figures."""
+    import torch
+
+    torch.set_num_threads(threads)
+    errors: list[str] = []
+    app, port = _studio(variants, source, errors)
+    proc, rng, stop = psutil.Process(), random.Random(seed), threading.Event()
     stats = [{"connections": 0, "frames": 0, "seconds": 0.0, "slowest_fps": float("inf")} for _ in range(tabs)]
     clients = [threading.Thread(target=_client, args=(port, stop, k, stats[k], errors), daemon=True) for k in range(tabs)]
     counts = {"good": 0, "bad": 0, "push": 0, "reset": 0}
     rss: list[tuple[float, float]] = []
     try:
         app.start()
-        app.gui.variant.value = variant
-        if not app.run_prompt(GOOD[0]):
-            raise RuntimeError(app.gui.status.content)
-        deadline = time.monotonic() + 180  # the model and the text encoder load first
-        while (app.session is None or app.session.head < 2) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        if app.session is None:
-            raise RuntimeError(f"the studio did not go live: {app.gui.status.content}")
+        _go_live(app, variant)
         for t in clients:
             t.start()
         start = time.monotonic()
