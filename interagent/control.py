@@ -121,6 +121,9 @@ class Episode:
 
 
 class Controller:
+    can_react = True
+    """Reactive mode: an agent can be pinned to a clip while the model drives the other."""
+
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,

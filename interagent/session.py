@@ -223,8 +223,11 @@ class LiveSession:
             self.cursor, self.message = 0, ""
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
-        """Pin `agent` to `clip` in every run (reactive mode) and start over; None releases."""
+        """Pin `agent` to `clip` in every run (reactive mode) and start over; None releases. A
+        ValueError, nothing pinned, where a run cannot react (retrieval + tracker)."""
         with self.lock:
+            if agent is not None and (rigid := [r.name for r in self.runs if not r.controller.can_react]):
+                raise ValueError(f"{', '.join(rigid)} cannot react to a pinned agent (it follows both agents of one clip)")
             for r in self.runs:
                 r.controller.pin(agent, clip)
             self.reset()

@@ -5,11 +5,11 @@ paths give the reference path's actions."""
 import numpy as np
 import pytest
 import torch
+from test_control import tiny_controller
 
 from interagent.batched_control import BatchedController, Job, run_jobs
 from interagent.control import run_episode
 from interagent.motion import generator as G
-from test_control import tiny_controller
 
 torch.set_num_threads(1)
 

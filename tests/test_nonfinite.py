@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+from test_control import tiny_controller
 
 from interagent.batched_control import BatchedController, Job
 from interagent.control import Controller
-from test_control import tiny_controller
 
 torch.set_num_threads(1)
 

@@ -570,9 +570,10 @@ def test_collection_defaults_to_the_library_its_tracker_learnt(tmp_path, monkeyp
 def test_closed_loop_data_labels_every_state_with_the_trackers_action(bank, tmp_path):
     """DAgger: Inter-DiT drives in turns with the tracker; every recorded frame still holds
     the tracker's clean target in the state the pair is in, and `driver` says who acted."""
+    from test_control import save_tiny_checkpoint
+
     from interagent.sim.kinematics import skeleton
     from interagent.tracking.collect import CollectConfig, rollout_clips
-    from test_control import save_tiny_checkpoint
 
     save_tiny_checkpoint(tmp_path / "driver.safetensors")
     clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave", "bow"))]

@@ -184,9 +184,11 @@ class LivePlayer:
         return self.session is not None and self.session.set_start_gap(float(value))
 
     def pin(self, agent: int | None, clip: MotionClip | None) -> None:
-        self.pinned_agent, self.pin_clip = agent, clip
+        """Pin `agent` to `clip` (None releases); a ValueError, the pin unchanged, where a live
+        variant cannot react (retrieval + tracker)."""
         if self.session is not None:
             self.session.pin(agent, clip)
+        self.pinned_agent, self.pin_clip = agent, clip
 
     def last_episode(self) -> MotionClip | None:
         return self.session.episode_clip("last episode") if self.session is not None else None

@@ -319,7 +319,11 @@ class StudioApp:
             if clip is None:
                 self.say("There is no episode yet to pin to: run a prompt first, or pick a library clip.", error=True)
                 return
-        self.live.pin(agent, clip)
+        try:
+            self.live.pin(agent, clip)
+        except ValueError as err:
+            self.say(f"**Cannot pin:** {err}.", error=True)
+            return
         with self.server.atomic():  # the widgets show the pin however it was set
             self.gui.pin_agent.value = who
             if clip_name in self.gui.pin_clip.options:

@@ -7,6 +7,7 @@ import threading
 from pathlib import Path
 
 from interagent import paths
+from interagent.baselines import RETRIEVAL
 
 PREFIX = "inter_dit_"
 RATIOS = {"3/4": 0.75, "1/4": 0.25, "1/8": 0.125, "1": 1.0}
@@ -31,9 +32,16 @@ class VariantStore:
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
+        """The shipped Inter-DiT variants (the main model first), its SIG ratios, and the
+        retrieval + tracker baseline where the tracker is shipped too."""
         found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
         main = [n for n in found if n == "sig3"]
-        return main + [n for n in found if n != "sig3"] + [f"sig3@{r}" for r in RATIOS if main]
+        baseline = [RETRIEVAL] if self.tracker_path.is_file() else []
+        return main + [n for n in found if n != "sig3"] + [f"sig3@{r}" for r in RATIOS if main] + baseline
+
+    @property
+    def tracker_path(self) -> Path:
+        return self.folder / "tracker.safetensors"
 
     def path(self, variant: str) -> Path:
         return self.folder / f"{PREFIX}{variant}.safetensors"
@@ -58,6 +66,8 @@ class VariantStore:
         from interagent.model.checkpoint import LoadedModels
         from interagent.rules import REST_GAP
 
+        if variant == RETRIEVAL:
+            return self._retrieval(seed, progress, REST_GAP if start_gap is None else start_gap)
         variant, _, ratio = variant.partition("@")
         if ratio and ratio not in RATIOS:
             raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
@@ -67,3 +77,25 @@ class VariantStore:
         loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
         return Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
                                           execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap)
+
+    def _retrieval(self, seed: int, progress, start_gap: float):
+        """Retrieval + tracker; the tracker, the library's texts and their embeddings loaded once."""
+        from interagent.baselines.retrieval import ClipRetriever, TrackedClipController
+        from interagent.model.text import make_text_encoder
+        from interagent.motion.library import MotionLibrary
+        from interagent.tracking.policy import load_tracker
+
+        with self._lock:
+            if RETRIEVAL not in self._models:
+                progress(0.2, "loading the tracker")
+                tracker, env_cfg, meta = load_tracker(self.tracker_path)
+                progress(0.5, "embedding the library's texts")
+                if "minilm" not in self._encoders:
+                    self._encoders["minilm"] = make_text_encoder("minilm")
+                encoder = self._encoders["minilm"]
+                self._models[RETRIEVAL] = (tracker, env_cfg, meta, ClipRetriever(MotionLibrary.open_default(), encoder))
+            tracker, env_cfg, meta, retriever = self._models[RETRIEVAL]
+        progress(1.0, "ready")
+        controller = TrackedClipController(tracker, env_cfg, retriever, seed=seed, start_gap=start_gap)
+        controller.checkpoint_meta = {"step": meta.get("env_steps"), "tracker": str(self.tracker_path)}
+        return controller

@@ -7,6 +7,7 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
+from interagent.baselines import RETRIEVAL
 from interagent.cli import flags
 
 
@@ -35,7 +36,7 @@ def stop_after_s(args: argparse.Namespace) -> float | None:
 
 def control_args(sp: argparse.ArgumentParser) -> None:
     """The flags of a command that drives the pair with a shipped Inter-DiT."""
-    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>)")
+    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>), or 'retrieval': the library clip whose text is nearest, followed by the tracker")
     sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
     sp.add_argument("--steps", type=flags.sample_steps, default=None, help="DDIM steps (default: the model's)")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="classifier-free guidance scale (default: the model's own: 9 for the main model, 7 for the other shipped ones, else 3.5)")
@@ -65,6 +66,11 @@ def build_controller(args: argparse.Namespace, pairs: int | None = None):
     from interagent.batched_control import BatchedController
     from interagent.control import Controller
 
+    if args.variant == RETRIEVAL and not args.checkpoint:  # the baseline: no Inter-DiT, the shipped tracker on retrieved clips
+        from interagent import paths
+        from interagent.baselines.retrieval import TrackedClipController
+
+        return TrackedClipController.from_checkpoints(paths.checkpoint_dir() / "tracker.safetensors", seed=args.seed)
     path = dit_checkpoint(args)
     try:
         if pairs is None:

@@ -1,0 +1,220 @@
+"""Retrieval + tracker: the library clip whose text is nearest the prompt, followed in
+simulation by the shipped tracking policy.
+
+It is a reference point the paper lacks: what "track a known clip" gives without generating
+anything. The nearest text is taken in the text encoder's space (cosine similarity over every
+text of every clip of the library's train split). The tracker sees its usual observation
+(its own state against the next reference frame, `tracking.env.observation`); past the clip's
+end the reference holds the last frame, as the rollout data do.
+
+`TrackedClipController` has the calls of `control.Controller` that the closed loops use
+(set_prompt, step, reset, push, episode, attention), so `generate`, the live session and the
+studio run it as they run an Inter-DiT. What it cannot do, it refuses by name: reactive mode
+(a pinned agent) needs a policy that reads a partner it does not control; the tracker follows
+both agents of one clip. A new prompt mid-episode re-anchors the new clip on the pair where it
+stands (a turn about the vertical and a shift that put the clip's first midpoint and facing
+line on the pair's), and the tracker follows it from there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from interagent.baselines import RETRIEVAL
+from interagent.control import Episode, StepInfo
+from interagent.motion.clip import MotionClip
+from interagent.rules import REST_GAP, check_prompt, checked_gap, fell_from_heights
+from interagent.sim import constants as C
+from interagent.sim.kinematics import BodyState
+from interagent.sim.scene import build_world
+from interagent.tracking.env import body_states, observation
+from interagent.tracking.reference import ReferenceBank
+
+
+class ClipRetriever:
+    """The clips of one split of a motion library, searchable by text."""
+
+    def __init__(self, lib, encoder, split: str = "train"):
+        self.lib, self.encoder = lib, encoder
+        self.ids = lib.clip_ids(split)
+        if not self.ids:
+            raise ValueError(f"the motion library has no {split} clips to retrieve from")
+        owners, texts = [], []
+        for i, cid in enumerate(self.ids):
+            for t in lib.get(cid).texts:
+                owners.append(i)
+                texts.append(t)
+        self.owners, self.texts = np.array(owners), texts
+        emb = torch.cat([encoder.encode(texts[k : k + 256]).float() for k in range(0, len(texts), 256)])
+        self.emb = torch.nn.functional.normalize(emb, dim=-1)
+
+    def nearest(self, prompt: str) -> tuple[MotionClip, str, float]:
+        """(clip, its nearest text, cosine similarity) for `prompt`."""
+        q = torch.nn.functional.normalize(self.encoder.encode([check_prompt(prompt)]).float(), dim=-1)[0]
+        k = int(torch.argmax(self.emb @ q))
+        return self.lib.get(self.ids[self.owners[k]]), self.texts[k], float(self.emb[k] @ q)
+
+
+def anchored(clip: MotionClip, root_xy_now: np.ndarray) -> MotionClip:
+    """`clip` turned about the vertical and shifted so that its first frame's pelvis midpoint and
+    agent-0-to-agent-1 line lie on the pair's now (root_xy_now (2, 2))."""
+    first = clip.root_pos[0, :, :2].astype(np.float64)
+    d_clip, d_now = first[1] - first[0], root_xy_now[1] - root_xy_now[0]
+    theta = np.arctan2(d_now[1], d_now[0]) - np.arctan2(d_clip[1], d_clip[0])
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, -s], [s, c]])
+    pos = clip.root_pos.astype(np.float64).copy()
+    pos[..., :2] = (pos[..., :2] - first.mean(0)) @ rot.T + root_xy_now.mean(0)
+    w, z = np.cos(theta / 2), np.sin(theta / 2)  # q_turn = (w, 0, 0, z), applied on the left
+    q = clip.root_quat.astype(np.float64)
+    quat = np.stack([w * q[..., 0] - z * q[..., 3], w * q[..., 1] - z * q[..., 2], w * q[..., 2] + z * q[..., 1], w * q[..., 3] + z * q[..., 0]], -1)
+    return MotionClip(clip.clip_id, clip.kind, clip.texts, pos, quat, clip.dof, clip.fps, dict(clip.params))
+
+
+class TrackedClipController:
+    """Retrieval + tracker as a closed loop of one pair (see the module's docstring). It also
+    runs a list of `batched_control.Job`s one at a time (`n` = 1, `run`), so `dit eval` and
+    the tables take it where they take a `BatchedController`; an episode starts where its
+    clip starts (the tracker needs the reference's first state), whatever the job's gap."""
+
+    n = 1
+    rescale = None
+    guidance_interval = ()
+    can_react = False
+
+    def __init__(self, tracker, env_cfg, retriever: ClipRetriever, seed: int = 0, start_gap: float = REST_GAP):
+        self.tracker, self.env_cfg, self.retriever = tracker, env_cfg, retriever
+        self.seed, self.start_gap = seed, checked_gap(start_gap)
+        self.guidance = None  # no sampler: the studio's guidance slider does not apply
+        self.world = build_world()
+        m = self.world.model
+        body = np.stack([a.body_ids for a in self.world.agents])
+        self.body, self.root = torch.from_numpy(body), torch.from_numpy(m.body_rootid[body])
+        from interagent.sim.kinematics import skeleton
+
+        rng = skeleton().dof_range
+        self.dof_lo, self.dof_hi = rng[:, 0], rng[:, 1]
+        self.clip: MotionClip | None = None
+        self.reset()
+
+    @classmethod
+    def from_checkpoints(cls, tracker_path, lib=None, encoder=None, **settings) -> TrackedClipController:
+        """The shipped tracker, the default motion library's train clips and the packaged text encoder."""
+        from interagent.model.text import make_text_encoder
+        from interagent.motion.library import MotionLibrary
+        from interagent.tracking.policy import load_tracker
+
+        tracker, env_cfg, meta = load_tracker(tracker_path)
+        retriever = ClipRetriever(lib or MotionLibrary.open_default(), encoder or make_text_encoder("minilm"))
+        controller = cls(tracker, env_cfg, retriever, **settings)
+        controller.checkpoint_meta = {"step": meta.get("env_steps"), "tracker": str(tracker_path)}
+        return controller
+
+    # ---- the calls of a controller --------------------------------------------------------
+    def reset(self, qpos: np.ndarray | None = None, start_gap: float | None = None) -> None:
+        """A new episode: the retrieved clip's first frame (the rest pose at the clip's own gap),
+        or the rest pose `start_gap` m apart before any prompt."""
+        from interagent.motion.rest_pose import rest_qpos
+
+        if start_gap is not None:
+            self.start_gap = checked_gap(start_gap)
+        if self.clip is not None:
+            self._follow(self.retriever.lib.get(self.clip.clip_id))
+        start = self.bank.qpos[0] if self.clip is not None and qpos is None else (rest_qpos(self.start_gap) if qpos is None else qpos)
+        self.world.reset(start)
+        self.retrieved = []
+        self.episode = Episode(meta={"variant": RETRIEVAL, "retrieved": self.retrieved})
+        self.step_count, self.t = 0, 0
+
+    def set_prompt(self, text: str) -> None:
+        """Retrieve the clip nearest `text`; at the start of an episode the pair starts where it
+        does, later it is re-anchored where the pair stands."""
+        text = check_prompt(text)
+        clip, nearest, score = self.retriever.nearest(text)
+        if self.step_count == 0:
+            self.clip = clip
+            self.reset()
+        else:
+            d = self.world.data
+            self._follow(anchored(clip, np.stack([d.qpos[a.qpos][:2] for a in self.world.agents])))
+            self.t = 0
+        self.retrieved.append({"step": self.step_count, "prompt": text, "clip": clip.clip_id, "text": nearest, "similarity": round(score, 3)})
+        self.episode.prompts.append((self.step_count, text))
+
+    def _follow(self, clip: MotionClip) -> None:
+        self.clip, self.bank = clip, ReferenceBank.from_clips([clip])
+
+    def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
+        if agent is not None:
+            raise ValueError("retrieval + tracker cannot react to a pinned agent (it follows both agents of one clip)")
+
+    def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
+        if agent not in (0, 1):
+            raise ValueError(f"push needs agent 0 or 1, not {agent!r}")
+        a = self.world.agents[agent]
+        start = a.qvel.start if isinstance(a.qvel, slice) else int(np.asarray(a.qvel)[0])
+        self.world.data.qvel[start : start + 3] += np.asarray(velocity, dtype=np.float64)
+        self.episode.events.append((self.step_count, f"push agent {agent} {tuple(round(float(v), 2) for v in velocity)} m/s"))
+
+    def attention(self) -> np.ndarray:
+        """No interaction-graph attention: zeros of the episode's shape (layers 2, agents 2, heads 1, 15, 15)."""
+        return np.zeros((2, 2, 1, C.N_BODIES, C.N_BODIES), np.float16)
+
+    def _state(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.world.data
+        return np.stack([d.qpos[a.qpos] for a in self.world.agents]), np.stack([d.qvel[a.qvel] for a in self.world.agents])
+
+    def step(self) -> StepInfo:
+        if self.clip is None:
+            raise RuntimeError("set a prompt first: retrieval needs a text to find its clip")
+        d = self.world.data
+        raw = [torch.from_numpy(np.array(x))[None] for x in (d.xpos, d.xmat, d.cvel, d.subtree_com)]
+        me = BodyState(*body_states(*raw, self.body, self.root))
+        f = min(self.t + 1, self.bank.length[0] - 1)
+        b = self.bank
+        ref = BodyState(*(torch.from_numpy(x[f : f + 1]) for x in (b.body_pos, b.body_rot, b.body_linvel, b.body_angvel)))
+        action = self.tracker.act(observation(me, ref), deterministic=True)[0].numpy()
+        target = np.clip(b.qpos[f][..., 7:] + self.env_cfg.action_scale * action, self.dof_lo, self.dof_hi)
+        self.world.step_control(target)
+        self.step_count += 1
+        self.t += 1
+        qpos, qvel = self._state()
+        unstable = not (np.isfinite(qpos).all() and np.isfinite(qvel).all())
+        fell = tuple(bool(fell_from_heights(d.xpos[a.body_ids[0], 2], d.xpos[a.body_ids[C.BODY_INDEX["head"]], 2])) for a in self.world.agents)
+        ep = self.episode
+        ep.qpos.append(qpos)
+        ep.qvel.append(qvel)
+        ep.actions.append(target)
+        ep.attention.append(self.attention())
+        return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=False, timings={})
+
+    def run(self, jobs: list, seconds: float) -> list[dict]:
+        """The episodes of `jobs` (batched_control.Job: text, seed, pushes; a pinned job is
+        refused), as `BatchedController.run` returns them."""
+        import time
+
+        out = []
+        for job in jobs:
+            if job.pin is not None:
+                self.pin(job.pin[0])
+            self.reset()
+            self.set_prompt(job.text)
+            pushes = {p[0]: p for p in job.pushes}
+            steps, fell_at, start = max(1, int(round(seconds * C.CONTROL_HZ))), [None, None], time.perf_counter()
+            unstable = False
+            for k in range(steps):
+                if k in pushes:
+                    self.push(pushes[k][1], pushes[k][2])
+                info = self.step()
+                fell_at = [k if f and a is None else a for f, a in zip(info.fell, fell_at)]
+                if info.unstable:
+                    unstable = True
+                    break
+            wall = time.perf_counter() - start
+            ep = self.episode
+            out.append({"qpos": np.asarray(ep.qpos, np.float32), "qvel": np.asarray(ep.qvel, np.float32), "actions": np.asarray(ep.actions, np.float32),
+                        "fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": unstable, "steps": len(ep.qpos),
+                        "rtf": round(len(ep.qpos) / C.CONTROL_HZ / wall, 3), "batch_rtf": round(len(ep.qpos) / C.CONTROL_HZ / wall, 3),
+                        "wall_s": round(wall, 3), "retrieved": list(self.retrieved)})  # fmt: skip
+        return out
