@@ -51,6 +51,14 @@ def save(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> None
     os.replace(tmp, meta_path)
 
 
+def read_kind(path: str | Path) -> str | None:
+    """What a checkpoint holds, from its metadata file (None where it has none or it is unreadable)."""
+    try:
+        return json.loads(Path(path).with_suffix(".json").read_text()).get("kind")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
+
+
 def load(path: str | Path, kind: str, hint: str = "") -> tuple[dict[str, torch.Tensor], dict]:
     """Read a checkpoint written by `save` whose metadata says `kind`; errors name the file and
     say how to make one (`hint`)."""

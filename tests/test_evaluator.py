@@ -164,7 +164,13 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     assert main(["eval", "--table", "main", *common[:-1], "--batch", "96", "--json"]) != 0
     assert "R-precision needs a batch of 96" in capsys.readouterr().err
     assert main(["eval", "--table", "main", "--variants", "nosuch", *common[:4]]) != 0
-    assert "no Inter-DiT checkpoint" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "no checkpoint" in err and "retrieval" in err  # the message lists the variants, the baseline among them
+    # the retrieval + tracker baseline as a row of its own: the shipped tracker on the nearest text's train clip
+    assert main(["eval", "--table", "main", *common[:4], "--variants", "retrieval", *common[6:]]) == 0
+    base = {(r["method"], r["texts"]): r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
+    assert {("retrieval", "train"), ("retrieval", "held-out")} <= set(base) and base[("retrieval", "train")]["multimodality"]["mean"] == 0.0
+    assert "retrieval: the train clip whose text is nearest" in (tmp_path / "results" / "main.md").read_text()
 
 
 def test_the_information_cap_counts_the_texts_a_motion_cannot_tell_apart():

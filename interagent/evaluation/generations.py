@@ -17,11 +17,18 @@ from interagent.checkpoint import file_hash
 
 @lru_cache(maxsize=2)
 def _controller(checkpoint: str, pairs: int):
+    """The batched closed loop of an Inter-DiT checkpoint; for a tracker's checkpoint, retrieval
+    + tracker (one pair at a time: it runs several times faster than real time)."""
     import torch
 
+    from interagent.baselines.retrieval import TrackedClipController
     from interagent.batched_control import BatchedController
+    from interagent.checkpoint import read_kind
+    from interagent.tracking.policy import KIND
 
     torch.set_num_threads(2)
+    if read_kind(checkpoint) == KIND:
+        return TrackedClipController.from_checkpoints(checkpoint, lib=_library())
     return BatchedController.from_checkpoint(checkpoint, pairs=pairs)
 
 

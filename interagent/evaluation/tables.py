@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from interagent import paths
+from interagent.baselines import RETRIEVAL
 from interagent.evaluation.generations import generate
 from interagent.sim import constants as C
 
@@ -223,16 +224,21 @@ def shipped_variants() -> list[Path]:
     return sorted(paths.checkpoint_dir().glob("inter_dit_*.safetensors"))
 
 
-def _variant_paths(opts: TableOptions) -> list[Path]:
+def _variant_paths(opts: TableOptions) -> list[tuple[str, Path]]:
+    """(name, checkpoint) of each variant of the table: shipped Inter-DiTs by name or file, and
+    'retrieval' (retrieval + tracker: the shipped tracker's checkpoint)."""
     if not opts.variants:
-        return shipped_variants()
+        return [(p.stem.removeprefix("inter_dit_"), p) for p in shipped_variants()]
     out = []
     for v in opts.variants:
-        p = Path(v) if v.endswith(".safetensors") else paths.checkpoint_dir() / f"inter_dit_{v}.safetensors"
+        if v == RETRIEVAL:
+            p = paths.checkpoint_dir() / "tracker.safetensors"
+        else:
+            p = Path(v) if v.endswith(".safetensors") else paths.checkpoint_dir() / f"inter_dit_{v}.safetensors"
         if not p.is_file():
-            known = ", ".join(q.stem.removeprefix("inter_dit_") for q in shipped_variants())
-            raise FileNotFoundError(f"no Inter-DiT checkpoint {p} for variant {v!r}; shipped variants: {known}")
-        out.append(p)
+            known = ", ".join([q.stem.removeprefix("inter_dit_") for q in shipped_variants()] + [RETRIEVAL])
+            raise FileNotFoundError(f"no checkpoint {p} for variant {v!r}; variants: {known}")
+        out.append((v if v == RETRIEVAL else p.stem.removeprefix("inter_dit_"), p))
     return out
 
 
@@ -240,8 +246,7 @@ def _rows(lib, opts: TableOptions, with_variants: bool = True) -> list[tuple[str
     """(method, texts, motions, multimodality motions) rows: GT, Phys-GT, each variant twice."""
     rows = [("GT", "train", gt_row(lib, opts.limit), None), ("Phys-GT", "train", phys_gt_row(lib, opts.rollouts, opts.limit), None)]
     if with_variants:
-        for p in _variant_paths(opts):
-            name = p.stem.removeprefix("inter_dit_")
+        for name, p in _variant_paths(opts):
             v = variant_rows(lib, p, name, opts)
             rows.append((name, "train", v["train texts"], v.get("mm")))
             rows.append((name, "held-out", v["held-out texts"], None))
@@ -268,6 +273,9 @@ def main_table(lib, opts: TableOptions) -> dict:
              f"Phys-GT: the tracker's rollouts of the test clips ({rows[1][2].missing} clips it failed count as fallen in 'acted out & standing' and 'no fall').",
              "Train texts: each clip's first text (a training phrasing); held-out: its paraphrase no training text uses.",
              f"MModality: {opts.mm_texts} texts (one per kind) x {opts.mm_repeats} seeds, 10 pairs; evaluator: {opts.evaluator}."]  # fmt: skip
+    if any(m == RETRIEVAL for m, *_ in rows):
+        notes.append("retrieval: the train clip whose text is nearest the prompt (MiniLM, cosine), followed by the shipped tracker; an episode starts "
+                     "where its clip starts; one clip per text, so its multimodality is 0 by construction.")  # fmt: skip
     md = write_table(Path(opts.out), "main", header, table, "Text-driven two-agent control on the library's test clips", notes)
     _per_kind_plot(Path(opts.out) / "main_acted_out.png", data)
     return {"table": "main", "markdown": md, "rows": data}
@@ -407,8 +415,9 @@ def reactive_table(lib, opts: TableOptions) -> dict:
     ids = test_clip_ids(lib, opts.limit)
     clips = [lib.get(c) for c in ids]
     rows = [("GT", gt_row(lib, opts.limit))]
-    for p in _variant_paths(opts):
-        name = p.stem.removeprefix("inter_dit_")
+    for name, p in _variant_paths(opts):
+        if name == RETRIEVAL:
+            continue  # it cannot react to a pinned agent (the tracker follows both agents of one clip)
         prompts = [(c.texts[0], 1.0, 0, (int(c.params.get("actor", 0)), c.clip_id)) for c in clips]
         eps = generate(p, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, reactive")
         rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
