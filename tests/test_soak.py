@@ -26,3 +26,30 @@ def test_a_short_soak_with_three_clients(tiny_variants):
     assert sum(r["actions"].values()) >= 10 and r["actions"]["bad"] >= 1
     assert all(c["connections"] >= 1 and c["slowest_fps"] > 0 for c in r["clients"])
     assert r["rss_peak_mb"] - r["rss_start_mb"] < 300  # an episode of at most a minute, no leak on top
+
+
+def test_a_wire_client_is_a_tab_to_the_server_and_its_leaving_frees_memory():
+    import time
+
+    import viser
+
+    from ui import memory
+    from ui.bench import free_port
+    from ui.wire import WireClient
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    left = []
+    server.on_client_disconnect(lambda client: left.append(memory.release()))
+    try:
+        server.scene.add_frame("/x")
+        with WireClient(server.get_port()) as c:
+            deadline = time.monotonic() + 10
+            while not server.get_clients() and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert len(server.get_clients()) == 1 and c.ws.recv(timeout=5)  # its camera made it a connected client; the scene came
+        deadline = time.monotonic() + 10
+        while not left and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert left == [True] and not server.get_clients()  # glibc: the allocator was asked to give memory back
+    finally:
+        server.stop()

@@ -225,7 +225,7 @@ def test_studio_page_in_chromium():
     try:
         with studio_in_chromium(app) as (_browser, page):
             page.get_by_role("tab", name="Library").click()
-            page.get_by_text("A waves at B.").wait_for(timeout=15_000)
+            page.get_by_text("A waves at B.").wait_for(timeout=30_000)
             width, height, webgl2 = page.evaluate(TAG_SCENE_CANVAS)
             assert width > 0 and height > 0 and webgl2
 

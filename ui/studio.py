@@ -29,6 +29,7 @@ from interagent.motion.clip import MotionClip
 from interagent.session import LiveSession, english_only_notice
 from interagent.sim import constants as C
 from interagent.sim.scene import World, WorldConfig, build_world
+from ui import memory
 from ui.cameras import Cameras, frame_camera, frame_points
 from ui.gui import PIN_CHOICES, build_gui, edge_choice, episode_files, kind_of
 from ui.live import LivePlayer
@@ -78,6 +79,7 @@ class StudioApp:
         self.recorder = Recorder(self.episodes_dir.parent / "videos", lambda text, error=False: self.say(text, error))
         self._connect()
         server.on_client_connect(self.cameras.on_connect)
+        server.on_client_disconnect(memory.release)  # a tab that leaves: its buffers go back to the system
         self.select_clip(ids[0])
 
     def _connect(self) -> None:

@@ -1,7 +1,10 @@
 """A client of the studio's websocket that reads viser's wire format, as a browser tab would:
 per message the decompressed and compressed sizes (8 bytes each, little-endian), then a zstd
 msgpack bundle of messages. `frames` counts the pose updates of one scene node (the first
-body batch): the frames delivered to this client after viser drops those it cannot take."""
+body batch): the frames delivered to this client after viser drops those it cannot take.
+
+Like a tab, it first reports its camera (a msgpack `ViewerCameraMessage`): only then does the
+server count it as a connected client, with its connect and disconnect callbacks."""
 
 from __future__ import annotations
 
@@ -13,6 +16,9 @@ import zstandard
 from websockets.sync.client import connect
 
 BODY_NODE = "/mujoco/batch0"
+CAMERA = {"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0), "position": (3.0, -3.0, 1.5), "fov": 0.87, "near": 0.01, "far": 100.0,
+          "image_height": 720, "image_width": 1280, "look_at": (0.0, 0.0, 0.8), "up_direction": (0.0, 0.0, 1.0)}  # fmt: skip
+"""The camera a 1280 x 720 tab reports when it opens."""
 
 
 class WireClient:
@@ -23,6 +29,7 @@ class WireClient:
         self.ws = connect(f"ws://{host}:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=10)
         self.zstd = zstandard.ZstdDecompressor()
         self.frames = self.messages = self.nbytes = 0
+        self.ws.send(msgspec.msgpack.encode(CAMERA))
 
     def __enter__(self) -> WireClient:
         return self
