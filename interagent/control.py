@@ -245,12 +245,7 @@ class Controller:
 
     def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
         """A short impulse: add `velocity` (m/s, world frame) to the agent's pelvis."""
-        if agent not in (0, 1):
-            raise ValueError(f"push needs agent 0 or 1, not {agent!r}")
-        a = self.world.agents[agent]
-        start = a.qvel.start if isinstance(a.qvel, slice) else int(np.asarray(a.qvel)[0])
-        self.world.data.qvel[start : start + 3] += np.asarray(velocity, dtype=np.float64)
-        self.episode.events.append((self.step_count, f"push agent {agent} {tuple(round(float(v), 2) for v in velocity)} m/s"))
+        self.episode.events.append((self.step_count, self.world.push(agent, velocity)))
 
     def attention(self) -> np.ndarray:
         """Kept-edge weights of the last sampling, (layers 2, agents 2, heads, 15, 15): per IG

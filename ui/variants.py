@@ -80,22 +80,15 @@ class VariantStore:
 
     def _retrieval(self, seed: int, progress, start_gap: float):
         """Retrieval + tracker; the tracker, the library's texts and their embeddings loaded once."""
-        from interagent.baselines.retrieval import ClipRetriever, TrackedClipController
+        from interagent.baselines.retrieval import TrackedClipController, load_parts
         from interagent.model.text import make_text_encoder
-        from interagent.motion.library import MotionLibrary
-        from interagent.tracking.policy import load_tracker
 
         with self._lock:
             if RETRIEVAL not in self._models:
-                progress(0.2, "loading the tracker")
-                tracker, env_cfg, meta = load_tracker(self.tracker_path)
-                progress(0.5, "embedding the library's texts")
+                progress(0.2, "loading the tracker and embedding the library's texts")
                 if "minilm" not in self._encoders:
                     self._encoders["minilm"] = make_text_encoder("minilm")
-                encoder = self._encoders["minilm"]
-                self._models[RETRIEVAL] = (tracker, env_cfg, meta, ClipRetriever(MotionLibrary.open_default(), encoder))
-            tracker, env_cfg, meta, retriever = self._models[RETRIEVAL]
+                self._models[RETRIEVAL] = load_parts(self.tracker_path, encoder=self._encoders["minilm"])
+            parts = self._models[RETRIEVAL]
         progress(1.0, "ready")
-        controller = TrackedClipController(tracker, env_cfg, retriever, seed=seed, start_gap=start_gap)
-        controller.checkpoint_meta = {"step": meta.get("env_steps"), "tracker": str(self.tracker_path)}
-        return controller
+        return TrackedClipController(*parts, seed=seed, start_gap=start_gap)

@@ -26,7 +26,7 @@ from interagent.control import Episode, StepInfo
 from interagent.motion.clip import MotionClip
 from interagent.rules import REST_GAP, check_prompt, checked_gap, fell_from_heights
 from interagent.sim import constants as C
-from interagent.sim.kinematics import BodyState
+from interagent.sim.kinematics import BodyState, skeleton
 from interagent.sim.scene import build_world
 from interagent.tracking.env import body_states, observation
 from interagent.tracking.reference import ReferenceBank
@@ -72,6 +72,19 @@ def anchored(clip: MotionClip, root_xy_now: np.ndarray) -> MotionClip:
     return MotionClip(clip.clip_id, clip.kind, clip.texts, pos, quat, clip.dof, clip.fps, dict(clip.params))
 
 
+def load_parts(tracker_path, lib=None, encoder=None) -> tuple:
+    """(tracker, its env config, a retriever over `lib`'s train clips, metadata): what every
+    TrackedClipController of one tracker shares (the default library and the packaged encoder
+    unless given)."""
+    from interagent.model.text import make_text_encoder
+    from interagent.motion.library import MotionLibrary
+    from interagent.tracking.policy import load_tracker
+
+    tracker, env_cfg, meta = load_tracker(tracker_path)
+    retriever = ClipRetriever(lib or MotionLibrary.open_default(), encoder or make_text_encoder("minilm"))
+    return tracker, env_cfg, retriever, {"step": meta.get("env_steps"), "tracker": str(tracker_path)}
+
+
 class TrackedClipController:
     """Retrieval + tracker as a closed loop of one pair (see the module's docstring). It also
     runs a list of `batched_control.Job`s one at a time (`n` = 1, `run`), so `dit eval` and
@@ -83,16 +96,15 @@ class TrackedClipController:
     guidance_interval = ()
     can_react = False
 
-    def __init__(self, tracker, env_cfg, retriever: ClipRetriever, seed: int = 0, start_gap: float = REST_GAP):
+    def __init__(self, tracker, env_cfg, retriever: ClipRetriever, meta: dict | None = None, seed: int = 0, start_gap: float = REST_GAP):
         self.tracker, self.env_cfg, self.retriever = tracker, env_cfg, retriever
         self.seed, self.start_gap = seed, checked_gap(start_gap)
+        self.checkpoint_meta = meta or {}
         self.guidance = None  # no sampler: the studio's guidance slider does not apply
         self.world = build_world()
         m = self.world.model
         body = np.stack([a.body_ids for a in self.world.agents])
         self.body, self.root = torch.from_numpy(body), torch.from_numpy(m.body_rootid[body])
-        from interagent.sim.kinematics import skeleton
-
         rng = skeleton().dof_range
         self.dof_lo, self.dof_hi = rng[:, 0], rng[:, 1]
         self.clip: MotionClip | None = None
@@ -101,15 +113,7 @@ class TrackedClipController:
     @classmethod
     def from_checkpoints(cls, tracker_path, lib=None, encoder=None, **settings) -> TrackedClipController:
         """The shipped tracker, the default motion library's train clips and the packaged text encoder."""
-        from interagent.model.text import make_text_encoder
-        from interagent.motion.library import MotionLibrary
-        from interagent.tracking.policy import load_tracker
-
-        tracker, env_cfg, meta = load_tracker(tracker_path)
-        retriever = ClipRetriever(lib or MotionLibrary.open_default(), encoder or make_text_encoder("minilm"))
-        controller = cls(tracker, env_cfg, retriever, **settings)
-        controller.checkpoint_meta = {"step": meta.get("env_steps"), "tracker": str(tracker_path)}
-        return controller
+        return cls(*load_parts(tracker_path, lib, encoder), **settings)
 
     # ---- the calls of a controller --------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None, start_gap: float | None = None) -> None:
@@ -120,7 +124,7 @@ class TrackedClipController:
         if start_gap is not None:
             self.start_gap = checked_gap(start_gap)
         if self.clip is not None:
-            self._follow(self.retriever.lib.get(self.clip.clip_id))
+            self._follow(self.clip)  # the retrieved clip as it is, not re-anchored
         start = self.bank.qpos[0] if self.clip is not None and qpos is None else (rest_qpos(self.start_gap) if qpos is None else qpos)
         self.world.reset(start)
         self.retrieved = []
@@ -137,25 +141,21 @@ class TrackedClipController:
             self.reset()
         else:
             d = self.world.data
+            self.clip = clip
             self._follow(anchored(clip, np.stack([d.qpos[a.qpos][:2] for a in self.world.agents])))
             self.t = 0
         self.retrieved.append({"step": self.step_count, "prompt": text, "clip": clip.clip_id, "text": nearest, "similarity": round(score, 3)})
         self.episode.prompts.append((self.step_count, text))
 
     def _follow(self, clip: MotionClip) -> None:
-        self.clip, self.bank = clip, ReferenceBank.from_clips([clip])
+        self.bank = ReferenceBank.from_clips([clip])
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
         if agent is not None:
             raise ValueError("retrieval + tracker cannot react to a pinned agent (it follows both agents of one clip)")
 
     def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
-        if agent not in (0, 1):
-            raise ValueError(f"push needs agent 0 or 1, not {agent!r}")
-        a = self.world.agents[agent]
-        start = a.qvel.start if isinstance(a.qvel, slice) else int(np.asarray(a.qvel)[0])
-        self.world.data.qvel[start : start + 3] += np.asarray(velocity, dtype=np.float64)
-        self.episode.events.append((self.step_count, f"push agent {agent} {tuple(round(float(v), 2) for v in velocity)} m/s"))
+        self.episode.events.append((self.step_count, self.world.push(agent, velocity)))
 
     def attention(self) -> np.ndarray:
         """No interaction-graph attention: zeros of the episode's shape (layers 2, agents 2, heads 1, 15, 15)."""

@@ -74,6 +74,16 @@ class World:
     def get_qpos(self) -> np.ndarray:
         return np.stack([self.data.qpos[a.qpos] for a in self.agents])
 
+    def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> str:
+        """A short impulse: add `velocity` (m/s, world frame) to the agent's pelvis; returns the
+        event as an episode records it."""
+        if agent not in (0, 1):
+            raise ValueError(f"push needs agent 0 or 1, not {agent!r}")
+        a = self.agents[agent]
+        start = a.qvel.start if isinstance(a.qvel, slice) else int(np.asarray(a.qvel)[0])
+        self.data.qvel[start : start + 3] += np.asarray(velocity, dtype=np.float64)
+        return f"push agent {agent} {tuple(round(float(v), 2) for v in velocity)} m/s"
+
     def step_control(self, targets: np.ndarray) -> None:
         """Apply PD targets (2, 28) for one control step (C.SUBSTEPS physics steps)."""
         targets = np.asarray(targets).reshape(C.N_AGENTS, C.N_DOF)
