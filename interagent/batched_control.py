@@ -75,6 +75,7 @@ class Planner:
         self.hist_q = np.zeros((rows, cfg.history, 2, C.QPOS_PER_AGENT))
         self.hist_v = np.zeros((rows, cfg.history, 2, C.QVEL_PER_AGENT))
         self.slot = 0  # the rings' newest frame
+        self.frames = np.zeros(rows, np.int64)  # per row, states remembered since it started: the prompt's clock in frames
         self.text = torch.zeros(rows, cfg.text_dim)
         self.generators = [torch.Generator() for _ in range(rows)]
         self.plan = np.zeros((rows, self.execute, 2, C.N_DOF))
@@ -93,11 +94,13 @@ class Planner:
             self.generators[i].manual_seed(int(seed))
             self.pins[i] = pin
         self.plan_pos[ids] = self.execute
+        self.frames[ids] = 0
 
     def remember(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""
         self.slot = (self.slot + 1) % self.cfg.history
         self.hist_q[:, self.slot], self.hist_v[:, self.slot] = qpos, qvel
+        self.frames += 1
 
     def targets(self, ids, step: int) -> np.ndarray:
         """The next PD targets (k, 2, 28) of rows `ids` (unclipped); rows whose plan is spent
@@ -114,7 +117,7 @@ class Planner:
     def _sample(self, rows: np.ndarray, step: int) -> None:
         t0 = time.perf_counter()
         slots = (self.slot + self.offsets) % self.cfg.history  # offsets <= 0 from the newest frame
-        hist = history_window(self.hist_q[rows][:, slots], self.hist_v[rows][:, slots], self.cfg, self.norms)
+        hist = history_window(self.hist_q[rows][:, slots], self.hist_v[rows][:, slots], self.cfg, self.norms, self.frames[rows] / C.CONTROL_HZ)
         shapes = window_shapes(self.cfg)
         per = [{k: torch.randn((1, *sh), generator=self.generators[i]) for k, sh in shapes.items()} for i in rows]
         noise = {k: torch.cat([x[k] for x in per]) for k in shapes}  # each row's x_T from its own generator, in the single controller's order

@@ -124,7 +124,8 @@ def bench_attention(base: str = "cpu", repeats: int = 30, ratio: float = 0.5) ->
         b = 2  # conditional + unconditional copy
         x = {"p": torch.randn(b, 2, cfg.horizon, C.PROPRIO_DIM), "e": torch.randn(b, 2, cfg.horizon, cfg.extero_dim),
              "a": torch.randn(b, 2, cfg.horizon, C.ACTION_DIM)}  # fmt: skip
-        hist = {"p": torch.randn(1, 2, cfg.history_tokens, C.PROPRIO_DIM), "e": torch.randn(1, 2, cfg.history_tokens, cfg.extero_dim)}
+        hist = {"p": torch.randn(1, 2, cfg.history_tokens, C.PROPRIO_DIM), "e": torch.randn(1, 2, cfg.history_tokens, cfg.extero_dim),
+                "clock": torch.zeros(1)}  # fmt: skip
         t, text = torch.full((b,), 500), torch.randn(b, cfg.text_dim)
         with torch.no_grad():
             tokens = model.history_cues(hist).repeat(2)

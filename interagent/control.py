@@ -179,6 +179,7 @@ class Controller:
         self.plan: list[np.ndarray] = []
         self.episode = Episode(meta={"config": self.cfg.__dict__.copy()})
         self.step_count = 0
+        self.prompt_step = 0  # the control step the prompt began at (the prompt's clock)
         if self.pinned is not None:
             self._apply_pin(0)
         self._remember()
@@ -186,7 +187,8 @@ class Controller:
     def set_prompt(self, text: str) -> None:
         text = check_prompt(text)
         self.text = self.text_encoder.encode([text])[:1].float()
-        self.plan = []  # the new prompt takes over at the next control step
+        self.plan = []  # the new prompt takes over at the next control step, its clock from 0
+        self.prompt_step = self.step_count
         self.episode.prompts.append((self.step_count, text))
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
@@ -220,7 +222,8 @@ class Controller:
 
     def _history_features(self) -> dict:
         frames = [self.history[len(self.history) - 1 + o] for o in self.offsets]
-        return history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], self.cfg, self.norms)
+        clock = (self.step_count - self.prompt_step) / C.CONTROL_HZ
+        return history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], self.cfg, self.norms, clock)
 
     def _inpaint(self):
         if self.pinned is None:
@@ -344,11 +347,15 @@ def window_shapes(cfg) -> dict[str, tuple]:
     return {"p": (2, cfg.horizon, C.PROPRIO_DIM), "e": (2, cfg.horizon, cfg.extero_dim), "a": (2, cfg.horizon, C.ACTION_DIM)}
 
 
-def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict) -> dict:
+def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict, clock=0.0) -> dict:
     """History frames qpos (B, L, 2, 35) / qvel (B, L, 2, 34) -> the model's normalised
-    history {"p": (B, 2, L, 223), "e": (B, 2, L, E)}."""
+    history {"p": (B, 2, L, 223), "e": (B, 2, L, E)}, and for a model with the prompt's clock
+    "clock" (B,): `clock`, the seconds since the prompt began (a number or one per row)."""
     feats = state_features(qpos, qvel, cfg.extero)  # (B, L, 2, ·)
-    return {k: norms[k].normalize(v).transpose(1, 2) for k, v in feats.items()}
+    hist = {k: norms[k].normalize(v).transpose(1, 2) for k, v in feats.items()}
+    if cfg.clock_s > 0:
+        hist["clock"] = torch.as_tensor(np.broadcast_to(np.asarray(clock, np.float32), (qpos.shape[0],)).copy())
+    return hist
 
 
 def replay_window(clip: MotionClip, clip_qvel: np.ndarray, agent: int, step: int, cfg, norms: dict) -> torch.Tensor:
@@ -442,6 +449,7 @@ def teacher_forced_error(controller: Controller, data, rollouts: list[int], ever
         for n in range(0, b - a - 1, every):
             controller.history = deque([(qpos[0], qvel[0])] * controller.cfg.history, maxlen=controller.cfg.history)
             controller.history.extend(zip(qpos[: n + 1], qvel[: n + 1]))
+            controller.step_count = n  # the prompt's clock: the rollout's frame
             controller.plan_actions()
             errors.append(float(np.sqrt(np.mean((controller.plan[0] - target[n]) ** 2))))
             hold.append(float(np.sqrt(np.mean((qpos[n, :, 7:] - target[n]) ** 2))))

@@ -21,10 +21,13 @@ TINY = dict(depth=1, width=32, heads=2, sig_heads=4, mlp_ratio=1.0, text_dim=384
 
 
 class _Text:
+    """Unit-norm rows, one per text, as the real encoders give."""
+
     dim = 384
 
     def encode(self, texts):
-        return torch.stack([torch.randn(384, generator=torch.Generator().manual_seed(sum(map(ord, t)))) for t in texts])
+        rows = [torch.randn(384, generator=torch.Generator().manual_seed(sum(map(ord, t)))) for t in texts]
+        return torch.nn.functional.normalize(torch.stack(rows), dim=-1)
 
 
 def tiny_controller(seed=0, name="sig3"):
@@ -223,3 +226,15 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     val = [lib.get(c) for c in lib.clip_ids("val")]
     assert [e["text"] for e in res["episodes_detail"]] == [c.texts[0] for c in val] and res["texts"] == "val"
+
+
+def test_the_prompts_clock_counts_control_steps_and_restarts_with_a_new_prompt():
+    c = tiny_controller(seed=1)
+    c.set_prompt("two people shake hands.")
+    for _ in range(6):
+        c.step()
+    assert c._history_features()["clock"].item() == pytest.approx(6 / 30)
+    c.set_prompt("two people hug.")
+    assert c._history_features()["clock"].item() == 0.0
+    c.reset()
+    assert c.step_count == 0 and c._history_features()["clock"].item() == 0.0

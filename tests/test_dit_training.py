@@ -1,5 +1,6 @@
 """Inter-DiT training data and trainer: windows, DDP equivalence, resuming."""
 
+import json
 import os
 from dataclasses import replace
 
@@ -67,6 +68,7 @@ def test_windows_align_history_states_and_actions(tmp_path):
     absolute = _sampler(folder, replace(cfg, action="absolute"))
     x0_abs = absolute.batch(5, np.random.default_rng(1))[0]
     torch.testing.assert_close(x0_abs["a"][0], absolute.norm["a"].normalize(torch.from_numpy(d.target[start + n : start + n + 4])).transpose(0, 1))
+    assert hist["clock"][0].item() == pytest.approx(n / 30)  # the prompt's clock: the anchor's second in its rollout
     hidx = start + np.maximum(n + np.array(cfg.history_offsets()), 0)  # before the start: first frame
     fh = state_features(d.qpos[hidx], d.qvel[hidx], "fig")
     torch.testing.assert_close(hist["e"][0], sampler.norm["e"].normalize(fh["e"]).transpose(0, 1))
@@ -315,3 +317,23 @@ def test_closed_loop_windows_are_anchored_where_the_tracker_acted(tmp_path):
     final = drawn[-1]
     assert not orig(final).any()  # no window holds an action Inter-DiT executed
     assert orig(np.array([2, 11, 14, 15])).tolist() == [True, True, True, False]
+
+
+def test_a_checkpoint_from_before_the_text_mlp_and_the_clock_loads_as_it_was_trained(tmp_path):
+    from interagent.model.checkpoint import LEGACY, load_inter_dit, saved_config
+
+    folder = _rollouts(tmp_path / "roll", n=2)
+    old = replace(named_config("sig3"), **TINY, text_embed="linear", clock_s=0.0)
+    trainer = InterDiTTrainer(_sampler(folder, old), TrainConfig(batch=4, iterations=2, warmup=1), tmp_path / "run", model_cfg=old)
+    trainer.run(log=lambda *_: None)
+    meta_path = tmp_path / "run" / "last.json"
+    meta = json.loads(meta_path.read_text())
+    for key in ("text_embed", "clock_s"):  # as written before the settings existed
+        del meta["model_config"][key]
+    meta_path.write_text(json.dumps(meta))
+    assert saved_config(meta) == old and LEGACY["text_embed"] == "linear"
+    model = load_inter_dit(tmp_path / "run" / "last.safetensors")[0]
+    assert isinstance(model.text_embed, torch.nn.Linear) and model.clock_embed is None
+    x0, hist, text, _ = _sampler(folder, old).batch(2, np.random.default_rng(0))
+    assert "clock" not in hist
+    assert model(x0, torch.tensor([3, 400]), text, hist)["a"].shape == x0["a"].shape

@@ -26,6 +26,8 @@ def _batch(cfg, b=2, seed=0):
     g = torch.Generator().manual_seed(seed)
     x = {k: torch.randn(b, 2, cfg.horizon, d, generator=g) for k, d in (("p", 223), ("e", cfg.extero_dim), ("a", 28))}
     hist = {k: torch.randn(b, 2, cfg.history_tokens, d, generator=g) for k, d in (("p", 223), ("e", cfg.extero_dim))}
+    if cfg.clock_s > 0:
+        hist["clock"] = torch.rand(b, generator=g) * cfg.clock_s
     return x, hist, torch.randn(b, cfg.text_dim, generator=g)
 
 
@@ -195,7 +197,7 @@ def test_agents_share_weights_and_swapping_them_swaps_the_outputs():
     x, hist, text = _batch(cfg)
     t = torch.tensor([10, 500])
     out = model(x, t, text, hist)
-    swapped = model({k: v.flip(1) for k, v in x.items()}, t, text, {k: v.flip(1) for k, v in hist.items()})
+    swapped = model({k: v.flip(1) for k, v in x.items()}, t, text, {k: v.flip(1) if v.dim() > 1 else v for k, v in hist.items()})
     for k in out:
         torch.testing.assert_close(swapped[k], out[k].flip(1), rtol=1e-5, atol=1e-5)
     # The agents do interact: agent 0 attends to agent 1's hidden features, so changing agent
@@ -399,3 +401,35 @@ def test_the_block_layout_builds_samples_and_caches_the_historys_keys_and_values
     assert all(p.grad is not None for n, p in model.named_parameters() if "graph" in n or "embed.slot" in n)
     # the input layout (every shipped checkpoint) keeps its modules' names
     assert "hist_extero.sig.q.weight" in InterDiT(_cfg("sig3")).state_dict()
+
+
+def test_the_text_enters_the_condition_at_the_timesteps_scale():
+    """The "mlp" text embedder starts with the text's part of c about as large as the
+    timestep's; the linear one on a unit-norm embedding starts about ten times weaker."""
+    torch.manual_seed(0)
+    texts = torch.nn.functional.normalize(torch.randn(8, 384), dim=-1)
+    t = torch.full((8,), 500)
+    share = {}
+    for kind in ("mlp", "linear"):
+        model = InterDiT(_cfg("sig3", width=128, text_dim=384, text_embed=kind))
+        with torch.no_grad():
+            text_part = model.text_embed(texts) - model.text_embed(texts).mean(0)
+            share[kind] = (text_part.norm(dim=-1).mean() / model.t_embed(t).norm(dim=-1).mean()).item()
+    assert share["mlp"] > 0.5 and share["linear"] < 0.25 and share["mlp"] > 5 * share["linear"]
+
+
+def test_the_prompts_clock_changes_the_prediction_and_is_required():
+    cfg = _cfg("sig3")
+    model = InterDiT(cfg).eval()
+    _perturb(model)
+    x, hist, text = _batch(cfg)
+    t = torch.tensor([10, 500])
+    early = model(x, t, text, {**hist, "clock": torch.zeros(2)})
+    late = model(x, t, text, {**hist, "clock": torch.full((2,), 5.0)})
+    assert (early["a"] - late["a"]).abs().max() > 1e-4
+    clamped = model(x, t, text, {**hist, "clock": torch.full((2,), cfg.clock_s + 30)})  # past the data's length: its end
+    torch.testing.assert_close(clamped["a"], model(x, t, text, {**hist, "clock": torch.full((2,), cfg.clock_s)})["a"])
+    with pytest.raises(ValueError, match="clock"):
+        model(x, t, text, {k: v for k, v in hist.items() if k != "clock"})
+    # The cached history cues carry the clock: the sampler's fast path gives the same window.
+    torch.testing.assert_close(model(x, t, text, model.history_cues(hist))["a"], model(x, t, text, hist)["a"])

@@ -59,15 +59,19 @@ def ema_of(tensors: dict, state: dict[str, torch.Tensor]) -> dict[str, torch.Ten
     return {k: tensors.get(f"{EMA}{k}", v).detach().clone() for k, v in state.items()}
 
 
+LEGACY = {"action": "absolute", "text_embed": "linear", "clock_s": 0.0}
+"""What a checkpoint written before a model setting existed was trained with."""
+
+
 def normalizers_of(tensors: dict) -> dict[str, Normalizer]:
     """The normalisers stored in an Inter-DiT checkpoint."""
     return {k: Normalizer(tensors[f"{NORM}{k}.mean"].float().numpy(), tensors[f"{NORM}{k}.std"].float().numpy()) for k in MODALITIES}
 
 
 def saved_config(meta: dict) -> InterDiTConfig:
-    """The model config a checkpoint was written with (older ones, without `action`, hold
-    absolute PD targets)."""
-    return InterDiTConfig(**{"action": "absolute", **meta["model_config"]})
+    """The model config a checkpoint was written with; a setting it lacks takes the value of
+    the time before the setting existed (absolute PD targets, a linear text embedder, no clock)."""
+    return InterDiTConfig(**{**LEGACY, **meta["model_config"]})
 
 
 def load_inter_dit(path: str | Path) -> tuple[InterDiT, dict[str, Normalizer], dict]:

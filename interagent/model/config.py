@@ -59,6 +59,19 @@ class InterDiTConfig:
     fraction of the poses', so the same normalised error moves the servos far less."""
     text_encoder: str = "minilm"
     text_dim: int = 384
+    text_embed: str = "mlp"
+    """How the text embedding enters the condition c (added to the timestep's): "mlp", the
+    embedding scaled to unit-variance entries, then Linear-SiLU-Linear, as the timestep's
+    embedder; "linear", one linear layer on the unit-norm embedding (checkpoints before this
+    setting). The linear one starts about 9 times weaker than the timestep's (width 128) and
+    falls further behind in training (Adam moves each weight alike, and its inputs are 0.05 to
+    the timestep features' 1): in the shipped main model the text-dependent part of c is 2 %
+    of its norm, and the model ignores the text."""
+    clock_s: float = 10.0
+    """The prompt's clock, beyond the paper: the seconds since the current prompt began
+    (clamped at this value, the length of the data's rollouts) are embedded and added to c,
+    so a pair standing at the start of a handshake is told apart from one standing after it.
+    0: no clock (checkpoints before this setting)."""
     cfg_dropout: float = 0.1
     """Fraction of text embeddings zeroed in training (classifier-free guidance)."""
     guidance: float = 3.5
@@ -78,6 +91,10 @@ class InterDiTConfig:
             raise ValueError(f"streams must be 1, 2 or 3, not {self.streams}")
         if self.sig_layout not in ("input", "block"):
             raise ValueError(f"sig_layout must be input or block, not {self.sig_layout!r}")
+        if self.text_embed not in ("mlp", "linear"):
+            raise ValueError(f"text_embed must be mlp or linear, not {self.text_embed!r}")
+        if self.clock_s < 0:
+            raise ValueError(f"clock_s must be >= 0, not {self.clock_s}")
         if self.action not in ("residual", "absolute"):
             raise ValueError(f"action must be residual or absolute, not {self.action!r}")
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
@@ -110,6 +127,8 @@ _VARIANTS = {
     "fig2": dict(extero="fig", streams=2),
     "fig1": dict(extero="fig", streams=1),
     "rs3": dict(extero="rs", streams=3),
+    # The main variant without the prompt's clock (what the clock adds, measured).
+    "sig3_noclock": dict(extero="sig", streams=3, clock_s=0.0),
     # The released code's layout: sparse edge attention inside every block, straight-through top-k.
     "sig3_block": dict(extero="sig", streams=3, sig_layout="block", sig_topk="straight_through"),
     **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},

@@ -20,6 +20,7 @@ import torch
 
 from interagent.features import Normalizer, state_features
 from interagent.model.config import InterDiTConfig
+from interagent.sim import constants as C
 
 
 @dataclass
@@ -182,6 +183,8 @@ class WindowSampler:
         if self.cfg.action == "residual":  # relative to the current joint angles q_n
             actions = actions - d.qpos[start + n][:, None, :, 7:]
         x0["a"] = to_agents(self.norm["a"].normalize(torch.from_numpy(actions).float()))
+        if self.cfg.clock_s > 0:  # the prompt's clock: the rollout's text holds from its first frame
+            hist["clock"] = torch.from_numpy(n / C.CONTROL_HZ).float()
         texts = [d.meta[i]["texts"][rng.integers(len(d.meta[i]["texts"]))] for i in r]
         text = torch.stack([self.text_table[t] for t in texts])
         return x0, hist, text, texts

@@ -48,6 +48,9 @@ def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10_000.0) 
 
 
 class TimestepEmbedder(nn.Module):
+    """A scalar per sample (the diffusion timestep; the prompt's clock in frames) -> (B, d):
+    sinusoidal features, then Linear-SiLU-Linear (DiT)."""
+
     def __init__(self, width: int):
         super().__init__()
         self.width = width
@@ -55,6 +58,21 @@ class TimestepEmbedder(nn.Module):
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
         return self.mlp(timestep_embedding(t, self.width))
+
+
+class TextEmbedder(nn.Module):
+    """Text embedding (B, text_dim), unit norm or zero (the dropped text of classifier-free
+    guidance) -> (B, d), config.text_embed "mlp": scaled by sqrt(text_dim) to unit-variance
+    entries, the scale of the timestep's sinusoidal features it joins, then Linear-SiLU-Linear.
+    ("linear", before, is one nn.Linear on the embedding as it comes.)"""
+
+    def __init__(self, text_dim: int, width: int):
+        super().__init__()
+        self.scale = math.sqrt(text_dim)
+        self.mlp = nn.Sequential(nn.Linear(text_dim, width), nn.SiLU(), nn.Linear(width, width))
+
+    def forward(self, text: torch.Tensor) -> torch.Tensor:
+        return self.mlp(text * self.scale)
 
 
 class ExteroEmbedder(nn.Module):
@@ -195,14 +213,16 @@ class FinalLayer(nn.Module):
 
 
 class HistoryCues:
-    """Per block, the keys and values of the history cues, [[(2, 2B, heads, L, d_h)] x 2]."""
+    """Per block, the keys and values of the history cues, [[(2, 2B, heads, L, d_h)] x 2], and
+    the prompt clock's part of the condition, (B, d) or None (config.clock_s 0)."""
 
-    def __init__(self, per_block: list[list[torch.Tensor]]):
-        self.per_block = per_block
+    def __init__(self, per_block: list[list[torch.Tensor]], clock: torch.Tensor | None = None):
+        self.per_block, self.clock = per_block, clock
 
     def repeat(self, n: int) -> HistoryCues:
         """The same cues for n copies of the batch, copy-major (the sampler's guided batch)."""
-        return HistoryCues([[torch.cat([kv] * n, dim=1) for kv in block] for block in self.per_block])
+        clock = None if self.clock is None else torch.cat([self.clock] * n)
+        return HistoryCues([[torch.cat([kv] * n, dim=1) for kv in block] for block in self.per_block], clock)
 
 
 class InterDiT(nn.Module):
@@ -214,7 +234,8 @@ class InterDiT(nn.Module):
         self.dims = dims
         self.groups = STREAM_GROUPS[cfg.streams]
         self.t_embed = TimestepEmbedder(d)
-        self.text_embed = nn.Linear(cfg.text_dim, d)
+        self.text_embed = TextEmbedder(cfg.text_dim, d) if cfg.text_embed == "mlp" else nn.Linear(cfg.text_dim, d)
+        self.clock_embed = TimestepEmbedder(d) if cfg.clock_s > 0 else None
         # Window embedders: every modality of a stream is projected and summed into its tokens.
         self.window_proj = nn.ModuleDict({k: nn.Linear(dims[k], d) for k in ("p", "a")})
         self.window_extero = ExteroEmbedder(cfg, cfg.horizon)
@@ -268,18 +289,31 @@ class InterDiT(nn.Module):
             ctx = {"recent": hist_p[:, far:], "far": hist_p[:, :far], "recent_edges": edges[:, far:], "far_edges": edges[:, :far]}
         else:
             ctx = {"tokens_p": hist_p, "tokens_e": self.hist_extero(flat(hist["e"])) + self.hist_pos[1]}
-        return HistoryCues([block.history_keys_values(ctx) for block in self.blocks])
+        return HistoryCues([block.history_keys_values(ctx) for block in self.blocks], self.clock_condition(hist))
+
+    def clock_condition(self, hist: dict) -> torch.Tensor | None:
+        """The prompt clock's part of c: `hist["clock"]` (B,), the seconds since the prompt
+        began, clamped at cfg.clock_s and embedded in frames like a timestep. A model with a
+        clock refuses a history without one."""
+        if self.clock_embed is None:
+            return None
+        if "clock" not in hist:
+            raise ValueError("this Inter-DiT reads the prompt's clock: the history needs a 'clock' entry (seconds, (B,))")
+        seconds = hist["clock"].float().clamp(0.0, self.cfg.clock_s)
+        return self.clock_embed(seconds * C.CONTROL_HZ)
 
     def forward(self, x_t: dict, t: torch.Tensor, text: torch.Tensor, hist: dict | HistoryCues) -> dict:
         """`hist` is the history dict, or its `history_cues`."""
         b = t.shape[0]
         flat = lambda x: x.reshape(2 * b, *x.shape[2:])  # noqa: E731  (B, 2, ...) -> (2B, ...)
+        cues = hist if isinstance(hist, HistoryCues) else self.history_cues(hist)
         c = self.t_embed(t) + self.text_embed(text)  # (B, d)
+        if cues.clock is not None:
+            c = c + cues.clock
         c = c.repeat_interleave(2, dim=0)  # (2B, d), agent-major inside each sample
         tokens = {"p": self.window_proj["p"](flat(x_t["p"])), "a": self.window_proj["a"](flat(x_t["a"])),
                   "e": self.window_extero(flat(x_t["e"]), c)}  # fmt: skip
         h = [sum(tokens[k] for k in g) + self.window_pos[i] for i, g in enumerate(self.groups)]
-        cues = hist if isinstance(hist, HistoryCues) else self.history_cues(hist)
         for block, kv in zip(self.blocks, cues.per_block):
             other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h]
             h = block(h, c, kv, other)

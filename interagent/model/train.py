@@ -90,7 +90,7 @@ def global_batch(sampler, cfg: TrainConfig, model_cfg: InterDiTConfig, step: int
     keep = (torch.rand(cfg.batch, generator=g) >= model_cfg.cfg_dropout).float()[:, None]
     if cfg.history_noise > 0:  # drawn after the rest, so the batches with it off stay the same
         std = cfg.history_noise * torch.rand(cfg.batch, 1, 1, 1, generator=g)
-        hist = {k: v + std * torch.randn(v.shape, generator=g) for k, v in hist.items()}
+        hist = {k: v + std * torch.randn(v.shape, generator=g) if k != "clock" else v for k, v in hist.items()}
     return x0, hist, text * keep, t, noise
 
 
