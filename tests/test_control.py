@@ -142,6 +142,18 @@ def save_tiny_checkpoint(path, name="sig3"):
     checkpoint.save(path, inter_dit_tensors(c.model.state_dict(), c.norms), {"kind": KIND, "model_config": asdict(c.cfg), "step": 0})
 
 
+def test_probe_command_reports_the_texts_share_and_the_teacher_forced_error(tmp_path, capsys):
+    from test_dit_training import _rollouts
+
+    save_tiny_checkpoint(tmp_path / "tiny.safetensors")
+    folder = _rollouts(tmp_path / "roll", n=2, frames=24)
+    assert main(["dit", "probe", "--checkpoint", str(tmp_path / "tiny.safetensors"), "--rollouts", str(folder), "--split", "train",
+                 "--count", "2", "--every", "10", "--threads", "1", "--json"]) == 0  # fmt: skip
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["rollouts"] == 2 and res["samples"] == 6  # frames 0, 10, 20 of each rollout
+    assert 0.0 <= res["text_share"] < 1.0 and res["error_over_hold"] > 0
+
+
 @pytest.mark.slow
 def test_generate_command_end_to_end(tmp_path, capsys):
     save_tiny_checkpoint(tmp_path / "tiny.safetensors")

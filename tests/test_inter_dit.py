@@ -408,14 +408,9 @@ def test_the_text_enters_the_condition_at_the_timesteps_scale():
     timestep's; the linear one on a unit-norm embedding starts about ten times weaker."""
     torch.manual_seed(0)
     texts = torch.nn.functional.normalize(torch.randn(8, 384), dim=-1)
-    t = torch.full((8,), 500)
-    share = {}
-    for kind in ("mlp", "linear"):
-        model = InterDiT(_cfg("sig3", width=128, text_dim=384, text_embed=kind))
-        with torch.no_grad():
-            text_part = model.text_embed(texts) - model.text_embed(texts).mean(0)
-            share[kind] = (text_part.norm(dim=-1).mean() / model.t_embed(t).norm(dim=-1).mean()).item()
-    assert share["mlp"] > 0.5 and share["linear"] < 0.25 and share["mlp"] > 5 * share["linear"]
+    share = {kind: InterDiT(_cfg("sig3", width=128, text_dim=384, text_embed=kind)).float().text_share(texts) for kind in ("mlp", "linear")}
+    assert share["mlp"] > 0.4 and share["linear"] < 0.15 and share["mlp"] > 5 * share["linear"]
+    assert InterDiT(_cfg("sig3", text_dim=384)).text_share(texts[:1]) == 0.0  # one text: nothing depends on it
 
 
 def test_the_prompts_clock_changes_the_prediction_and_is_required():

@@ -55,7 +55,8 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
 
 def cmd_dit_probe(args: argparse.Namespace) -> dict:
     """Teacher-forced action error on recorded rollouts of the test clips (offline, a minute):
-    how much better than holding the pose the model's first action is."""
+    how much better than holding the pose the model's first action is; and how loud the text
+    is in the model's condition (`InterDiT.text_share`, one text per kind of the rollouts)."""
     import torch
 
     from interagent import paths
@@ -66,8 +67,11 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
     data = Rollouts.load(args.rollouts or str(paths.rollouts_dir()), split=args.split)
     picks = data.spread(args.count)
     controller = build_controller(args)
+    kinds = {m["kind"]: m["texts"][0] for m in data.meta}  # one text per kind
+    share = controller.model.float().text_share(controller.text_encoder.encode(list(kinds.values())))
     return {"variant": args.variant, "checkpoint": dit_checkpoint(args), "step": controller.checkpoint_meta.get("step"), "split": args.split,
-            "rollouts": len(picks), **teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)}  # fmt: skip
+            "rollouts": len(picks), "text_share": round(share, 4),
+            **teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)}  # fmt: skip
 
 
 def cmd_generate(args: argparse.Namespace) -> dict:

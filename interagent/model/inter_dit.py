@@ -265,6 +265,17 @@ class InterDiT(nn.Module):
                 nn.init.zeros_(layer.weight)
                 nn.init.zeros_(layer.bias)
 
+    @torch.no_grad()
+    def text_share(self, texts: torch.Tensor) -> float:
+        """How loud the text is in the condition c = t_embed(t) + text_embed(text): for the
+        embeddings (K, text_dim) of K different texts, the mean norm of c's text-dependent part
+        (each text's embedding less their mean) over the mean norm of c, across 20 timesteps.
+        The shipped models of the linear embedder read 0.02: their text barely reaches the blocks."""
+        emb = self.text_embed(texts.float())
+        t = torch.linspace(0, self.cfg.train_timesteps - 1, 20).round().long()
+        c = self.t_embed(t)[:, None] + emb[None]  # (20, K, d)
+        return float((emb - emb.mean(0)).norm(dim=-1).mean() / c.norm(dim=-1).mean())
+
     def explicit_attention(self, on: bool) -> None:
         """Write attention out at inference on the CPU (`Attention.explicit`; on by default)."""
         for mod in self.modules():
