@@ -81,7 +81,7 @@ def test_the_controller_starts_on_its_clip_switches_prompts_and_refuses_a_pin(li
     assert not info.unstable and len(c.episode.qpos) == 5 and c.episode.attention[0].shape == (2, 2, 1, 15, 15)
     c.set_prompt("one person waves at the other.")  # mid-episode: re-anchored, the episode goes on
     c.step()
-    assert [r["clip"] for r in c.retrieved] == ["hug_0", "wave_0"] and len(c.episode.qpos) == 6 and c.episode.prompts[-1] == (5, "one person waves at the other.")
+    assert [r["clip"] for r in c.followed] == ["hug_0", "wave_0"] and len(c.episode.qpos) == 6 and c.episode.prompts[-1] == (5, "one person waves at the other.")
     with pytest.raises(ValueError, match="cannot react"):
         c.pin(0, lib.get("wave_0"))
     c.push(1)
@@ -92,7 +92,7 @@ def test_jobs_run_one_at_a_time_as_the_batched_loop_reports_them(lib):
     c = _untrained(lib)
     res = c.run([Job("two people hug.", 1.0, 0), Job("two people shake hands.", 2.0, 0, pushes=[(3, 0, (0.0, 0.5, 0.0))])], 0.5)
     assert [r["steps"] for r in res] == [15, 15] and res[0]["qpos"].shape == (15, 2, 35)
-    assert res[1]["retrieved"][0]["clip"] == "handshake_0" and {"fell", "fell_at_step", "unstable", "rtf"} <= res[1].keys()
+    assert res[1]["followed"][0]["clip"] == "handshake_0" and {"fell", "fell_at_step", "unstable", "rtf"} <= res[1].keys()
     with pytest.raises(ValueError, match="cannot react"):
         c.run([Job("two people hug.", 1.0, 0, pin=(0, lib.get("wave_0")))], 0.2)
 

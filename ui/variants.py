@@ -7,7 +7,8 @@ import threading
 from pathlib import Path
 
 from interagent import paths
-from interagent.baselines import RETRIEVAL
+from interagent.baselines import FILES as BASELINES
+from interagent.baselines import baseline_names
 
 PREFIX = "inter_dit_"
 RATIOS = {"3/4": 0.75, "1/4": 0.25, "1/8": 0.125, "1": 1.0}
@@ -33,15 +34,11 @@ class VariantStore:
 
     def names(self) -> list[str]:
         """The shipped Inter-DiT variants (the main model first), its SIG ratios, and the
-        retrieval + tracker baseline where the tracker is shipped too."""
+        baselines whose files are shipped with the tracker (baselines.FILES)."""
         found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
         main = [n for n in found if n == "sig3"]
-        baseline = [RETRIEVAL] if self.tracker_path.is_file() else []
+        baseline = baseline_names(self.folder)
         return main + [n for n in found if n != "sig3"] + [f"sig3@{r}" for r in RATIOS if main] + baseline
-
-    @property
-    def tracker_path(self) -> Path:
-        return self.folder / "tracker.safetensors"
 
     def path(self, variant: str) -> Path:
         return self.folder / f"{PREFIX}{variant}.safetensors"
@@ -66,8 +63,8 @@ class VariantStore:
         from interagent.model.checkpoint import LoadedModels
         from interagent.rules import REST_GAP
 
-        if variant == RETRIEVAL:
-            return self._retrieval(seed, progress, REST_GAP if start_gap is None else start_gap)
+        if variant in BASELINES:
+            return self._baseline(variant, seed, progress, REST_GAP if start_gap is None else start_gap)
         variant, _, ratio = variant.partition("@")
         if ratio and ratio not in RATIOS:
             raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
@@ -78,17 +75,18 @@ class VariantStore:
         return Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
                                           execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap)
 
-    def _retrieval(self, seed: int, progress, start_gap: float):
-        """Retrieval + tracker; the tracker, the library's texts and their embeddings loaded once."""
-        from interagent.baselines.retrieval import TrackedClipController, load_parts
+    def _baseline(self, name: str, seed: int, progress, start_gap: float):
+        """A baseline + the tracker; the tracker and the clip source (the library's text
+        embeddings, or the kinematic model) loaded once."""
+        from interagent.baselines import load_baseline_parts, tracked_controller
         from interagent.model.text import make_text_encoder
 
         with self._lock:
-            if RETRIEVAL not in self._models:
-                progress(0.2, "loading the tracker and embedding the library's texts")
+            if name not in self._models:
+                progress(0.2, f"loading the tracker and {name}")
                 if "minilm" not in self._encoders:
                     self._encoders["minilm"] = make_text_encoder("minilm")
-                self._models[RETRIEVAL] = load_parts(self.tracker_path, encoder=self._encoders["minilm"])
-            parts = self._models[RETRIEVAL]
+                self._models[name] = load_baseline_parts(name, self.folder, encoder=self._encoders["minilm"])
+            parts = self._models[name]
         progress(1.0, "ready")
-        return TrackedClipController(*parts, seed=seed, start_gap=start_gap)
+        return tracked_controller(name, self.folder, parts=parts, seed=seed, start_gap=start_gap)

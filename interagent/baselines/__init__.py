@@ -1,5 +1,56 @@
-"""Baselines next to Inter-DiT: methods a user can run in its place and compare side by side."""
+"""Baselines next to Inter-DiT: methods a user can run in its place and compare side by side.
+
+Each "make a clip, then track it" baseline is a clip source followed by the shipped tracker
+(`retrieval.TrackedClipController`); `tracked_controller` builds one by its variant name."""
+
+from __future__ import annotations
+
+from pathlib import Path
 
 RETRIEVAL = "retrieval"
 """The variant name of retrieval + tracker (`baselines.retrieval`) in `generate --variant`,
 `dit eval --variant` and the studio's variant list."""
+INTERGEN = "intergen"
+"""The variant name of InterGen++ (`baselines.kinematic`: a kinematic two-person diffusion
+model whose motion the tracker follows)."""
+TRACKER_FILE = "tracker.safetensors"
+FILES = {RETRIEVAL: TRACKER_FILE, INTERGEN: "intergen.safetensors"}
+"""The shipped file that stands for each baseline (with the tracker beside it)."""
+HINTS = {RETRIEVAL: "interagent track export", INTERGEN: "interagent baseline train intergen, then interagent baseline export"}
+
+
+def tracked_controller(name: str, folder: str | Path, parts: tuple | None = None, lib=None, encoder=None, **settings):
+    """The `TrackedClipController` of baseline `name` from the shipped files in `folder`; `parts`
+    (from `load_baseline_parts`) reuses loaded models. FileNotFoundError names what is missing."""
+    from interagent.baselines.retrieval import TrackedClipController
+
+    tracker, env_cfg, source, meta = parts or load_baseline_parts(name, folder, lib, encoder)
+    return TrackedClipController(tracker, env_cfg, source, meta, **settings)
+
+
+def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -> tuple:
+    """(tracker, its env config, the clip source, metadata) of baseline `name`."""
+    from interagent.baselines.retrieval import load_parts
+
+    if name not in FILES:
+        raise ValueError(f"unknown baseline {name!r}; baselines: {', '.join(FILES)}")
+    folder = Path(folder)
+    for f in {TRACKER_FILE, FILES[name]}:
+        if not (folder / f).is_file():
+            raise FileNotFoundError(f"{name} needs {folder / f}; make it with `{HINTS[name] if f == FILES[name] else HINTS[RETRIEVAL]}`")
+    if name == RETRIEVAL:
+        return load_parts(folder / TRACKER_FILE, lib, encoder)
+    from interagent.baselines.kinematic import ClipGenerator
+    from interagent.checkpoint import file_hash
+    from interagent.tracking.policy import load_tracker
+
+    tracker, env_cfg, meta = load_tracker(folder / TRACKER_FILE)
+    source = ClipGenerator.from_checkpoint(folder / FILES[name], encoder)
+    return tracker, env_cfg, source, {"step": meta.get("env_steps"), "tracker": str(folder / TRACKER_FILE), "generator": str(folder / FILES[name]),
+                                      "generator_hash": file_hash(folder / FILES[name])}  # fmt: skip
+
+
+def baseline_names(folder: str | Path) -> list[str]:
+    """The baselines whose shipped files are all in `folder`."""
+    folder = Path(folder)
+    return [n for n, f in FILES.items() if (folder / f).is_file() and (folder / TRACKER_FILE).is_file()]

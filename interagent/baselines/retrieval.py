@@ -1,5 +1,7 @@
 """Retrieval + tracker: the library clip whose text is nearest the prompt, followed in
-simulation by the shipped tracking policy.
+simulation by the shipped tracking policy; and the tracking closed loop that every "make a clip,
+then track it" baseline shares (`TrackedClipController`, whose clip source is a
+`ClipRetriever` here or a kinematic model's `kinematic.ClipGenerator`).
 
 It is a reference point the paper lacks: what "track a known clip" gives without generating
 anything. The nearest text is taken in the text encoder's space (cosine similarity over every
@@ -35,6 +37,8 @@ from interagent.tracking.reference import ReferenceBank
 class ClipRetriever:
     """The clips of one split of a motion library, searchable by text."""
 
+    name = RETRIEVAL
+
     def __init__(self, lib, encoder, split: str = "train"):
         self.lib, self.encoder = lib, encoder
         self.ids = lib.clip_ids(split)
@@ -54,6 +58,11 @@ class ClipRetriever:
         q = torch.nn.functional.normalize(self.encoder.encode([check_prompt(prompt)]).float(), dim=-1)[0]
         k = int(torch.argmax(self.emb @ q))
         return self.lib.get(self.ids[self.owners[k]]), self.texts[k], float(self.emb[k] @ q)
+
+    def clip_for(self, prompt: str, seed: int = 0) -> tuple[MotionClip, dict]:
+        """The clip source's call: (the nearest text's clip, what to record of it); `seed` is unused."""
+        clip, text, score = self.nearest(prompt)
+        return clip, {"clip": clip.clip_id, "text": text, "similarity": round(score, 3)}
 
 
 def anchored(clip: MotionClip, root_xy_now: np.ndarray) -> MotionClip:
@@ -86,7 +95,9 @@ def load_parts(tracker_path, lib=None, encoder=None) -> tuple:
 
 
 class TrackedClipController:
-    """Retrieval + tracker as a closed loop of one pair (see the module's docstring). It also
+    """A clip source + the tracker as a closed loop of one pair (see the module's docstring):
+    `source.clip_for(prompt, seed) -> (clip, record)` gives the clip a prompt asks for, and
+    `source.name` names the variant. It also
     runs a list of `batched_control.Job`s one at a time (`n` = 1, `run`), so `dit eval` and
     the tables take it where they take a `BatchedController`; an episode starts where its
     clip starts (the tracker needs the reference's first state), whatever the job's gap."""
@@ -96,8 +107,8 @@ class TrackedClipController:
     guidance_interval = ()
     can_react = False
 
-    def __init__(self, tracker, env_cfg, retriever: ClipRetriever, meta: dict | None = None, seed: int = 0, start_gap: float = REST_GAP):
-        self.tracker, self.env_cfg, self.retriever = tracker, env_cfg, retriever
+    def __init__(self, tracker, env_cfg, source, meta: dict | None = None, seed: int = 0, start_gap: float = REST_GAP):
+        self.tracker, self.env_cfg, self.source = tracker, env_cfg, source
         self.seed, self.start_gap = seed, checked_gap(start_gap)
         self.checkpoint_meta = meta or {}
         self.guidance = None  # no sampler: the studio's guidance slider does not apply
@@ -117,25 +128,26 @@ class TrackedClipController:
 
     # ---- the calls of a controller --------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None, start_gap: float | None = None) -> None:
-        """A new episode: the retrieved clip's first frame (the rest pose at the clip's own gap),
+        """A new episode: the followed clip's first frame (the rest pose at the clip's own gap),
         or the rest pose `start_gap` m apart before any prompt."""
         from interagent.motion.rest_pose import rest_qpos
 
         if start_gap is not None:
             self.start_gap = checked_gap(start_gap)
         if self.clip is not None:
-            self._follow(self.clip)  # the retrieved clip as it is, not re-anchored
+            self._follow(self.clip)  # the clip as it came, not re-anchored
         start = self.bank.qpos[0] if self.clip is not None and qpos is None else (rest_qpos(self.start_gap) if qpos is None else qpos)
         self.world.reset(start)
-        self.retrieved = []
-        self.episode = Episode(meta={"variant": RETRIEVAL, "retrieved": self.retrieved})
+        self.followed = []  # per prompt: the step, the prompt and its source's record of the clip
+        self.episode = Episode(meta={"variant": self.source.name, "followed": self.followed})
         self.step_count, self.t = 0, 0
 
     def set_prompt(self, text: str) -> None:
-        """Retrieve the clip nearest `text`; at the start of an episode the pair starts where it
-        does, later it is re-anchored where the pair stands."""
+        """The source's clip for `text` (retrieved or generated with the controller's seed); at the
+        start of an episode the pair starts where it does, later it is re-anchored where the pair
+        stands."""
         text = check_prompt(text)
-        clip, nearest, score = self.retriever.nearest(text)
+        clip, record = self.source.clip_for(text, self.seed)
         if self.step_count == 0:
             self.clip = clip
             self.reset()
@@ -144,7 +156,7 @@ class TrackedClipController:
             self.clip = clip
             self._follow(anchored(clip, np.stack([d.qpos[a.qpos][:2] for a in self.world.agents])))
             self.t = 0
-        self.retrieved.append({"step": self.step_count, "prompt": text, "clip": clip.clip_id, "text": nearest, "similarity": round(score, 3)})
+        self.followed.append({"step": self.step_count, "prompt": text, **record})
         self.episode.prompts.append((self.step_count, text))
 
     def _follow(self, clip: MotionClip) -> None:
@@ -152,7 +164,7 @@ class TrackedClipController:
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
         if agent is not None:
-            raise ValueError("retrieval + tracker cannot react to a pinned agent (it follows both agents of one clip)")
+            raise ValueError(f"{self.source.name} + tracker cannot react to a pinned agent (the tracker follows both agents of one clip)")
 
     def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
         self.episode.events.append((self.step_count, self.world.push(agent, velocity)))
@@ -167,7 +179,7 @@ class TrackedClipController:
 
     def step(self) -> StepInfo:
         if self.clip is None:
-            raise RuntimeError("set a prompt first: retrieval needs a text to find its clip")
+            raise RuntimeError(f"set a prompt first: {self.source.name} needs a text to make the clip the tracker follows")
         d = self.world.data
         raw = [torch.from_numpy(np.array(x))[None] for x in (d.xpos, d.xmat, d.cvel, d.subtree_com)]
         me = BodyState(*body_states(*raw, self.body, self.root))
@@ -198,6 +210,7 @@ class TrackedClipController:
         for job in jobs:
             if job.pin is not None:
                 self.pin(job.pin[0])
+            self.seed = int(job.seed)  # a generated clip's seed
             self.reset()
             self.set_prompt(job.text)
             pushes = {p[0]: p for p in job.pushes}
@@ -216,5 +229,5 @@ class TrackedClipController:
             out.append({"qpos": np.asarray(ep.qpos, np.float32), "qvel": np.asarray(ep.qvel, np.float32), "actions": np.asarray(ep.actions, np.float32),
                         "fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": unstable, "steps": len(ep.qpos),
                         "rtf": round(len(ep.qpos) / C.CONTROL_HZ / wall, 3), "batch_rtf": round(len(ep.qpos) / C.CONTROL_HZ / wall, 3),
-                        "wall_s": round(wall, 3), "retrieved": list(self.retrieved)})  # fmt: skip
+                        "wall_s": round(wall, 3), "followed": list(self.followed)})  # fmt: skip
         return out

@@ -8,7 +8,7 @@ import json
 import sys
 import warnings
 
-from interagent.cli import dit, evaluation, media, motions, tracking, world
+from interagent.cli import baselines, dit, evaluation, media, motions, tracking, world
 from interagent.cli.common import CliError
 
 __all__ = ["CliError", "build_parser", "main"]
@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     groups["motions"] = _group(sub, "motions", "the two-person motion library")
     motions.add_motions_commands(groups["motions"])
     media.add_media_commands(sub)
+    groups["baseline"] = _group(sub, "baseline", "the baselines that need training (InterGen++)")
+    baselines.add_baseline_commands(groups["baseline"])
     for add in plugins():
         add(groups)
     return p

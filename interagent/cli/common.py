@@ -7,7 +7,7 @@ import argparse
 from collections.abc import Callable
 from pathlib import Path
 
-from interagent.baselines import RETRIEVAL
+from interagent.baselines import FILES as BASELINES
 from interagent.cli import flags
 
 
@@ -36,7 +36,7 @@ def stop_after_s(args: argparse.Namespace) -> float | None:
 
 def control_args(sp: argparse.ArgumentParser) -> None:
     """The flags of a command that drives the pair with a shipped Inter-DiT."""
-    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>), or 'retrieval': the library clip whose text is nearest, followed by the tracker")
+    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>), or a baseline followed by the tracker: 'retrieval' (the library clip whose text is nearest), 'intergen' (InterGen++'s generated motion)")
     sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
     sp.add_argument("--steps", type=flags.sample_steps, default=None, help="DDIM steps (default: the model's)")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="classifier-free guidance scale (default: the model's own: 9 for the main model, 7 for the other shipped ones, else 3.5)")
@@ -66,11 +66,11 @@ def build_controller(args: argparse.Namespace, pairs: int | None = None):
     from interagent.batched_control import BatchedController
     from interagent.control import Controller
 
-    if args.variant == RETRIEVAL and not args.checkpoint:  # the baseline: no Inter-DiT, the shipped tracker on retrieved clips
+    if args.variant in BASELINES and not args.checkpoint:  # a baseline: no Inter-DiT, the shipped tracker on its clips
         from interagent import paths
-        from interagent.baselines.retrieval import TrackedClipController
+        from interagent.baselines import tracked_controller
 
-        return TrackedClipController.from_checkpoints(paths.checkpoint_dir() / "tracker.safetensors", seed=args.seed)
+        return tracked_controller(args.variant, paths.checkpoint_dir(), seed=args.seed)
     path = dit_checkpoint(args)
     try:
         if pairs is None:

@@ -17,18 +17,21 @@ from interagent.checkpoint import file_hash
 
 @lru_cache(maxsize=2)
 def _controller(checkpoint: str, pairs: int):
-    """The batched closed loop of an Inter-DiT checkpoint; for a tracker's checkpoint, retrieval
-    + tracker (one pair at a time: it runs several times faster than real time)."""
+    """The batched closed loop of an Inter-DiT checkpoint; for a tracker's checkpoint retrieval +
+    tracker, for an InterGen++ checkpoint InterGen++ + the tracker beside it (one pair at a time:
+    the tracker runs several times faster than real time)."""
     import torch
 
-    from interagent.baselines.retrieval import TrackedClipController
+    from interagent.baselines import INTERGEN, RETRIEVAL, tracked_controller
+    from interagent.baselines.kinematic import KIND as INTERGEN_KIND
     from interagent.batched_control import BatchedController
     from interagent.checkpoint import read_kind
     from interagent.tracking.policy import KIND
 
     torch.set_num_threads(2)
-    if read_kind(checkpoint) == KIND:
-        return TrackedClipController.from_checkpoints(checkpoint, lib=_library())
+    kind = read_kind(checkpoint)
+    if kind in (KIND, INTERGEN_KIND):
+        return tracked_controller(RETRIEVAL if kind == KIND else INTERGEN, Path(checkpoint).parent, lib=_library())
     return BatchedController.from_checkpoint(checkpoint, pairs=pairs)
 
 

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from interagent import paths
-from interagent.baselines import RETRIEVAL
+from interagent.baselines import FILES as BASELINES
+from interagent.baselines import INTERGEN, RETRIEVAL
 from interagent.evaluation.generations import generate
 from interagent.sim import constants as C
 
@@ -231,14 +232,14 @@ def _variant_paths(opts: TableOptions) -> list[tuple[str, Path]]:
         return [(p.stem.removeprefix("inter_dit_"), p) for p in shipped_variants()]
     out = []
     for v in opts.variants:
-        if v == RETRIEVAL:
-            p = paths.checkpoint_dir() / "tracker.safetensors"
+        if v in BASELINES:
+            p = paths.checkpoint_dir() / BASELINES[v]
         else:
             p = Path(v) if v.endswith(".safetensors") else paths.checkpoint_dir() / f"inter_dit_{v}.safetensors"
         if not p.is_file():
-            known = ", ".join([q.stem.removeprefix("inter_dit_") for q in shipped_variants()] + [RETRIEVAL])
+            known = ", ".join([q.stem.removeprefix("inter_dit_") for q in shipped_variants()] + list(BASELINES))
             raise FileNotFoundError(f"no checkpoint {p} for variant {v!r}; variants: {known}")
-        out.append((v if v == RETRIEVAL else p.stem.removeprefix("inter_dit_"), p))
+        out.append((v if v in BASELINES else p.stem.removeprefix("inter_dit_"), p))
     return out
 
 
@@ -276,6 +277,9 @@ def main_table(lib, opts: TableOptions) -> dict:
     if any(m == RETRIEVAL for m, *_ in rows):
         notes.append("retrieval: the train clip whose text is nearest the prompt (MiniLM, cosine), followed by the shipped tracker; an episode starts "
                      "where its clip starts; one clip per text, so its multimodality is 0 by construction.")  # fmt: skip
+    if any(m == INTERGEN for m, *_ in rows):
+        notes.append("intergen: InterGen++, a kinematic two-person diffusion model (after InterGen) trained on the train clips, its motion followed by "
+                     "the shipped tracker; an episode starts where its generated motion starts.")  # fmt: skip
     md = write_table(Path(opts.out), "main", header, table, "Text-driven two-agent control on the library's test clips", notes)
     _per_kind_plot(Path(opts.out) / "main_acted_out.png", data)
     return {"table": "main", "markdown": md, "rows": data}
@@ -416,8 +420,8 @@ def reactive_table(lib, opts: TableOptions) -> dict:
     clips = [lib.get(c) for c in ids]
     rows = [("GT", gt_row(lib, opts.limit))]
     for name, p in _variant_paths(opts):
-        if name == RETRIEVAL:
-            continue  # it cannot react to a pinned agent (the tracker follows both agents of one clip)
+        if name in BASELINES:
+            continue  # they cannot react to a pinned agent (the tracker follows both agents of one clip)
         prompts = [(c.texts[0], 1.0, 0, (int(c.params.get("actor", 0)), c.clip_id)) for c in clips]
         eps = generate(p, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, reactive")
         rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
