@@ -22,7 +22,7 @@ from interagent.tracking.env import EnvConfig
 from interagent.tracking.policy import ActorCritic
 
 torch.set_num_threads(1)
-TINY = KinematicConfig(frames=24, depth=1, width=32, heads=2, text_dim=384)
+TINY = KinematicConfig(frames=24, stride=3, depth=1, width=32, heads=2, text_dim=384)
 
 
 class _Text:
@@ -42,7 +42,7 @@ def lib():
 
 def test_the_codec_round_trips_a_clip_in_its_canonical_frame(lib):
     clip = lib.get("handshake_0")
-    codec = MotionCodec(80)  # 160 frames at 30 Hz, more than the clip's 148
+    codec = MotionCodec(80, 2)  # 160 frames at 30 Hz, more than the clip's 148
     raw = codec.fit([clip])
     assert raw.shape == (1, 2, 80, FEATURES)
     back = codec.decode(codec.encode(raw[0]))
@@ -88,7 +88,7 @@ def test_training_overfits_a_tiny_set_resumes_and_the_generator_drives_the_pair(
     # Overfitted: a training text's motion is near its clip (normalised units, either agent order:
     # the agents are swapped in training), far nearer than another clip's.
     x = gen.sample(["two people hug."], seed=0)[0]
-    codec = MotionCodec(TINY.frames, gen.codec.norm)
+    codec = MotionCodec(TINY.frames, TINY.stride, gen.codec.norm)
 
     def dist(clip_id):
         m = codec.encode(codec.raw(lib.get(clip_id)))
@@ -98,7 +98,7 @@ def test_training_overfits_a_tiny_set_resumes_and_the_generator_drives_the_pair(
     clip, record = gen.clip_for("two people hug.", seed=3)
     again, _ = gen.clip_for("two people hug.", seed=3)
     np.testing.assert_array_equal(clip.dof, again.dof)
-    assert record == {"generated": INTERGEN, "seed": 3, "guidance": 1.0} and clip.num_frames == 2 * TINY.frames - 1
+    assert record == {"generated": INTERGEN, "seed": 3, "guidance": 1.0} and clip.num_frames == TINY.stride * (TINY.frames - 1) + 1
     train(lib, _Text(), run, TINY, KinematicTrainConfig(iterations=310, batch=8, lr=2e-3, warmup=10, save_every=60), log=losses.append)
     assert checkpoint.load(run / "last.safetensors", INTERGEN)[1]["step"] == 310  # resumed, not restarted
     c = TrackedClipController(ActorCritic().eval(), EnvConfig(), gen, seed=3)
@@ -111,14 +111,14 @@ def test_training_overfits_a_tiny_set_resumes_and_the_generator_drives_the_pair(
 
 @pytest.mark.slow
 def test_the_shipped_tracker_follows_a_motion_through_the_codec(lib):
-    """What the tracker gets from InterGen++ (a decoded 15-Hz motion) it follows as it follows a clip."""
+    """What the tracker gets from InterGen++ (a decoded 10-Hz motion) it follows as it follows a clip."""
     from interagent import paths
     from interagent.evaluation.interaction import acted_out
     from interagent.sim.kinematics import forward
     from interagent.tracking.policy import load_tracker
 
     clip = lib.get("handshake_0")
-    codec = MotionCodec(128)
+    codec = MotionCodec(88, 3)
     decoded = codec.decode(codec.encode(codec.fit([clip])[0]), texts=clip.texts)
 
     class Source:

@@ -4,8 +4,8 @@ interactions"), whose generated motion the shipped tracker then follows in simul
 (`retrieval.TrackedClipController` with this module's `ClipGenerator` as its clip source).
 
 Motion (`MotionCodec`): a clip turned and shifted so that its first frame's pelvis midpoint
-lies at the origin and agent 0 faces agent 1 along +x, taken at 15 Hz for `frames` frames
-(128: 8.5 s; past the clip's end its last frame holds, as the rollouts' reference does); per
+lies at the origin and agent 0 faces agent 1 along +x, taken at 10 Hz for `frames` frames
+(88: 8.7 s; past the clip's end its last frame holds, as the rollouts' reference does); per
 agent and frame 37 numbers: the pelvis position, its rotation (6-D, Zhou et al. 2019) and the
 28 joint angles, normalised with the train clips' statistics.
 
@@ -17,7 +17,7 @@ the text (adaLN-zero, DiT); x0-prediction on the cosine schedule, classifier-fre
 
 Deviations from InterGen, stated: joint angles and a pelvis pose instead of joint positions and
 velocities; none of its geometric losses (bone length, foot contact, distance map, relative
-orientation), which the tracker's physics stands in for; a CPU size (4 blocks of width 128);
+orientation), which the tracker's physics stands in for; a CPU size (3 blocks of width 96, 10 Hz);
 the agents are swapped in half of the training samples (InterGen's augmentation).
 """
 
@@ -44,16 +44,17 @@ KIND = "intergen"
 """The `kind` in an InterGen++ checkpoint's metadata."""
 FEATURES = 3 + 6 + C.N_DOF
 """Per agent and frame: pelvis position, pelvis rotation (6-D), joint angles."""
-STRIDE = 2
-"""Frames of the 30-Hz clips per model frame (15 Hz)."""
 
 
 @dataclass(frozen=True)
 class KinematicConfig:
-    frames: int = 128
-    """Model frames (15 Hz) per motion: 8.5 s, longer than every library clip (at most 8.1 s)."""
-    depth: int = 4
-    width: int = 128
+    frames: int = 88
+    """Model frames per motion: 8.7 s at 10 Hz, longer than every library clip (at most 8.1 s)."""
+    stride: int = 3
+    """Frames of the 30-Hz clips per model frame (10 Hz: a step costs a fifth of 15 Hz's at
+    128 frames on two cores; the decoded clip is linear in time between model frames)."""
+    depth: int = 3
+    width: int = 96
     heads: int = 4
     mlp_ratio: float = 2.0
     text_dim: int = 384
@@ -79,13 +80,13 @@ def canonical(clip: MotionClip) -> MotionClip:
 class MotionCodec:
     """Clips <-> the model's normalised features (B, 2, frames, 37)."""
 
-    def __init__(self, frames: int, norm: Normalizer | None = None):
-        self.frames, self.norm = frames, norm
+    def __init__(self, frames: int, stride: int, norm: Normalizer | None = None):
+        self.frames, self.stride, self.norm = frames, stride, norm
 
     def raw(self, clip: MotionClip) -> np.ndarray:
-        """(2, frames, 37) unnormalised features of a clip, canonicalised, at 15 Hz."""
+        """(2, frames, 37) unnormalised features of a clip, canonicalised, every `stride`-th frame."""
         c = canonical(clip)
-        idx = np.minimum(np.arange(self.frames) * STRIDE, c.num_frames - 1)
+        idx = np.minimum(np.arange(self.frames) * self.stride, c.num_frames - 1)
         rot = matrix_to_6d(quat_to_matrix(torch.from_numpy(c.root_quat[idx]).double())).numpy()
         f = np.concatenate([c.root_pos[idx], rot, c.dof[idx]], -1)  # (frames, 2, 37)
         return f.transpose(1, 0, 2).astype(np.float32)
@@ -103,7 +104,7 @@ class MotionCodec:
         """Normalised features (2, frames, 37) -> a 30-Hz clip (linear in time between the model's
         frames; rotations through their 6-D form, made orthonormal)."""
         f = self.norm.denormalize(x.float()).double().numpy().transpose(1, 0, 2)  # (frames, 2, 37)
-        t = np.arange((self.frames - 1) * STRIDE + 1) / STRIDE
+        t = np.arange((self.frames - 1) * self.stride + 1) / self.stride
         lo = np.minimum(np.floor(t).astype(int), self.frames - 1)
         hi = np.minimum(lo + 1, self.frames - 1)
         w = (t - lo)[:, None, None]
@@ -175,8 +176,8 @@ class InterGenDenoiser(nn.Module):
 
 @dataclass(frozen=True)
 class KinematicTrainConfig:
-    iterations: int = 6000
-    batch: int = 64
+    iterations: int = 4000
+    batch: int = 32
     lr: float = 2e-4
     warmup: int = 300
     weight_decay: float = 1e-4
@@ -201,7 +202,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
     run_dir = Path(run_dir)
     last = run_dir / "last.safetensors"
     clips = [lib.get(i) for i in lib.clip_ids("train")]
-    codec = MotionCodec((model_cfg or KinematicConfig()).frames)
+    codec = MotionCodec((model_cfg or KinematicConfig()).frames, (model_cfg or KinematicConfig()).stride)
     raw = codec.fit(clips)
     step, state = 0, None
     if last.is_file():
@@ -294,7 +295,7 @@ class ClipGenerator:
 
     def __init__(self, model: InterGenDenoiser, norm: Normalizer, encoder, guidance: float | None = None, steps: int | None = None):
         self.model, self.encoder = model.eval(), encoder
-        self.codec = MotionCodec(model.cfg.frames, norm)
+        self.codec = MotionCodec(model.cfg.frames, model.cfg.stride, norm)
         self.guidance = model.cfg.guidance if guidance is None else guidance
         self.steps = steps or model.cfg.sample_steps
         self.sched = CosineSchedule(model.cfg.train_timesteps)
