@@ -46,8 +46,8 @@ def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -
 
     tracker, env_cfg, meta = load_tracker(folder / TRACKER_FILE)
     source = ClipGenerator.from_checkpoint(folder / FILES[name], encoder)
-    return tracker, env_cfg, source, {"step": meta.get("env_steps"), "tracker": str(folder / TRACKER_FILE), "generator": str(folder / FILES[name]),
-                                      "generator_hash": file_hash(folder / FILES[name])}  # fmt: skip
+    return tracker, env_cfg, source, {"step": source.step, "tracker_env_steps": meta.get("env_steps"), "tracker": str(folder / TRACKER_FILE),
+                                      "generator": str(folder / FILES[name]), "generator_hash": file_hash(folder / FILES[name])}  # fmt: skip
 
 
 def baseline_names(folder: str | Path) -> list[str]:

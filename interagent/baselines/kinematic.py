@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from interagent import checkpoint
+from interagent import checkpoint, paths
 from interagent.diffusion import CosineSchedule, q_sample, sample
 from interagent.features import Normalizer
 from interagent.model.inter_dit import TextEmbedder, TimestepEmbedder, modulate
@@ -225,7 +225,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
     sched = CosineSchedule(model_cfg.train_timesteps)
     deadline = time.time() + hours * 3600 if hours else None
     bar = tqdm(total=cfg.iterations, initial=step, desc="intergen train", unit="step")
-    info = {"clips": len(clips), "library": str(getattr(lib, "path", ""))}
+    info = {"clips": len(clips), "library": paths.shown(getattr(lib, "path", ""))}
     while step < cfg.iterations:
         rng = np.random.default_rng([cfg.seed, step])
         idx = rng.integers(0, len(clips), cfg.batch)
@@ -272,12 +272,14 @@ def _save(path, ema, norm, model_cfg, step, cfg, info, model=None, opt=None) -> 
     checkpoint.save(path, tensors, {"kind": KIND, "model_config": asdict(model_cfg), "step": step, "train_config": asdict(cfg), "data": info})
 
 
-def export(run_last: str | Path, out: str | Path, quality: dict | None = None) -> None:
-    """The shipped file: the moving-average weights in half precision and the normaliser."""
+def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None) -> None:
+    """The shipped file: the moving-average weights in half precision and the normaliser, with
+    the guidance scale it samples with by default (else the run's)."""
     tensors, meta = checkpoint.load(run_last, KIND)
     keep = {k: (v.half() if k.startswith(checkpoint.MODEL) and v.is_floating_point() else v) for k, v in tensors.items()
             if k.startswith((checkpoint.MODEL, checkpoint.NORM))}  # fmt: skip
-    checkpoint.save(out, keep, {**meta, "quality": quality or meta.get("quality", {})})
+    model_config = dict(meta["model_config"], **({} if guidance is None else {"guidance": float(guidance)}))
+    checkpoint.save(out, keep, {**meta, "model_config": model_config, "quality": quality or meta.get("quality", {})})
 
 
 def normalizer_of(tensors: dict) -> Normalizer:
@@ -293,8 +295,9 @@ class ClipGenerator:
 
     name = KIND
 
-    def __init__(self, model: InterGenDenoiser, norm: Normalizer, encoder, guidance: float | None = None, steps: int | None = None):
-        self.model, self.encoder = model.eval(), encoder
+    def __init__(self, model: InterGenDenoiser, norm: Normalizer, encoder, guidance: float | None = None, steps: int | None = None,
+                 trained_steps: int | None = None):  # fmt: skip
+        self.model, self.encoder, self.step = model.eval(), encoder, trained_steps
         self.codec = MotionCodec(model.cfg.frames, model.cfg.stride, norm)
         self.guidance = model.cfg.guidance if guidance is None else guidance
         self.steps = steps or model.cfg.sample_steps
@@ -307,7 +310,7 @@ class ClipGenerator:
         tensors, meta = checkpoint.load(path, KIND, hint="interagent baseline train intergen")
         model = InterGenDenoiser(KinematicConfig(**meta["model_config"]))
         model.load_state_dict(checkpoint.unprefixed(checkpoint.MODEL, tensors, as_float=True))
-        return cls(model, normalizer_of(tensors), encoder or make_text_encoder(model.cfg.text_encoder), **settings)
+        return cls(model, normalizer_of(tensors), encoder or make_text_encoder(model.cfg.text_encoder), trained_steps=meta.get("step"), **settings)
 
     @torch.inference_mode()
     def sample(self, texts: list[str], seed: int = 0) -> torch.Tensor:
