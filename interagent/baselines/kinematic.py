@@ -23,7 +23,6 @@ the agents are swapped in half of the training samples (InterGen's augmentation)
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -36,6 +35,7 @@ from interagent import checkpoint, paths
 from interagent.diffusion import CosineSchedule, q_sample, sample
 from interagent.features import Normalizer
 from interagent.model.inter_dit import TextEmbedder, TimestepEmbedder, modulate
+from interagent.model.train import lr_at
 from interagent.motion.clip import MotionClip
 from interagent.rotations import matrix_to_6d, matrix_to_quat, quat_to_matrix, sixd_to_matrix
 from interagent.sim import constants as C
@@ -186,12 +186,6 @@ class KinematicTrainConfig:
     save_every: int = 500
 
 
-def _lr(cfg: KinematicTrainConfig, step: int) -> float:
-    if step < cfg.warmup:
-        return cfg.lr * (step + 1) / cfg.warmup
-    return cfg.lr * 0.5 * (1 + math.cos(math.pi * (step - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)))
-
-
 def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None = None, cfg: KinematicTrainConfig | None = None,
           hours: float | None = None, log=print) -> Path:  # fmt: skip
     """Train (or resume, from `run_dir`/last.safetensors) on the library's train clips; returns
@@ -240,7 +234,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
         noise = {"m": torch.randn(x0["m"].shape, generator=g)}
         loss = (model(q_sample(sched, x0, t, noise), t, text * keep)["m"] - x0["m"]).pow(2).mean()
         for group in opt.param_groups:
-            group["lr"] = _lr(cfg, step)
+            group["lr"] = lr_at(step, cfg)  # Inter-DiT's warm-up and cosine
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
