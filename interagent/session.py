@@ -191,9 +191,10 @@ class LiveSession:
             self.running = bool(running) and self.prompt is not None
             self._wake.set()
 
-    def set_guidance(self, guidance: float) -> None:
-        """The guidance scale every run samples with from its next sampling on."""
-        for r in self.runs:
+    def set_guidance(self, guidance: float, run: int | None = None) -> None:
+        """The guidance scale every run (or run number `run` alone) samples with from its next
+        sampling on."""
+        for r in self.runs if run is None else [self.runs[run]]:
             r.controller.guidance = float(guidance)
 
     def set_start_gap(self, gap: float) -> bool:

@@ -167,6 +167,8 @@ def test_the_studio_calls_reach_every_run(session, tmp_path):
     assert s.names == ["r0", "r1"] and s.episode_clip() is None and s.recent_attention(10) == (0, [])
     s.set_guidance(3.5)
     assert [r.controller.guidance for r in s.runs] == [3.5, 3.5]
+    s.set_guidance(2.0, run=0)  # the studio's slider: the first variant's alone
+    assert [r.controller.guidance for r in s.runs] == [2.0, 3.5]
     assert s.set_start_gap(2.0) and not s.set_start_gap(2.0) and s.start_gap == 2.0
     assert [r.controller.start_gap for r in s.runs] == [2.0, 2.0]
     with pytest.raises(ValueError, match="start gap"):

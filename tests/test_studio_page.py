@@ -342,7 +342,7 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert app.run_prompt("two people hug.")
         assert wait_for(lambda: app.session is not old and app.session.head > 5, timeout=60.0)
         assert [r.name for r in app.session.runs] == ["sig3", "fig3"]
-        assert [r.controller.guidance for r in app.session.runs] == [4.5, 4.5]  # new runs take the sliders' values
+        assert [r.controller.guidance for r in app.session.runs] == [4.5, 3.5]  # the slider's for the first, its own for the second
         assert [r.controller.start_gap for r in app.session.runs] == [2.8, 2.8]
         assert wait_for(lambda: app.stage.pair_b.visible, timeout=10.0)  # drawn by the display thread
 
@@ -353,6 +353,29 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
 
         assert app.load_episode(saved[0].name) and app.mode == "clip" and app.clip.num_frames >= 10
         assert not app.load_episode("missing.npz") and "Cannot load" in app.gui.status.content
+    finally:
+        app.close()
+
+
+def test_picking_a_variant_shows_its_own_guidance_and_side_by_side_keeps_each_ones(tiny_variants, tmp_path):
+    import json
+
+    meta_path = tiny_variants.path("fig3").with_suffix(".json")
+    meta = json.loads(meta_path.read_text())
+    meta["model_config"]["guidance"] = 1.0  # as `dit export --guidance 1` writes it
+    meta_path.write_text(json.dumps(meta))
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
+    try:
+        own = tiny_variants.guidance("sig3")
+        assert app.gui.guidance.value == own != 1.0
+        app.gui.variant.value = "fig3"
+        assert wait_for(lambda: app.gui.guidance.value == 1.0, timeout=5.0)
+        app.gui.variant.value = "sig3"
+        assert wait_for(lambda: app.gui.guidance.value == own, timeout=5.0)
+        app.gui.variant_b.value, app.gui.compare.value = "fig3", True
+        assert app.run_prompt("two people shake hands.")
+        assert wait_for(lambda: app.mode == "live" and app.session.head > 3, timeout=60.0)
+        assert [r.controller.guidance for r in app.session.runs] == [own, 1.0]  # the slider is the first one's
     finally:
         app.close()
 

@@ -108,6 +108,7 @@ class StudioApp:
         gui.play.on_click(lambda _: self.toggle_play())
         gui.speed.on_update(lambda e: self.set_speed(e.target.value))
         gui.guidance.on_update(lambda e: self.set_guidance(e.target.value))
+        gui.variant.on_update(lambda e: self.show_own_guidance(e.target.value))
         gui.start_gap.on_update(lambda e: self.set_start_gap(e.target.value))
         gui.run.on_click(lambda _: self.run_prompt(gui.prompt.value))
         gui.examples.on_update(on_pick)
@@ -289,8 +290,13 @@ class StudioApp:
         self.frame_all_cameras()
 
     def set_guidance(self, value: float) -> None:
-        """The guidance scale every live run samples with from its next sampling on."""
+        """The guidance scale the first live run samples with from its next sampling on."""
         self.live.set_guidance(value)
+
+    def show_own_guidance(self, variant: str) -> None:
+        """A variant picked: the slider moves to the guidance its checkpoint samples with (a
+        main model at 9 and one at 1 are not run at one scale by mistake)."""
+        self.gui.guidance.value = self.live.variants.guidance(variant)
 
     def set_start_gap(self, value: float) -> None:
         """Where the live pair starts, metres between the pelvises: the episode starts again
