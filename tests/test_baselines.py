@@ -142,6 +142,7 @@ def test_a_session_with_the_baseline_refuses_a_pin_and_pins_nothing(lib):
 
 def test_built_from_the_shipped_tracker_it_keeps_its_settings_and_the_trackers_metadata(lib):
     from interagent import paths
+    from interagent.baselines import tracked_controller
 
-    c = TrackedClipController.from_checkpoints(paths.checkpoint_dir() / "tracker.safetensors", lib=lib, encoder=_Text(), seed=5, start_gap=2.0)
+    c = tracked_controller(RETRIEVAL, paths.checkpoint_dir(), lib=lib, encoder=_Text(), seed=5, start_gap=2.0)
     assert c.seed == 5 and c.start_gap == 2.0 and c.checkpoint_meta["step"] > 0 and c.checkpoint_meta["tracker"].endswith("tracker.safetensors")

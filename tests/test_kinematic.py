@@ -101,6 +101,8 @@ def test_training_overfits_a_tiny_set_resumes_and_the_generator_drives_the_pair(
     assert record == {"generated": INTERGEN, "seed": 3, "guidance": 1.0} and clip.num_frames == TINY.stride * (TINY.frames - 1) + 1
     train(lib, _Text(), run, TINY, KinematicTrainConfig(iterations=310, batch=8, lr=2e-3, warmup=10, save_every=60), log=losses.append)
     assert checkpoint.load(run / "last.safetensors", INTERGEN)[1]["step"] == 310  # resumed, not restarted
+    train(lib, _Text(), run, TINY, KinematicTrainConfig(iterations=310, batch=8, lr=2e-3, warmup=10, save_every=60), log=losses.append)
+    assert checkpoint.load(run / "last.safetensors", INTERGEN)[1]["step"] == 310 and losses[-1].startswith("intergen: step 310")  # a finished run: nothing to do
     c = TrackedClipController(ActorCritic().eval(), EnvConfig(), gen, seed=3)
     c.set_prompt("two people hug.")
     np.testing.assert_allclose(c.world.get_qpos(), clip.qpos()[0], atol=1e-6)  # the pair starts where the generated motion starts

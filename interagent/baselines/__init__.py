@@ -29,8 +29,10 @@ def tracked_controller(name: str, folder: str | Path, parts: tuple | None = None
 
 
 def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -> tuple:
-    """(tracker, its env config, the clip source, metadata) of baseline `name`."""
-    from interagent.baselines.retrieval import load_parts
+    """(tracker, its env config, the clip source, metadata) of baseline `name`: what every
+    controller of it shares (retrieval: over `lib`'s train clips, the default library and the
+    packaged encoder unless given)."""
+    from interagent.tracking.policy import load_tracker
 
     if name not in FILES:
         raise ValueError(f"unknown baseline {name!r}; baselines: {', '.join(FILES)}")
@@ -38,16 +40,20 @@ def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -
     for f in {TRACKER_FILE, FILES[name]}:
         if not (folder / f).is_file():
             raise FileNotFoundError(f"{name} needs {folder / f}; make it with `{HINTS[name] if f == FILES[name] else HINTS[RETRIEVAL]}`")
+    tracker, env_cfg, meta = load_tracker(folder / TRACKER_FILE)
+    info = {"step": meta.get("env_steps"), "tracker": str(folder / TRACKER_FILE)}
     if name == RETRIEVAL:
-        return load_parts(folder / TRACKER_FILE, lib, encoder)
+        from interagent.baselines.retrieval import ClipRetriever
+        from interagent.model.text import make_text_encoder
+        from interagent.motion.library import MotionLibrary
+
+        return tracker, env_cfg, ClipRetriever(lib or MotionLibrary.open_default(), encoder or make_text_encoder("minilm")), info
     from interagent.baselines.kinematic import ClipGenerator
     from interagent.checkpoint import file_hash
-    from interagent.tracking.policy import load_tracker
 
-    tracker, env_cfg, meta = load_tracker(folder / TRACKER_FILE)
     source = ClipGenerator.from_checkpoint(folder / FILES[name], encoder)
-    return tracker, env_cfg, source, {"step": source.step, "tracker_env_steps": meta.get("env_steps"), "tracker": str(folder / TRACKER_FILE),
-                                      "generator": str(folder / FILES[name]), "generator_hash": file_hash(folder / FILES[name])}  # fmt: skip
+    return tracker, env_cfg, source, {**info, "step": source.step, "tracker_env_steps": info["step"], "generator": str(folder / FILES[name]),
+                                      "generator_hash": file_hash(folder / FILES[name])}  # fmt: skip
 
 
 def baseline_names(folder: str | Path) -> list[str]:

@@ -195,15 +195,16 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
     cfg = cfg or KinematicTrainConfig()
     run_dir = Path(run_dir)
     last = run_dir / "last.safetensors"
-    clips = [lib.get(i) for i in lib.clip_ids("train")]
-    codec = MotionCodec((model_cfg or KinematicConfig()).frames, (model_cfg or KinematicConfig()).stride)
-    raw = codec.fit(clips)
     step, state = 0, None
-    if last.is_file():
-        tensors, meta = checkpoint.load(last, KIND)
-        model_cfg, step, state = KinematicConfig(**meta["model_config"]), meta["step"], tensors
-        codec.norm = normalizer_of(tensors)
+    if last.is_file():  # a resumed run keeps its own model config and normaliser
+        state, meta = checkpoint.load(last, KIND)
+        model_cfg, step = KinematicConfig(**meta["model_config"]), meta["step"]
     model_cfg = replace(model_cfg or KinematicConfig(), text_dim=encoder.dim, text_encoder=encoder.name)
+    clips = [lib.get(i) for i in lib.clip_ids("train")]
+    codec = MotionCodec(model_cfg.frames, model_cfg.stride)
+    raw = codec.fit(clips)
+    if state is not None:
+        codec.norm = normalizer_of(state)
     torch.manual_seed(cfg.seed)
     model, ema = InterGenDenoiser(model_cfg), InterGenDenoiser(model_cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -220,6 +221,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
     deadline = time.time() + hours * 3600 if hours else None
     bar = tqdm(total=cfg.iterations, initial=step, desc="intergen train", unit="step")
     info = {"clips": len(clips), "library": paths.shown(getattr(lib, "path", ""))}
+    last_loss = float("nan")
     while step < cfg.iterations:
         rng = np.random.default_rng([cfg.seed, step])
         idx = rng.integers(0, len(clips), cfg.batch)
@@ -244,17 +246,16 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
             for pe, pm in zip(ema.parameters(), model.parameters()):
                 pe.lerp_(pm, 1 - decay)
         step += 1
+        last_loss = loss.item()
         bar.update(1)
-        bar.set_postfix(loss=f"{loss.item():.4f}")
+        bar.set_postfix(loss=f"{last_loss:.4f}")
         done = step >= cfg.iterations or (deadline is not None and time.time() > deadline)
         if step % cfg.save_every == 0 or done:
             _save(last, ema, codec.norm, model_cfg, step, cfg, info, model, opt)
         if done:
             break
     bar.close()
-    if not last.is_file():
-        _save(last, ema, codec.norm, model_cfg, step, cfg, info, model, opt)
-    log(f"intergen: step {step} of {cfg.iterations}, loss {loss.item() if step else float('nan'):.4f}")
+    log(f"intergen: step {step} of {cfg.iterations}, loss {last_loss:.4f}")
     return last
 
 
@@ -326,9 +327,10 @@ def kinematic_check(path, lib, split: str = "val", per_kind: int = 3, guidance: 
     kind), and the mean gap between the generated and the clip's first frames' pelvises."""
     from interagent.evaluation.interaction import acted_out
     from interagent.metrics import body_positions_from_qpos
+    from interagent.motion.generator import KINDS
 
     gen = ClipGenerator.from_checkpoint(path, guidance=guidance)
-    clips = [lib.get(c) for kind in sorted({lib.get(i).kind for i in lib.clip_ids(split)}) for c in lib.clip_ids(split, kind=kind)[:per_kind]]
+    clips = [lib.get(c) for kind in sorted(KINDS) for c in lib.clip_ids(split, kind=kind)[:per_kind]]
     x = torch.cat([gen.sample([c.texts[0] for c in clips[k : k + 16]], seed + k) for k in range(0, len(clips), 16)])
     passed: dict[str, list[bool]] = {}
     gaps = []

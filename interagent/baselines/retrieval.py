@@ -81,19 +81,6 @@ def anchored(clip: MotionClip, root_xy_now: np.ndarray) -> MotionClip:
     return MotionClip(clip.clip_id, clip.kind, clip.texts, pos, quat, clip.dof, clip.fps, dict(clip.params))
 
 
-def load_parts(tracker_path, lib=None, encoder=None) -> tuple:
-    """(tracker, its env config, a retriever over `lib`'s train clips, metadata): what every
-    TrackedClipController of one tracker shares (the default library and the packaged encoder
-    unless given)."""
-    from interagent.model.text import make_text_encoder
-    from interagent.motion.library import MotionLibrary
-    from interagent.tracking.policy import load_tracker
-
-    tracker, env_cfg, meta = load_tracker(tracker_path)
-    retriever = ClipRetriever(lib or MotionLibrary.open_default(), encoder or make_text_encoder("minilm"))
-    return tracker, env_cfg, retriever, {"step": meta.get("env_steps"), "tracker": str(tracker_path)}
-
-
 class TrackedClipController:
     """A clip source + the tracker as a closed loop of one pair (see the module's docstring):
     `source.clip_for(prompt, seed) -> (clip, record)` gives the clip a prompt asks for, and
@@ -120,11 +107,6 @@ class TrackedClipController:
         self.dof_lo, self.dof_hi = rng[:, 0], rng[:, 1]
         self.clip: MotionClip | None = None
         self.reset()
-
-    @classmethod
-    def from_checkpoints(cls, tracker_path, lib=None, encoder=None, **settings) -> TrackedClipController:
-        """The shipped tracker, the default motion library's train clips and the packaged text encoder."""
-        return cls(*load_parts(tracker_path, lib, encoder), **settings)
 
     # ---- the calls of a controller --------------------------------------------------------
     def reset(self, qpos: np.ndarray | None = None, start_gap: float | None = None) -> None:

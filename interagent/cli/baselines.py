@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from interagent.cli import flags
-from interagent.cli.common import add_command, quiet_log, stop_after_s
+from interagent.cli.common import add_command, quiet_log
 
 
 def cmd_baseline_train(args: argparse.Namespace) -> dict:
@@ -20,7 +20,7 @@ def cmd_baseline_train(args: argparse.Namespace) -> dict:
     lib = MotionLibrary.open(args.motions) if args.motions else MotionLibrary.open_default()
     cfg = KinematicTrainConfig(iterations=args.iterations, batch=args.batch, lr=args.lr, seed=args.seed)
     last = train(lib, make_text_encoder("minilm"), args.run, KinematicConfig(width=args.width, depth=args.depth), cfg,
-                 hours=stop_after_s(args) and args.hours, log=quiet_log(args))  # fmt: skip
+                 hours=args.hours, log=quiet_log(args))  # fmt: skip
     return {"method": args.method, "run": args.run, "checkpoint": str(last)}
 
 

@@ -68,7 +68,7 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
     picks = data.spread(args.count)
     controller = build_controller(args)
     kinds = {m["kind"]: m["texts"][0] for m in data.meta}  # one text per kind
-    share = controller.model.float().text_share(controller.text_encoder.encode(list(kinds.values())))
+    share = controller.model.text_share(controller.text_encoder.encode(list(kinds.values())))
     return {"variant": args.variant, "checkpoint": dit_checkpoint(args), "step": controller.checkpoint_meta.get("step"), "split": args.split,
             "rollouts": len(picks), "text_share": round(share, 4),
             **teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)}  # fmt: skip
