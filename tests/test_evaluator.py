@@ -171,6 +171,24 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     base = {(r["method"], r["texts"]): r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
     assert {("retrieval", "train"), ("retrieval", "held-out")} <= set(base) and base[("retrieval", "train")]["multimodality"]["mean"] == 0.0
     assert "retrieval: the train clip whose text is nearest" in (tmp_path / "results" / "main.md").read_text()
+    # the ablation and sparsity tables: their variants from one folder, the missing ones named
+    for name in ("fig3", "sig3_1of4", "sig3_joint_1of2"):
+        save_tiny_checkpoint(tmp_path / "table" / f"inter_dit_{name}.safetensors", name=name)
+    table = [*common[:4], *common[6:], "--table-variants", str(tmp_path / "table")]
+    assert main(["eval", "--table", "sparsity", *table]) == 0
+    sp = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    got = {r["method"]: (r["ig_attention"], r["ratio"]) for r in sp["rows"]}
+    assert got == {"GT": ("-", None), "Phys-GT": ("-", None), "fig3": ("non-sparse", 1.0), "sig3_1of4": ("edge-based", 0.25),
+                   "sig3_joint_1of2": ("joint-based", 0.5)}  # fmt: skip
+    assert "sig3_1of8" in sp["missing"] and "fig3" not in sp["missing"] and (tmp_path / "results" / "sparsity.png").is_file()
+    md = (tmp_path / "results" / "sparsity.md").read_text()
+    assert "| sig3_1of4 | edge-based | 1/4 |" in md and "Not in the table" in md
+    assert main(["eval", "--table", "ablation", *table]) == 0
+    ab = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["method"] for r in ab["rows"]] == ["GT", "Phys-GT", "fig3"] and set(ab["missing"]) == {"rs3", "fig1", "fig2", "sig3"}
+    assert "| fig3 | FIG | 3 |" in (tmp_path / "results" / "ablation.md").read_text()
+    assert main(["eval", "--table", "ablation", *table[:-1], str(tmp_path / "none")]) != 0
+    assert "none of the variants" in capsys.readouterr().err
 
 
 def test_the_information_cap_counts_the_texts_a_motion_cannot_tell_apart():

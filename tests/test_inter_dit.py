@@ -169,7 +169,7 @@ def test_sig_refuses_bad_settings():
         SparseIGAttention(32, heads=8)(torch.randn(1, 1, 32), torch.randn(1, 1, 15, 15, 3))  # 225 edges, 8 heads
 
 
-@pytest.mark.parametrize("name", ["sig3", "fig3", "fig2", "fig1", "rs3", "sig3_joint_1of4"])
+@pytest.mark.parametrize("name", ["sig3", "fig3", "fig2", "fig1", "rs3", "sig3_joint_1of4", "pdp"])
 def test_every_variant_builds_runs_and_trains_a_step(name):
     cfg = _cfg(name)
     model = InterDiT(cfg)
@@ -186,6 +186,24 @@ def test_stream_counts_and_context_layers():
         model = InterDiT(_cfg("fig3", streams=streams))
         assert len(model.groups) == streams
         assert len(model.blocks[0].cues) == n_ctx  # history proprio, history extero, other agent per stream
+
+
+def test_without_mutual_attention_an_agent_does_not_see_the_others_noisy_window():
+    """PDP: a policy per agent; the other agent reaches it only through the exteroception it was given."""
+    for name, independent in (("pdp", True), ("rs3", False)):
+        cfg = _cfg(name)
+        model = InterDiT(cfg).eval()
+        _perturb(model)
+        x, hist, text = _batch(cfg)
+        t = torch.tensor([10, 500])
+        other = {k: v.clone() for k, v in x.items()}
+        for v in other.values():
+            v[:, 1] += 1.0  # agent 1's noisy window changes, agent 0's inputs do not
+        with torch.no_grad():
+            a, b = model(x, t, text, hist), model(other, t, text, hist)
+        same = all(torch.allclose(a[k][:, 0], b[k][:, 0], atol=1e-6) for k in a)
+        assert same == independent, name
+    assert len(InterDiT(_cfg("pdp")).blocks[0].cues) == 2  # the history's proprioception and exteroception only
 
 
 def test_agents_share_weights_and_swapping_them_swaps_the_outputs():

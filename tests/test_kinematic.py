@@ -137,3 +137,51 @@ def test_the_shipped_tracker_follows_a_motion_through_the_codec(lib):
         assert not (info.fell[0] or info.fell[1] or info.unstable)
     sim = forward(np.asarray(c.episode.qpos), np.asarray(c.episode.qvel)).pos.numpy()
     assert acted_out("handshake", sim)
+
+
+def _untrained_generator(lib) -> ClipGenerator:
+    torch.manual_seed(0)
+    codec = MotionCodec(TINY.frames, TINY.stride)
+    codec.fit([lib.get(c) for c in lib.clip_ids()])
+    return ClipGenerator(InterGenDenoiser(TINY), codec.norm, _Text(), guidance=1.0, steps=3)
+
+
+def test_a_closd_plan_starts_with_the_simulated_past_in_the_world_frame(lib):
+    from interagent.motion.rest_pose import rest_pair_qpos
+
+    gen = _untrained_generator(lib)
+    past = np.repeat(rest_pair_qpos(1.3)[None], 13, 0).astype(np.float64)
+    past[:, :, 0] += np.linspace(0, 0.3, 13)[:, None] + 2.0  # the pair walks along +x, away from the origin
+    past[:, :, 1] -= 1.5
+    past[:, 0, 7:] += np.linspace(0, 0.2, 13)[:, None]  # agent 0 bends every joint a little
+    plan = gen.plan("two people hug.", 0, past)
+    q = plan.qpos()
+    known = [3 * k for k in range(5)]  # the model frames the 13 past frames cover: 0, 3, 6, 9, 12
+    np.testing.assert_allclose(q[known][..., :3], past[known][..., :3], atol=1e-4)  # inpainted, and back in the world frame
+    np.testing.assert_allclose(q[known][..., 7:], past[known][..., 7:], atol=1e-4)
+    dots = np.abs((q[known][..., 3:7] * past[known][..., 3:7]).sum(-1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-4)  # the same rotations, up to the quaternion's sign
+    assert plan.num_frames == TINY.stride * (TINY.frames - 1) + 1 and np.isfinite(q).all()
+
+
+def test_the_closd_controller_replans_from_the_simulation_as_it_goes(lib):
+    from interagent.baselines import CLOSD, tracked_controller
+    from interagent.baselines.closd import CLoSDController
+
+    gen = _untrained_generator(lib)
+    c = CLoSDController(ActorCritic().eval(), EnvConfig(), gen, replan_s=4 / 30, seed=2)
+    c.set_prompt("two people hug.")
+    plans = []
+    for _ in range(9):
+        info = c.step()
+        plans.append("plan_s" in info.timings)
+    assert plans == [False, False, False, False, True, False, False, False, True]  # at frames 4 and 8 of the prompt
+    assert c.replans == 2 and c.followed[-1]["replans"] == 2 and c.episode.meta["variant"] == CLOSD and not info.unstable
+    assert len(c.past()) == 10  # the prompt's first state and the 9 steps since
+    with pytest.raises(ValueError, match="pinned"):
+        c.pin(0)
+    with pytest.raises(ValueError, match="replan_s"):
+        CLoSDController(ActorCritic().eval(), EnvConfig(), gen, replan_s=0)
+    parts = (ActorCritic().eval(), EnvConfig(), gen, {})
+    assert type(tracked_controller(CLOSD, ".", parts=parts)) is CLoSDController
+    assert type(tracked_controller(INTERGEN, ".", parts=parts)) is TrackedClipController

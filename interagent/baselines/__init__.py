@@ -1,7 +1,8 @@
 """Baselines next to Inter-DiT: methods a user can run in its place and compare side by side.
 
 Each "make a clip, then track it" baseline is a clip source followed by the shipped tracker
-(`retrieval.TrackedClipController`); `tracked_controller` builds one by its variant name."""
+(`retrieval.TrackedClipController`; CLoSD's `closd.CLoSDController` replans the clip from the
+simulation as it goes); `tracked_controller` builds one by its variant name."""
 
 from __future__ import annotations
 
@@ -13,19 +14,24 @@ RETRIEVAL = "retrieval"
 INTERGEN = "intergen"
 """The variant name of InterGen++ (`baselines.kinematic`: a kinematic two-person diffusion
 model whose motion the tracker follows)."""
+CLOSD = "closd"
+"""The variant name of CLoSD (`baselines.closd`: InterGen++'s denoiser replanning from the
+simulation every second, in closed loop with the tracker)."""
 TRACKER_FILE = "tracker.safetensors"
-FILES = {RETRIEVAL: TRACKER_FILE, INTERGEN: "intergen.safetensors"}
+FILES = {RETRIEVAL: TRACKER_FILE, INTERGEN: "intergen.safetensors", CLOSD: "intergen.safetensors"}
 """The shipped file that stands for each baseline (with the tracker beside it)."""
-HINTS = {RETRIEVAL: "interagent track export", INTERGEN: "interagent baseline train intergen, then interagent baseline export"}
+_INTERGEN_HINT = "interagent baseline train intergen, then interagent baseline export"
+HINTS = {RETRIEVAL: "interagent track export", INTERGEN: _INTERGEN_HINT, CLOSD: _INTERGEN_HINT}
 
 
 def tracked_controller(name: str, folder: str | Path, parts: tuple | None = None, lib=None, encoder=None, **settings):
     """The `TrackedClipController` of baseline `name` from the shipped files in `folder`; `parts`
     (from `load_baseline_parts`) reuses loaded models. FileNotFoundError names what is missing."""
+    from interagent.baselines.closd import CLoSDController
     from interagent.baselines.retrieval import TrackedClipController
 
     tracker, env_cfg, source, meta = parts or load_baseline_parts(name, folder, lib, encoder)
-    return TrackedClipController(tracker, env_cfg, source, meta, **settings)
+    return (CLoSDController if name == CLOSD else TrackedClipController)(tracker, env_cfg, source, meta, **settings)
 
 
 def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -> tuple:

@@ -320,6 +320,31 @@ class ClipGenerator:
         x = self.sample([prompt], seed)[0]
         return self.codec.decode(x, texts=[prompt]), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
 
+    @torch.inference_mode()
+    def plan(self, prompt: str, seed: int, past_qpos: np.ndarray, steps: int | None = None) -> MotionClip:
+        """CLoSD's replanning (closd.py): the prompt's motion whose first frames are the pair's
+        motion since the prompt began, `past_qpos` (T, 2, 35) in the world frame, inpainted at
+        every denoising step; returned in the world frame, on the prompt's timeline."""
+        from interagent.baselines.retrieval import anchored
+
+        q = np.asarray(past_qpos, np.float64)
+        if q.shape[0] < 2:
+            q = np.concatenate([q, q])
+        past = MotionClip("past", "past", [prompt], q[..., :3], q[..., 3:7], q[..., 7:], float(C.CONTROL_HZ), {})
+        known = self.codec.encode(self.codec.raw(past))  # canonical in the frame of the prompt's first frame
+        k = min(self.codec.frames, (len(past_qpos) - 1) // self.codec.stride + 1)
+
+        def inpaint(x0: dict) -> dict:
+            m = x0["m"].clone()
+            m[:, :, :k] = known[None, :, :k]
+            return {"m": m}
+
+        text = self.encoder.encode([prompt]).float()
+        shapes = {"m": (2, self.model.cfg.frames, FEATURES)}
+        x = sample(self.model, self.sched, text, {}, shapes, steps=steps or self.steps, guidance=self.guidance, inpaint=inpaint,
+                   generator=torch.Generator().manual_seed(int(seed)))["m"][0]  # fmt: skip
+        return anchored(self.codec.decode(x, texts=[prompt]), q[0, :, :2])
+
 
 def kinematic_check(path, lib, split: str = "val", per_kind: int = 3, guidance: float | None = None, seed: int = 0) -> dict:
     """Generated motions alone, before tracking: for the first text of `per_kind` clips of each

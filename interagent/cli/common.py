@@ -36,7 +36,7 @@ def stop_after_s(args: argparse.Namespace) -> float | None:
 
 def control_args(sp: argparse.ArgumentParser) -> None:
     """The flags of a command that drives the pair with a shipped Inter-DiT."""
-    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>), or a baseline followed by the tracker: 'retrieval' (the library clip whose text is nearest), 'intergen' (InterGen++'s generated motion)")
+    sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>), or a baseline followed by the tracker: 'retrieval' (the library clip whose text is nearest), 'intergen' (InterGen++'s generated motion), 'closd' (InterGen++'s denoiser replanning every second from the simulation)")
     sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
     sp.add_argument("--steps", type=flags.sample_steps, default=None, help="DDIM steps (default: the model's)")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="classifier-free guidance scale (default: the model's own: 9 for the main model, 7 for the other shipped ones, else 3.5)")

@@ -32,15 +32,19 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     opts = TableOptions(evaluator=args.evaluator, rollouts=args.rollouts, variants=tuple(args.variants or ()), limit=args.limit,
                         pairs=args.pairs, mm_texts=args.mm_texts, mm_repeats=args.mm_repeats, batch=args.batch, seconds=args.seconds,
-                        out=args.out, progress=not args.json)  # fmt: skip
+                        out=args.out, progress=not args.json, table_variants=args.table_variants)  # fmt: skip
     res = run_table(args.table, opts)
     return dict(res, _text=res.pop("markdown"))
 
 
 def add_eval_command(sub) -> None:
+    from interagent.evaluation.tables import TABLES
+
     sp = add_command(sub, "eval", cmd_eval, "an evaluation table laid out like the paper's: results/<table>.md and .csv")
-    sp.add_argument("--table", required=True, choices=("main", "physics", "evaluator", "interactions", "reactive"))
-    sp.add_argument("--variants", nargs="+", default=None, help="Inter-DiT variants or checkpoint files (default: every shipped checkpoints/inter_dit_*)")
+    sp.add_argument("--table", required=True, choices=TABLES)
+    sp.add_argument("--variants", nargs="+", default=None,
+                    help="Inter-DiT variants or checkpoint files (default: every shipped checkpoints/inter_dit_*; ablation and sparsity: "
+                    "their table's variants found in --table-variants)")
     sp.add_argument("--evaluator", default="checkpoints/text_motion_evaluator.safetensors")
     sp.add_argument("--rollouts", default="data/rollouts/phys_gt", help="the tracker's rollouts of the clips (Phys-GT)")
     sp.add_argument("--limit", type=flags.count, default=None, help="N test clips spread over the kinds (quick; R-precision needs 96)")
@@ -50,6 +54,7 @@ def add_eval_command(sub) -> None:
     sp.add_argument("--batch", type=flags.count, default=96, help="R-precision: one matching text among this many (InterGen: 96)")
     sp.add_argument("--seconds", type=flags.episode_seconds, default=10.0, help="length of a generated episode")
     sp.add_argument("--out", default="results")
+    sp.add_argument("--table-variants", default=None, help="folder of the ablation and sparsity tables' variants (default: checkpoints/table)")
     sp.add_argument("--threads", type=flags.threads, default=2)
 
 

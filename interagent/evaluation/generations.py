@@ -16,10 +16,11 @@ from interagent.checkpoint import file_hash
 
 
 @lru_cache(maxsize=2)
-def _controller(checkpoint: str, pairs: int):
-    """The batched closed loop of an Inter-DiT checkpoint; for a tracker's checkpoint retrieval +
-    tracker, for an InterGen++ checkpoint InterGen++ + the tracker beside it (one pair at a time:
-    the tracker runs several times faster than real time)."""
+def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
+    """The batched closed loop of an Inter-DiT checkpoint; for baseline `baseline` (or, unnamed,
+    a tracker's checkpoint: retrieval + tracker; an InterGen++ checkpoint: InterGen++) that
+    baseline with the tracker beside its file (one pair at a time: the tracker runs several
+    times faster than real time)."""
     import torch
 
     from interagent.baselines import INTERGEN, RETRIEVAL, tracked_controller
@@ -30,8 +31,10 @@ def _controller(checkpoint: str, pairs: int):
 
     torch.set_num_threads(2)
     kind = read_kind(checkpoint)
-    if kind in (KIND, INTERGEN_KIND):
-        return tracked_controller(RETRIEVAL if kind == KIND else INTERGEN, Path(checkpoint).parent, lib=_library())
+    if baseline is None and kind in (KIND, INTERGEN_KIND):
+        baseline = RETRIEVAL if kind == KIND else INTERGEN
+    if baseline is not None:
+        return tracked_controller(baseline, Path(checkpoint).parent, lib=_library())
     return BatchedController.from_checkpoint(checkpoint, pairs=pairs)
 
 
@@ -54,14 +57,16 @@ def _write_cached(path: Path, qpos: np.ndarray, info: dict) -> None:
     tmp.rename(path)
 
 
-def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, progress: bool = True, name: str = "") -> list[dict]:
+def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, progress: bool = True, name: str = "",
+             baseline: str | None = None) -> list[dict]:  # fmt: skip
     """Episodes of `seconds` for (text, start gap, seed[, pin]) prompts, from the cache where
     present, the missing ones `pairs` at a time in one batched closed loop
-    (batched_control.py); pin: (agent, clip id) replayed by that agent."""
+    (batched_control.py); pin: (agent, clip id) replayed by that agent. `baseline` names the
+    method of a baseline's file (CLoSD and InterGen++ share one)."""
     from interagent.batched_control import Job, run_jobs
 
     ckpt = str(checkpoint)
-    folder = paths.data_dir() / "generations" / f"{Path(ckpt).stem}-{file_hash(ckpt, 12)}"
+    folder = paths.data_dir() / "generations" / f"{baseline or Path(ckpt).stem}-{file_hash(ckpt, 12)}"
     jobs, files = [], []
     for text, gap, seed, *pin in prompts:
         pin = tuple(pin[0]) if pin and pin[0] is not None else None
@@ -79,5 +84,5 @@ def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, 
                     "pin": list(pin) if pin else None}  # fmt: skip
             _write_cached(files[todo[k]], res["qpos"], info)
 
-        run_jobs(_controller(ckpt, min(pairs, len(todo))), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
+        run_jobs(_controller(ckpt, min(pairs, len(todo)), baseline), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
     return [_read_cached(f) for f in files]

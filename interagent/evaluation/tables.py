@@ -34,12 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from interagent import paths
+from interagent.baselines import CLOSD, INTERGEN, RETRIEVAL
 from interagent.baselines import FILES as BASELINES
-from interagent.baselines import INTERGEN, RETRIEVAL
-from interagent.evaluation.generations import generate
 from interagent.sim import constants as C
 
-TABLES = ("main", "physics", "evaluator", "interactions", "reactive")
+TABLES = ("main", "ablation", "sparsity", "physics", "evaluator", "interactions", "reactive")
+ABLATION = ("rs3", "fig1", "fig2", "fig3", "sig3")
+"""The paper's Table ablation_main: exteroception (RS, FIG, SIG) and the number of streams."""
+SPARSITY = ("fig3", "sig3_3of4", "sig3", "sig3_1of4", "sig3_1of8", "sig3_joint_3of4", "sig3_joint_1of2", "sig3_joint_1of4", "sig3_joint_1of8")
+"""The paper's Table ablation_sparse_attn: dense IG attention, then edge- and joint-based SIG at
+keep ratios 3/4, 1/2, 1/4, 1/8."""
 SECONDS = 10.0
 
 
@@ -90,23 +94,26 @@ def test_clip_ids(lib, limit: int | None = None) -> list[str]:
     return ids
 
 
-def variant_rows(lib, checkpoint, name: str, opts: TableOptions) -> dict[str, Motions]:
+def variant_rows(lib, checkpoint, name: str, opts: TableOptions, held_out: bool = True, mm: bool = True) -> dict[str, Motions]:
     """A variant's episodes: one per test clip with its first text (train phrasing) and with its
     held-out paraphrase, and `mm_repeats` seeds of `mm_texts` texts for multimodality."""
+    from interagent.evaluation.generations import generate
     from interagent.metrics import pelvis_gap
 
     ids = test_clip_ids(lib, opts.limit)
     clips = [lib.get(c) for c in ids]
     gaps = [pelvis_gap(c.qpos()[0]) for c in clips]
+    baseline = name if name in BASELINES else None
     para = lib.paraphrases["test_clips"]
     rows = {}
-    for label, texts in (("train texts", [c.texts[0] for c in clips]), ("held-out texts", [para[c.clip_id] for c in clips])):
-        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.seconds, opts.pairs, opts.progress, f"{name}, {label}")
+    sets = [("train texts", [c.texts[0] for c in clips])] + [("held-out texts", [para[c.clip_id] for c in clips])] * held_out
+    for label, texts in sets:
+        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.seconds, opts.pairs, opts.progress, f"{name}, {label}", baseline)
         rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], [e["rtf"] for e in eps])
-    if opts.mm_repeats >= 2 and opts.mm_texts > 0:
+    if mm and opts.mm_repeats >= 2 and opts.mm_texts > 0:
         picks = _one_per_kind(clips)[: opts.mm_texts]
         prompts = [(clips[i].texts[0], gaps[i], s) for i in picks for s in range(opts.mm_repeats)]
-        eps = generate(checkpoint, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, multimodality")
+        eps = generate(checkpoint, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, multimodality", baseline)
         rows["mm"] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], [p[0] for p in prompts], [clips[i].kind for i in picks for _ in range(opts.mm_repeats)],
                              [e["fell"] for e in eps], [e["rtf"] for e in eps])  # fmt: skip
     return rows
@@ -219,6 +226,9 @@ class TableOptions:
     """Length of a generated episode."""
     out: str = "results"
     progress: bool = True
+    table_variants: str | None = None
+    """Folder of the ablation and sparsity tables' variants, trained on one recipe at the table
+    budget (default: checkpoints/table)."""
 
 
 def shipped_variants() -> list[Path]:
@@ -263,13 +273,9 @@ def main_table(lib, opts: TableOptions) -> dict:
     header = ["Method", "Texts", "R-prec top-1", "top-2", "top-3", "FID", "MM-dist", "Diversity", "MModality", "Acted out & standing", "No fall", "RTF"]
     table, data = [], []
     for method, texts, motions, mm in rows:
-        f = text_motion_figures(embedder, motions, gt_emb, mm=mm, is_gt=method == "GT", batch=opts.batch)
-        a = acted_out_share(motions)
-        r = f["r_precision"]
-        top = [{"mean": r["mean"][k], "ci95": r["ci95"][k]} for k in range(3)]
-        rtf = float(np.mean(motions.rtf)) if motions.rtf else None
-        table.append([method, texts, *top, f["fid"], f["mm_dist"], f["diversity"], f.get("multimodality"), a["acted_out_and_standing"], a["no_fall"], rtf])
-        data.append({"method": method, "texts": texts, "motions": len(motions.qpos), "missing": motions.missing, **f, **a, "rtf": rtf, "per_kind": per_kind(motions)})
+        d = scored_row(embedder, gt_emb, method, texts, motions, mm, opts.batch)
+        table.append([method, texts, *d["top"], d["fid"], d["mm_dist"], d["diversity"], d.get("multimodality"), d["acted_out_and_standing"], d["no_fall"], d["rtf"]])
+        data.append(d)
     notes = [f"{len(rows[0][2].qpos)} test clips; every motion read as 10 s; 20 replications, mean ± 1.96 sigma / sqrt 20 (the replications reshuffle batches and pairs, they do not generate again).",
              f"Phys-GT: the tracker's rollouts of the test clips ({rows[1][2].missing} clips it failed count as fallen in 'acted out & standing' and 'no fall').",
              "Train texts: each clip's first text (a training phrasing); held-out: its paraphrase no training text uses.",
@@ -277,12 +283,146 @@ def main_table(lib, opts: TableOptions) -> dict:
     if any(m == RETRIEVAL for m, *_ in rows):
         notes.append("retrieval: the train clip whose text is nearest the prompt (MiniLM, cosine), followed by the shipped tracker; an episode starts "
                      "where its clip starts; one clip per text, so its multimodality is 0 by construction.")  # fmt: skip
+    if any(m == CLOSD for m, *_ in rows):
+        notes.append("closd: CLoSD, InterGen++'s denoiser replanning the motion every second from the simulated one (inpainted), "
+                     "in closed loop with the shipped tracker.")  # fmt: skip
     if any(m == INTERGEN for m, *_ in rows):
         notes.append("intergen: InterGen++, a kinematic two-person diffusion model (after InterGen) trained on the train clips, its motion followed by "
                      "the shipped tracker; an episode starts where its generated motion starts.")  # fmt: skip
     md = write_table(Path(opts.out), "main", header, table, "Text-driven two-agent control on the library's test clips", notes)
     _per_kind_plot(Path(opts.out) / "main_acted_out.png", data)
     return {"table": "main", "markdown": md, "rows": data}
+
+
+def scored_row(embedder, gt_emb, method: str, texts: str, motions: Motions, mm: Motions | None, batch: int) -> dict:
+    """A row's figures: the evaluator's (R-precision as `top`, three mean / ci95 cells), acted out
+    and standing, no fall, real-time factor and the per-kind shares."""
+    f = text_motion_figures(embedder, motions, gt_emb, mm=mm, is_gt=method == "GT", batch=batch)
+    r = f["r_precision"]
+    top = [{"mean": r["mean"][k], "ci95": r["ci95"][k]} for k in range(3)]
+    rtf = float(np.mean(motions.rtf)) if motions.rtf else None
+    return {"method": method, "texts": texts, "motions": len(motions.qpos), "missing": motions.missing, **f, "top": top, **acted_out_share(motions),
+            "rtf": rtf, "per_kind": per_kind(motions)}  # fmt: skip
+
+
+def table_variant_dir(opts: TableOptions) -> Path:
+    return Path(opts.table_variants) if opts.table_variants else paths.checkpoint_dir() / "table"
+
+
+def _table_variants(opts: TableOptions, names: tuple[str, ...]) -> tuple[list[tuple[str, Path]], list[str]]:
+    """The variants of an ablation table: --variants as given, else those of `names` with a
+    checkpoint in the table variants' folder; and the names without one."""
+    if opts.variants:
+        return _variant_paths(opts), []
+    folder = table_variant_dir(opts)
+    have = {n: folder / f"inter_dit_{n}.safetensors" for n in names}
+    return [(n, p) for n, p in have.items() if p.is_file()], [n for n, p in have.items() if not p.is_file()]
+
+
+def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[list[dict], list[str], list[dict]]:
+    """GT, Phys-GT and each variant on the test clips' training phrasings, scored; with the
+    missing variants and each variant's model config."""
+    from interagent.evaluation.evaluator import load_evaluator
+    from interagent.model.checkpoint import load, saved_config
+
+    variants, missing = _table_variants(opts, names)
+    if not variants:
+        raise FileNotFoundError(f"none of the variants {', '.join(names)} has a checkpoint in {table_variant_dir(opts)}; "
+                                "train them with `interagent dit train --variant NAME` and write them there with `interagent dit export`")  # fmt: skip
+    rows = [("GT", gt_row(lib, opts.limit)), ("Phys-GT", phys_gt_row(lib, opts.rollouts, opts.limit))]
+    configs = [{}, {}]
+    for name, p in variants:
+        if name in BASELINES:
+            raise ValueError(f"{name} is a baseline, not an Inter-DiT variant: it has no place in an ablation table")
+        rows.append((name, variant_rows(lib, p, name, opts, held_out=False, mm=False)["train texts"]))
+        configs.append(saved_config(load(p)[1]).__dict__)
+    embedder, _ = load_evaluator(opts.evaluator)
+    gt_emb = embedder.positions(rows[0][1].positions)
+    data = [dict(scored_row(embedder, gt_emb, m, "train", motions, None, opts.batch), config=c) for (m, motions), c in zip(rows, configs)]
+    return data, missing, configs
+
+
+def _ablation_notes(data: list[dict], missing: list[str], opts: TableOptions) -> list[str]:
+    notes = [f"{data[0]['motions']} test clips with their first text (a training phrasing); every motion read as 10 s; 20 replications, mean ± 1.96 sigma / sqrt 20.",
+             f"Phys-GT: the tracker's rollouts of the test clips ({data[1]['missing']} it failed count as fallen); evaluator: {opts.evaluator}."]  # fmt: skip
+    if missing:
+        notes.append(f"Not in the table, no checkpoint in {table_variant_dir(opts)}: {', '.join(missing)} (`interagent dit train --variant NAME`, then `dit export`).")
+    return notes
+
+
+EXTERO = {"rs": "RS", "fig": "FIG", "sig": "SIG"}
+
+
+def ablation_table(lib, opts: TableOptions) -> dict:
+    """The paper's Table ablation_main: exteroception and the number of DiT streams."""
+    data, missing, _ = _variant_table(lib, opts, ABLATION)
+    header = ["Method", "Exteroception", "Streams", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall"]
+    table = [[d["method"], EXTERO.get(d["config"].get("extero"), "-"), d["config"].get("streams", "-"), d["top"][2], d["fid"], d["mm_dist"],
+              d["acted_out_and_standing"], d["no_fall"]] for d in data]  # fmt: skip
+    md = write_table(Path(opts.out), "ablation", header, table, "Exteroception and DiT streams (test clips, training phrasings)", _ablation_notes(data, missing, opts))
+    return {"table": "ablation", "markdown": md, "rows": data, "missing": missing}
+
+
+def sparsity_of(config: dict) -> tuple[str, float | None]:
+    """(IG attention, keep ratio) of a variant: "non-sparse" for FIG, else "edge-based" or
+    "joint-based" SIG and its ratio; "-" for a model without IG attention."""
+    if config.get("extero") == "fig":
+        return "non-sparse", 1.0
+    if config.get("extero") == "sig":
+        return f"{config.get('sig_mode', 'edge')}-based", float(config["sparsity"])
+    return "-", None
+
+
+def sparsity_table(lib, opts: TableOptions) -> dict:
+    """The paper's Table ablation_sparse_attn, and R-precision (top 3) and acted out and standing
+    against the keep ratio (results/sparsity.png)."""
+    from fractions import Fraction
+
+    data, missing, _ = _variant_table(lib, opts, SPARSITY)
+    header = ["Method", "IG attention", "Sparsity ratio", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall"]
+    table = []
+    for d in data:
+        mode, ratio = sparsity_of(d["config"]) if d["config"] else ("-", None)
+        d["ig_attention"], d["ratio"] = mode, ratio
+        shown = "-" if ratio is None or mode == "non-sparse" else str(Fraction(ratio).limit_denominator(16))
+        table.append([d["method"], mode, shown, d["top"][2], d["fid"], d["mm_dist"], d["acted_out_and_standing"], d["no_fall"]])
+    md = write_table(Path(opts.out), "sparsity", header, table, "IG attention and its sparsity ratio (test clips, training phrasings)",
+                     _ablation_notes(data, missing, opts))  # fmt: skip
+    _sparsity_plot(Path(opts.out) / "sparsity.png", data)
+    return {"table": "sparsity", "markdown": md, "rows": data, "missing": missing}
+
+
+def _sparsity_plot(path: Path, data: list[dict]) -> None:
+    """R-precision top-3 and acted out and standing against the keep ratio, one line per IG
+    attention; dense attention and GT / Phys-GT as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, key, label in ((axes[0], "r3", "R-precision (top 3)"), (axes[1], "acted_out_and_standing", "acted out and standing")):
+        def value(d):
+            return d["top"][2]["mean"] if key == "r3" else d[key]
+
+        for d in data:
+            if d["method"] in ("GT", "Phys-GT") or d.get("ig_attention") == "non-sparse":
+                ax.axhline(value(d), ls="--" if d["method"] != "GT" else ":", lw=1, color={"GT": "k", "Phys-GT": "0.5"}.get(d["method"], "C3"),
+                           label="dense (FIG)" if d.get("ig_attention") == "non-sparse" else d["method"])  # fmt: skip
+        for i, mode in enumerate(("edge-based", "joint-based")):
+            pts = sorted((d["ratio"], value(d), d["top"][2]["ci95"] if key == "r3" else 0.0) for d in data if d.get("ig_attention") == mode)
+            if pts:
+                x, y, e = zip(*pts)
+                ax.errorbar(x, y, yerr=e, marker="o", capsize=3, color=f"C{i}", label=mode)
+        ax.set_xscale("log", base=2)
+        ax.set_xticks([1 / 8, 1 / 4, 1 / 2, 3 / 4, 1], ["1/8", "1/4", "1/2", "3/4", "1"])
+        ax.set_xlabel("share of IG edges kept")
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+    fig.suptitle("Sparse IG attention: keep ratio (test clips, training phrasings)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def per_kind(row: Motions) -> dict[str, float]:
@@ -415,6 +555,7 @@ def reactive_table(lib, opts: TableOptions) -> dict:
     variant with the clip's first text; how well it reacts (the kind's test on the pair, the
     reacting agent standing) and the pair's R-precision."""
     from interagent.evaluation.evaluator import load_evaluator
+    from interagent.evaluation.generations import generate
 
     ids = test_clip_ids(lib, opts.limit)
     clips = [lib.get(c) for c in ids]
@@ -465,5 +606,5 @@ def run_table(name: str, opts: TableOptions) -> dict:
     if name not in TABLES:
         raise ValueError(f"unknown table {name!r}; tables: {', '.join(TABLES)}")
     lib = MotionLibrary.open_default()
-    fn = {"main": main_table, "physics": physics_table, "evaluator": evaluator_table, "interactions": interactions_table, "reactive": reactive_table}[name]
+    fn = {"main": main_table, "ablation": ablation_table, "sparsity": sparsity_table, "physics": physics_table, "evaluator": evaluator_table, "interactions": interactions_table, "reactive": reactive_table}[name]
     return fn(lib, opts)

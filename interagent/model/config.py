@@ -24,6 +24,9 @@ class InterDiTConfig:
     """Exteroception: "rs" (relative state), "fig" (full interaction graph) or "sig" (sparse)."""
     streams: int = 3
     """1: all modalities in one stream; 2: state / action; 3: proprio / extero / action."""
+    mutual: bool = True
+    """Each agent's blocks attend to the other agent's hidden features (Inter-DiT); False: the
+    agents meet only through the exteroception (the PDP baseline, a policy per agent)."""
     sparsity: float = 0.5
     """Fraction of IG edges SIG keeps per query (1, 3/4, 1/2, 1/4, 1/8)."""
     sig_mode: str = "edge"
@@ -129,6 +132,9 @@ _VARIANTS = {
     "rs3": dict(extero="rs", streams=3),
     # The main variant without the prompt's clock (what the clock adds, measured).
     "sig3_noclock": dict(extero="sig", streams=3, clock_s=0.0),
+    # The PDP baseline (after Truong et al. 2024, extended to two agents): a single-stream
+    # state-action diffusion policy per agent, the other agent seen through relative states only.
+    "pdp": dict(extero="rs", streams=1, mutual=False),
     # The released code's layout: sparse edge attention inside every block, straight-through top-k.
     "sig3_block": dict(extero="sig", streams=3, sig_layout="block", sig_topk="straight_through"),
     **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},

@@ -9,7 +9,8 @@ Shapes (B samples, 2 agents, m = horizon, L = history tokens):
     output        the predicted clean window, same keys and shapes as x_t
 with E = 226 (RS) or 675 (FIG / SIG: 15 x 15 edges x 3). Both agents run through the same
 weights as one batch of 2B; at every block each agent attends to the other's hidden features
-from the block's input, so swapping the agents swaps the outputs.
+from the block's input (unless `mutual` is off: the PDP baseline), so swapping the agents swaps
+the outputs.
 
 Streams: 3 = proprio | extero | action, 2 = state (proprio + extero) | action, 1 = everything.
 A block = adaLN -> inter-stream fusion attention (per-stream projections into a shared space,
@@ -157,8 +158,9 @@ class MultiStreamBlock(nn.Module):
         else:  # history proprioception, history exteroception tokens
             self.hist_kinds = ("tokens_p", "tokens_e")
             hist_cues = [Attention(d, cfg.heads), Attention(d, cfg.heads)]
-        self.cue_norm = nn.ModuleList(nn.LayerNorm(d) for _ in range(len(hist_cues) + s))
-        self.cues = nn.ModuleList([*hist_cues, *(Attention(d, cfg.heads) for _ in range(s))])
+        other = s if cfg.mutual else 0  # one cue per stream of the other agent
+        self.cue_norm = nn.ModuleList(nn.LayerNorm(d) for _ in range(len(hist_cues) + other))
+        self.cues = nn.ModuleList([*hist_cues, *(Attention(d, cfg.heads) for _ in range(other))])
         self.ctx_out = nn.ModuleList(nn.Linear(d, d) for _ in range(s))
         hidden = int(d * cfg.mlp_ratio)
         self.ffn = nn.ModuleList(nn.Sequential(nn.Linear(d, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, d)) for _ in range(s))
@@ -174,7 +176,8 @@ class MultiStreamBlock(nn.Module):
         return out
 
     def forward(self, h: list[torch.Tensor], c: torch.Tensor, hist_kv: list[torch.Tensor], other: list[torch.Tensor]) -> list[torch.Tensor]:
-        """h: per stream (2B, m, d); c (2B, d); hist_kv: `history_keys_values`; other: per stream (2B, m, d)."""
+        """h: per stream (2B, m, d); c (2B, d); hist_kv: `history_keys_values`; other: per stream
+        (2B, m, d), or empty for a model whose agents do not attend to each other."""
         mods = self.modulation(c).chunk(self.n * 9, dim=-1)
         mod = [mods[9 * i : 9 * (i + 1)] for i in range(self.n)]  # per stream: 9 x (2B, d)
         m = h[0].shape[1]
@@ -326,7 +329,7 @@ class InterDiT(nn.Module):
                   "e": self.window_extero(flat(x_t["e"]), c)}  # fmt: skip
         h = [sum(tokens[k] for k in g) + self.window_pos[i] for i, g in enumerate(self.groups)]
         for block, kv in zip(self.blocks, cues.per_block):
-            other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h]
+            other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h] if self.cfg.mutual else []
             h = block(h, c, kv, other)
         out = {}
         for i, g in enumerate(self.groups):
