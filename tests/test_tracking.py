@@ -598,6 +598,28 @@ def test_closed_loop_data_labels_every_state_with_the_trackers_action(bank, tmp_
     assert not any(r["driver"].any() for r in plain)
 
 
+def test_a_driven_attempt_that_fails_keeps_its_prefix(bank, tmp_path):
+    """With failed_prefix_s, a failed driven attempt is kept up to that long before it failed,
+    marked failed, labelled like any other; without a driver nothing of a failure is kept."""
+    from test_control import save_tiny_checkpoint
+
+    from interagent.tracking.collect import MIN_PREFIX_S, CollectConfig, rollout_clips
+
+    save_tiny_checkpoint(tmp_path / "driver.safetensors")
+    clips = _clips(("wave", "bow"))
+    cfg = CollectConfig(rollouts=1, max_tries=2, noise=(0.0,), noise_rho=0.0, hold_until_s=0.0, envs=2, driver=str(tmp_path / "driver.safetensors"),
+                        drive_s=(2.0, 2.0))  # fmt: skip
+    env_cfg = EnvConfig(num_envs=2, threads=1, max_drift=0.2)  # a strict limit: the tiny driver soon takes the pair off the reference
+    none, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, cfg, seed=0)
+    out, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, replace(cfg, failed_prefix_s=0.5), seed=0)
+    failed = [r for r in out if r["failed"]]
+    assert failed and len(out) - len(failed) == len(none) and not any(r["failed"] for r in none)
+    for r in failed:
+        assert len(r["qpos"]) >= MIN_PREFIX_S * 30 and len(r["driver"]) == len(r["qpos"]) == len(r["target"])
+    plain, _ = rollout_clips(_ZeroPolicy(), env_cfg, clips, replace(cfg, driver="", failed_prefix_s=0.5), seed=0)
+    assert not any(r["failed"] for r in plain)
+
+
 def test_a_pushed_rollout_records_the_shove_and_the_recovery(bank):
     from interagent.tracking.collect import CollectConfig, rollout_clips
 

@@ -44,7 +44,8 @@ def cmd_collect(args: argparse.Namespace) -> dict:
 
     cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
                         hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed,
-                        driver=args.driver or "", drive_s=tuple(args.drive_s), push_share=args.push_share, push_mps=tuple(args.push_mps))  # fmt: skip
+                        driver=args.driver or "", drive_s=tuple(args.drive_s), push_share=args.push_share, push_mps=tuple(args.push_mps),
+                        failed_prefix_s=args.failed_prefix_s)  # fmt: skip
     if args.driver and not Path(args.driver).is_file():
         raise CliError(f"no Inter-DiT checkpoint {args.driver} to drive the closed-loop data")
     out = args.out or str(paths.rollouts_dir())
@@ -116,3 +117,5 @@ def add_collect_command(sub) -> None:
                     help="seconds of each driving turn")
     sp.add_argument("--push-share", type=flags.share, default=dc.push_share, help="share of rollouts in which one agent is shoved once, 1-6 s in (perturbed data)")
     sp.add_argument("--push-mps", type=flags.non_negative, nargs=2, default=list(dc.push_mps), metavar=("MIN", "MAX"), help="speed range of a shove, m/s")
+    sp.add_argument("--failed-prefix-s", type=flags.non_negative, default=dc.failed_prefix_s,
+                    help="with --driver: keep a failed attempt up to this many seconds before it failed (0: drop it)")

@@ -27,7 +27,8 @@ is labelled with the tracker's clean target in the state the pair is in, whoever
 states Inter-DiT drifts into and the tracker's way back from them; training windows are
 anchored where the tracker executed the window's actions, so that the window's states follow
 from its actions (model.data.WindowSampler). A driven rollout is kept when nobody fell and the
-tracker never lost the reference (its mean error may reach twice the success threshold).
+tracker never lost the reference (its mean error may reach twice the success threshold); with
+`failed_prefix_s` a failed one keeps its frames up to that long before it failed.
 
 Perturbed data (`push_share`): in that share of the rollouts one agent is shoved once, its
 pelvis given 0.3-0.9 m/s on the floor plane 1-6 s in, and the tracker's recovery is recorded
@@ -80,6 +81,15 @@ class CollectConfig:
     random time 1-6 s in, sideways or any way on the floor plane."""
     push_mps: tuple[float, float] = (0.3, 0.9)
     """Speed range of a shove, m/s added to the pelvis."""
+    failed_prefix_s: float = 0.0
+    """With a driver, a failed attempt (a fall, or the tracker lost the reference) is kept up to
+    this many seconds before it ended, if at least `MIN_PREFIX_S` remain (meta `failed`):
+    where Inter-DiT drives the pair into trouble is what the next model most needs labelled,
+    and those are the attempts a success-only collection drops. 0: dropped."""
+
+
+MIN_PREFIX_S = 2.0
+"""The shortest prefix of a failed attempt that is kept."""
 
 
 def ar1_step(state: np.ndarray, rho: float, rng: np.random.Generator) -> np.ndarray:
@@ -121,6 +131,7 @@ class _Collection:
         self.env = TrackingEnv(bank, replace(env_cfg, num_envs=n, random_start=False), seed=seed)
         self.rng = np.random.default_rng(seed)
         self.kept: dict[int, list[dict]] = {c: [] for c in range(len(self.clips))}
+        self.prefixes: dict[int, list[dict]] = {c: [] for c in range(len(self.clips))}  # failed attempts' prefixes (failed_prefix_s)
         self.tries = {c: 0 for c in range(len(self.clips))}
         self.slot, self.rec = np.full(n, -1), [None] * n
         self.levels = np.atleast_1d(np.asarray(cfg.noise, dtype=np.float64))
@@ -218,16 +229,24 @@ class _Collection:
             if c < 0:
                 continue
             limit = SUCCESS_MPJPE_M * (2 if any(rec["driver"]) else 1)
-            if not ep["failed"] and ep["mpjpe_m"] < limit and len(self.kept[c]) < self.cfg.rollouts:
-                states = {k: np.asarray(rec[k], dtype=np.float32) for k in ("qpos", "qvel", "target")}
-                self.kept[c].append(states | {"driver": np.asarray(rec["driver"], dtype=np.uint8), **{k: rec[k] for k in ("try", "noise", "push")}})
+            keep = len(rec["qpos"])
+            if not ep["failed"] and ep["mpjpe_m"] < limit:
+                target = self.kept[c] if len(self.kept[c]) < self.cfg.rollouts else None
+            else:  # failed: its prefix, with a driver and when long enough
+                keep -= int(round(self.cfg.failed_prefix_s * 30))
+                ok = self.planner is not None and self.cfg.failed_prefix_s > 0 and keep >= MIN_PREFIX_S * 30
+                target = self.prefixes[c] if ok else None
+            if target is not None:
+                states = {k: np.asarray(rec[k][:keep], dtype=np.float32) for k in ("qpos", "qvel", "target")}
+                target.append(states | {"driver": np.asarray(rec["driver"][:keep], dtype=np.uint8), "failed": target is self.prefixes[c],
+                                        **{k: rec[k] for k in ("try", "noise", "push")}})  # fmt: skip
             self.start(i)
 
     def results(self) -> tuple[list[dict], dict[str, int]]:
         out = []
         for c, eps in self.kept.items():
             clip = self.clips[c]
-            for k, ep in enumerate(eps):
+            for k, ep in enumerate(eps + self.prefixes[c]):
                 out.append(dict(ep, clip_id=clip.clip_id, kind=clip.kind, texts=clip.texts, rollout=k,
                                 hold_from_frame=clip.params.get("hold_from_frame")))  # fmt: skip
         return out, {self.clips[c].clip_id: self.tries[c] for c in self.kept}
@@ -259,10 +278,10 @@ def _shard_job(job) -> dict:
     lib = MotionLibrary.open(motions) if motions else MotionLibrary.open_default()
     clips = [lib.get(c) for c in clip_ids]
     rollouts, tries = rollout_clips(model, env_cfg, clips, cfg, seed=cfg.seed * 100_003 + shard)
-    counts = {c: 0 for c in clip_ids}
+    counts, prefixes = {c: 0 for c in clip_ids}, {c: 0 for c in clip_ids}
     for r in rollouts:
-        counts[r["clip_id"]] += 1
-    summary = {"shard": shard, "tries": tries, "kept": counts}
+        (prefixes if r.get("failed") else counts)[r["clip_id"]] += 1
+    summary = {"shard": shard, "tries": tries, "kept": counts, "failed_prefixes": prefixes}
     write_shard(path, rollouts, split_of, summary)
     return summary
 
@@ -273,7 +292,7 @@ def write_shard(path: Path, rollouts: list[dict], split_of: dict[str, str], summ
     cat = lambda k, w: np.concatenate([r[k] for r in rollouts]) if rollouts else np.zeros((0, 2, w), np.float32)  # noqa: E731
     meta = [{"clip_id": r["clip_id"], "kind": r["kind"], "split": split_of[r["clip_id"]], "texts": r["texts"],
              "rollout": r["rollout"], "try": r["try"], "noise": r.get("noise"), "push": r.get("push"),
-             "hold_from_frame": r.get("hold_from_frame")} for r in rollouts]  # fmt: skip
+             "hold_from_frame": r.get("hold_from_frame"), "failed": bool(r.get("failed", False))} for r in rollouts]  # fmt: skip
     tmp = path.with_name(path.name + ".tmp.npz")
     driver = np.concatenate([r.get("driver", np.zeros(len(r["qpos"]), np.uint8)) for r in rollouts]) if rollouts else np.zeros(0, np.uint8)
     np.savez(tmp, qpos=cat("qpos", 35), qvel=cat("qvel", 34), target=cat("target", 28), driver=driver, offsets=offsets,
@@ -323,6 +342,7 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     with multiprocessing.get_context("spawn").Pool(max(1, workers)) as pool:  # spawned: see motion.library.build_dataset
         summaries = list(tqdm(pool.imap(_shard_job, jobs), total=len(jobs), desc="collect shards", unit="shard", disable=not progress))
     kept = {c: n for s in summaries for c, n in s["kept"].items()}
+    prefixes = sum(n for s in summaries for n in s.get("failed_prefixes", {}).values())
     tries = {c: n for s in summaries for c, n in s["tries"].items()}
     kinds: dict[str, dict] = {}
     for c, n in kept.items():
@@ -330,7 +350,7 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
         k["clips"] += 1
         k["complete"] += int(n >= cfg.rollouts)
         k["rollouts"] += n
-    manifest = dict(header, complete=True, clips=len(kept), rollouts=int(sum(kept.values())),
+    manifest = dict(header, complete=True, clips=len(kept), rollouts=int(sum(kept.values())), failed_prefixes=int(prefixes),
                     frames=None, clips_never_succeeded=sorted(c for c, n in kept.items() if n == 0),
                     clips_incomplete=sorted(c for c, n in kept.items() if 0 < n < cfg.rollouts),
                     mean_tries=float(np.mean(list(tries.values()))), kinds=kinds, seconds=round(time.time() - start, 1))  # fmt: skip
