@@ -152,6 +152,8 @@ def test_probe_command_reports_the_texts_share_and_the_teacher_forced_error(tmp_
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert res["rollouts"] == 2 and res["samples"] == 6  # frames 0, 10, 20 of each rollout
     assert 0.0 <= res["text_share"] < 1.0 and res["error_over_hold"] > 0
+    sel = res["ig_selectivity"]  # the tiny sig3's IG attention on those states
+    assert sel["rows"] > 0 and sel["chance"] == 0.5 and 0.0 <= sel["overlap"] <= 1.0 and 0.5 <= sel["kept_mass"] <= 1.0
 
 
 @pytest.mark.slow

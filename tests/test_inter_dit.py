@@ -446,3 +446,24 @@ def test_the_prompts_clock_changes_the_prediction_and_is_required():
         model(x, t, text, {k: v for k, v in hist.items() if k != "clock"})
     # The cached history cues carry the clock: the sampler's fast path gives the same window.
     torch.testing.assert_close(model(x, t, text, model.history_cues(hist))["a"], model(x, t, text, hist)["a"])
+
+
+def test_selectivity_tells_a_selective_attention_from_a_uniform_one():
+    from interagent.model.sig_attention import GUMBEL_STD, Selectivity
+
+    sig = SparseIGAttention(32, heads=4, ratio=0.5)
+    with Selectivity([sig], 0.5) as sel:
+        sel(torch.zeros(2, 4, 3, 100))  # every edge alike: training's noise alone picks the kept set
+    flat = sel.figures()
+    assert flat["logit_spread"] == 0.0 and flat["kept_mass"] == pytest.approx(0.5) and abs(flat["overlap"] - 0.5) < 0.05
+    assert flat["rows"] == 24 and flat["gumbel_std"] == pytest.approx(GUMBEL_STD, abs=1e-4)
+    with Selectivity([sig], 0.5) as sel:
+        sel(torch.linspace(-50, 50, 100).repeat(2, 4, 3, 1))  # logits far beyond the noise: the same edges, noise or not
+    sharp = sel.figures()
+    assert sharp["overlap"] > 0.95 and sharp["kept_mass"] > 0.99 and sharp["logit_spread"] > 25
+    x, hist, text = _batch(_cfg("sig3"))
+    model = InterDiT(_cfg("sig3")).eval()
+    ig = model.sig_modules()
+    with Selectivity(ig, 0.5) as sel:
+        model(x, torch.tensor([3, 700]), text, hist)
+    assert sel.figures()["rows"] > 0 and all(m.captured is None for m in ig)  # gathered inside, released after

@@ -56,12 +56,15 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
 def cmd_dit_probe(args: argparse.Namespace) -> dict:
     """Teacher-forced action error on recorded rollouts of the test clips (offline, a minute):
     how much better than holding the pose the model's first action is; and how loud the text
-    is in the model's condition (`InterDiT.text_share`, one text per kind of the rollouts)."""
+    is in the model's condition (`InterDiT.text_share`, one text per kind of the rollouts); and
+    how much its IG attention selects on those states (`sig_attention.Selectivity`)."""
     import torch
 
     from interagent import paths
     from interagent.control import teacher_forced_error
     from interagent.model.data import Rollouts
+    from interagent.model.graph_attention import GraphAttention
+    from interagent.model.sig_attention import Selectivity, SparseIGAttention
 
     torch.set_num_threads(args.threads)
     data = Rollouts.load(args.rollouts or str(paths.rollouts_dir()), split=args.split)
@@ -69,9 +72,12 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
     controller = build_controller(args)
     kinds = {m["kind"]: m["texts"][0] for m in data.meta}  # one text per kind
     share = controller.model.text_share(controller.text_encoder.encode(list(kinds.values())))
+    cfg = controller.cfg
+    ig = [m for m in controller.model.modules() if isinstance(m, (SparseIGAttention, GraphAttention))]
+    with Selectivity(ig, cfg.sparsity if cfg.extero == "sig" else 0.5) as sel:
+        tf = teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)
     return {"variant": args.variant, "checkpoint": dit_checkpoint(args), "step": controller.checkpoint_meta.get("step"), "split": args.split,
-            "rollouts": len(picks), "text_share": round(share, 4),
-            **teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)}  # fmt: skip
+            "rollouts": len(picks), "text_share": round(share, 4), **tf, "ig_selectivity": sel.figures() if ig else None}  # fmt: skip
 
 
 def cmd_generate(args: argparse.Namespace) -> dict:

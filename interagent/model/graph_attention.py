@@ -61,6 +61,7 @@ class GraphAttention(nn.Module):
         self.out = nn.Linear(heads * EDGE_DIM, width)
         self.record = False
         self.last_attention: torch.Tensor | None = None
+        self.captured = None  # a sig_attention.Selectivity gathering the noiseless logits of each call
 
     def keys_values(self, edges: torch.Tensor) -> torch.Tensor:
         """FIG edges (B, l_e, J, J, 3) -> per head the keys and values of its edges,
@@ -75,6 +76,8 @@ class GraphAttention(nn.Module):
         k, v = kv
         q = self.q(f).view(b, lq, self.heads, EDGE_DIM).transpose(1, 2)  # (B, H, Lq, 36)
         logits = q @ k.transpose(-1, -2) / math.sqrt(EDGE_DIM)  # (B, H, Lq, per)
+        if self.captured is not None:
+            self.captured(logits)
         if self.training and self.ratio < 1:
             logits = logits + gumbel_like(logits)
         soft = logits.softmax(-1)

@@ -40,6 +40,7 @@ class SparseIGAttention(nn.Module):
         self.out = nn.Linear(dim, dim)
         self.record = False
         self.last_attention: torch.Tensor | None = None
+        self.captured = None  # a `Selectivity` gathering the noiseless logits of each call
 
     def forward(self, f: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
         """f (B, Lq, d) queries, edges (B, l_e, J, J, 3) -> (B, Lq, d)."""
@@ -59,6 +60,8 @@ class SparseIGAttention(nn.Module):
         wk, wv = self._edge_weights()
         x1 = torch.cat([x, x.new_ones(b, self.heads, per, 1)], -1)  # (B, H, per, 4)
         logits = (q @ wk) @ x1.transpose(-1, -2)  # (B, H, Lq, per)
+        if self.captured is not None:
+            self.captured(logits)
         if self.training and self.ratio < 1:  # dense IG attention is a plain softmax
             logits = logits.add_(gumbel_like(logits))  # in place: the products' backward needs only their inputs
             if self.tau != 1:
@@ -155,3 +158,46 @@ def kth_largest(a: np.ndarray, k: int) -> np.ndarray:
     """The k-th largest value of each row of a (..., n), as (..., 1)."""
     n = a.shape[-1]
     return np.partition(a, n - k, axis=-1)[..., n - k : n - k + 1]
+
+
+GUMBEL_STD = math.pi / math.sqrt(6)
+"""The standard deviation of standard Gumbel noise, the training noise on every logit."""
+
+
+class Selectivity:
+    """How much the IG attention selects (the act-out issue's diagnosis), gathered over every
+    call of the IG attention `modules` (SparseIGAttention or GraphAttention) inside `with`:
+    per query row, the spread (std) of its noiseless logits against the Gumbel noise's 1.28
+    that training adds; the share of the edges that training's noisy top-k keeps that are in
+    the noiseless top-k (`overlap`; a random choice gives `chance` = ratio); and the share of
+    the noiseless softmax's weight on its top-k (`kept_mass`; a uniform softmax gives the
+    ratio). `ratio` is the keep share judged (a dense FIG's: what keeping that share would do)."""
+
+    def __init__(self, modules, ratio: float, seed: int = 0):
+        self.modules, self.ratio = list(modules), checked_ratio(ratio)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.sums, self.rows = np.zeros(3), 0
+
+    def __enter__(self) -> Selectivity:
+        for m in self.modules:
+            m.captured = self
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for m in self.modules:
+            m.captured = None
+
+    def __call__(self, logits: torch.Tensor) -> None:
+        x = logits.detach().float().flatten(0, -2)  # rows: one query of one head over its edges
+        k = max(1, int(round(self.ratio * x.shape[-1])))
+        u = torch.rand(x.shape, generator=self.gen).clamp_(1e-6, 1 - 1e-6)
+        top = lambda v: torch.zeros_like(v, dtype=torch.bool).scatter_(-1, v.topk(k, -1).indices, True)  # noqa: E731
+        clean, noisy = top(x), top(x - torch.log(-torch.log(u)))
+        per_row = (x.std(-1), (clean & noisy).sum(-1).float() / k, (x.softmax(-1) * clean).sum(-1))
+        self.sums += [float(v.sum()) for v in per_row]
+        self.rows += x.shape[0]
+
+    def figures(self) -> dict:
+        mean = self.sums / max(self.rows, 1)
+        return {"logit_spread": round(float(mean[0]), 4), "gumbel_std": round(GUMBEL_STD, 4), "overlap": round(float(mean[1]), 4),
+                "chance": round(self.ratio, 4), "kept_mass": round(float(mean[2]), 4), "rows": self.rows}  # fmt: skip
