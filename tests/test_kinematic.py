@@ -185,3 +185,33 @@ def test_the_closd_controller_replans_from_the_simulation_as_it_goes(lib):
     parts = (ActorCritic().eval(), EnvConfig(), gen, {})
     assert type(tracked_controller(CLOSD, ".", parts=parts)) is CLoSDController
     assert type(tracked_controller(INTERGEN, ".", parts=parts)) is TrackedClipController
+
+
+def test_smoothing_in_time_keeps_a_held_pose_and_takes_out_jitter():
+    from interagent.baselines.kinematic import smoothed_in_time
+
+    rng = np.random.default_rng(0)
+    held = np.ones((40, 2, 5))
+    np.testing.assert_allclose(smoothed_in_time(held, 3.0), held)  # the ends repeated: a held pose stays
+    jitter = np.cumsum(np.full((90, 1), 0.01), 0) + rng.normal(0, 0.05, (90, 1))
+    smooth = smoothed_in_time(jitter, 3.0)
+    assert np.abs(np.diff(smooth, axis=0)).max() < 0.3 * np.abs(np.diff(jitter, axis=0)).max()
+    assert np.abs(smooth[10:-10] - jitter[10:-10]).mean() < 0.05  # it follows the motion
+    assert smoothed_in_time(jitter, 0.0) is jitter
+
+
+def test_export_stores_the_smoothing_and_a_run_file_drives_the_baseline(lib, tmp_path):
+    from interagent import checkpoint
+    from interagent.baselines import CLOSD, load_baseline_parts
+    from interagent.baselines.kinematic import _save, export
+
+    gen = _untrained_generator(lib)
+    _save(tmp_path / "last.safetensors", gen.model, gen.codec.norm, TINY, 5, KinematicTrainConfig(), {"clips": 3})
+    export(tmp_path / "last.safetensors", tmp_path / "g.safetensors", smooth_s=0.2)
+    meta = checkpoint.load(tmp_path / "g.safetensors", INTERGEN)[1]
+    assert meta["model_config"]["smooth_s"] == 0.2 and meta["model_config"]["guidance"] == TINY.guidance
+    assert ClipGenerator.from_checkpoint(tmp_path / "g.safetensors", encoder=_Text()).smooth_s == 0.2
+    with pytest.raises(FileNotFoundError, match="tracker.safetensors"):  # the tracker still comes from the folder
+        load_baseline_parts(CLOSD, tmp_path / "nowhere", encoder=_Text(), generator=tmp_path / "g.safetensors")
+    with pytest.raises(ValueError, match="no generator"):
+        load_baseline_parts("retrieval", tmp_path, generator=tmp_path / "g.safetensors")

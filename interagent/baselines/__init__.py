@@ -24,28 +24,33 @@ _INTERGEN_HINT = "interagent baseline train intergen, then interagent baseline e
 HINTS = {RETRIEVAL: "interagent track export", INTERGEN: _INTERGEN_HINT, CLOSD: _INTERGEN_HINT}
 
 
-def tracked_controller(name: str, folder: str | Path, parts: tuple | None = None, lib=None, encoder=None, **settings):
+def tracked_controller(name: str, folder: str | Path, parts: tuple | None = None, lib=None, encoder=None, generator: str | Path | None = None,
+                       **settings):  # fmt: skip
     """The `TrackedClipController` of baseline `name` from the shipped files in `folder`; `parts`
-    (from `load_baseline_parts`) reuses loaded models. FileNotFoundError names what is missing."""
+    (from `load_baseline_parts`) reuses loaded models; `generator` is another file of a
+    generating baseline's model (a run's, before shipping). FileNotFoundError names what is missing."""
     from interagent.baselines.closd import CLoSDController
     from interagent.baselines.retrieval import TrackedClipController
 
-    tracker, env_cfg, source, meta = parts or load_baseline_parts(name, folder, lib, encoder)
+    tracker, env_cfg, source, meta = parts or load_baseline_parts(name, folder, lib, encoder, generator)
     return (CLoSDController if name == CLOSD else TrackedClipController)(tracker, env_cfg, source, meta, **settings)
 
 
-def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -> tuple:
+def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None, generator: str | Path | None = None) -> tuple:
     """(tracker, its env config, the clip source, metadata) of baseline `name`: what every
     controller of it shares (retrieval: over `lib`'s train clips, the default library and the
-    packaged encoder unless given)."""
+    packaged encoder unless given; a generating baseline: its shipped model, or `generator`)."""
     from interagent.tracking.policy import load_tracker
 
     if name not in FILES:
         raise ValueError(f"unknown baseline {name!r}; baselines: {', '.join(FILES)}")
+    if generator is not None and name == RETRIEVAL:
+        raise ValueError("retrieval generates nothing: it takes no generator file")
     folder = Path(folder)
-    for f in {TRACKER_FILE, FILES[name]}:
-        if not (folder / f).is_file():
-            raise FileNotFoundError(f"{name} needs {folder / f}; make it with `{HINTS[name] if f == FILES[name] else HINTS[RETRIEVAL]}`")
+    model_file = Path(generator) if generator is not None else folder / FILES[name]
+    for f in {folder / TRACKER_FILE, model_file}:
+        if not f.is_file():
+            raise FileNotFoundError(f"{name} needs {f}; make it with `{HINTS[name] if f == model_file else HINTS[RETRIEVAL]}`")
     tracker, env_cfg, meta = load_tracker(folder / TRACKER_FILE)
     info = {"step": meta.get("env_steps"), "tracker": str(folder / TRACKER_FILE)}
     if name == RETRIEVAL:
@@ -57,9 +62,9 @@ def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None) -
     from interagent.baselines.kinematic import ClipGenerator
     from interagent.checkpoint import file_hash
 
-    source = ClipGenerator.from_checkpoint(folder / FILES[name], encoder)
-    return tracker, env_cfg, source, {**info, "step": source.step, "tracker_env_steps": info["step"], "generator": str(folder / FILES[name]),
-                                      "generator_hash": file_hash(folder / FILES[name])}  # fmt: skip
+    source = ClipGenerator.from_checkpoint(model_file, encoder)
+    return tracker, env_cfg, source, {**info, "step": source.step, "tracker_env_steps": info["step"], "generator": str(model_file),
+                                      "generator_hash": file_hash(model_file)}  # fmt: skip
 
 
 def baseline_names(folder: str | Path) -> list[str]:

@@ -63,6 +63,10 @@ class KinematicConfig:
     train_timesteps: int = 1000
     sample_steps: int = 25
     guidance: float = 2.5
+    smooth_s: float = 0.0
+    """Std (seconds) of a Gaussian smoothing in time of the decoded motion before the tracker
+    follows it (0: none, the files before this setting): the generated frames jitter where
+    the library's clips do not, and the tracker loses its balance on the jitter."""
 
 
 # ---- motion <-> features ---------------------------------------------------------------------
@@ -100,17 +104,31 @@ class MotionCodec:
     def encode(self, raw: np.ndarray) -> torch.Tensor:
         return self.norm.normalize(torch.from_numpy(raw).float())
 
-    def decode(self, x: torch.Tensor, clip_id: str = "generated", kind: str = "generated", texts: list[str] | None = None) -> MotionClip:
+    def decode(self, x: torch.Tensor, clip_id: str = "generated", kind: str = "generated", texts: list[str] | None = None,
+               smooth_s: float = 0.0) -> MotionClip:  # fmt: skip
         """Normalised features (2, frames, 37) -> a 30-Hz clip (linear in time between the model's
-        frames; rotations through their 6-D form, made orthonormal)."""
+        frames, then smoothed by a Gaussian of std `smooth_s` seconds; rotations through their
+        6-D form, made orthonormal)."""
         f = self.norm.denormalize(x.float()).double().numpy().transpose(1, 0, 2)  # (frames, 2, 37)
         t = np.arange((self.frames - 1) * self.stride + 1) / self.stride
         lo = np.minimum(np.floor(t).astype(int), self.frames - 1)
         hi = np.minimum(lo + 1, self.frames - 1)
         w = (t - lo)[:, None, None]
-        f = (1 - w) * f[lo] + w * f[hi]
+        f = smoothed_in_time((1 - w) * f[lo] + w * f[hi], smooth_s * C.CONTROL_HZ)
         quat = matrix_to_quat(sixd_to_matrix(torch.from_numpy(f[..., 3:9]))).numpy()
         return MotionClip(clip_id, kind, list(texts or []), f[..., :3].copy(), quat, f[..., 9:].copy(), float(C.CONTROL_HZ), {})
+
+
+def smoothed_in_time(f: np.ndarray, sigma: float) -> np.ndarray:
+    """`f` (T, ...) convolved along time with a Gaussian of std `sigma` frames (the ends
+    repeated, so a held last frame stays where it is); `sigma` 0 returns `f`."""
+    if sigma <= 0:
+        return f
+    r = int(np.ceil(3 * sigma))
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    pad = np.concatenate([np.repeat(f[:1], r, 0), f, np.repeat(f[-1:], r, 0)])
+    return sum(w * pad[i : i + len(f)] for i, w in enumerate(k))
 
 
 # ---- the denoiser -----------------------------------------------------------------------------
@@ -267,13 +285,14 @@ def _save(path, ema, norm, model_cfg, step, cfg, info, model=None, opt=None) -> 
     checkpoint.save(path, tensors, {"kind": KIND, "model_config": asdict(model_cfg), "step": step, "train_config": asdict(cfg), "data": info})
 
 
-def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None) -> None:
+def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None, smooth_s: float | None = None) -> None:
     """The shipped file: the moving-average weights in half precision and the normaliser, with
-    the guidance scale it samples with by default (else the run's)."""
+    the guidance scale and the smoothing it samples with by default (else the run's)."""
     tensors, meta = checkpoint.load(run_last, KIND)
     keep = {k: (v.half() if k.startswith(checkpoint.MODEL) and v.is_floating_point() else v) for k, v in tensors.items()
             if k.startswith((checkpoint.MODEL, checkpoint.NORM))}  # fmt: skip
-    model_config = dict(meta["model_config"], **({} if guidance is None else {"guidance": float(guidance)}))
+    given = {"guidance": guidance, "smooth_s": smooth_s}
+    model_config = dict(meta["model_config"], **{k: float(v) for k, v in given.items() if v is not None})
     checkpoint.save(out, keep, {**meta, "model_config": model_config, "quality": quality or meta.get("quality", {})})
 
 
@@ -296,6 +315,7 @@ class ClipGenerator:
         self.codec = MotionCodec(model.cfg.frames, model.cfg.stride, norm)
         self.guidance = model.cfg.guidance if guidance is None else guidance
         self.steps = steps or model.cfg.sample_steps
+        self.smooth_s = model.cfg.smooth_s
         self.sched = CosineSchedule(model.cfg.train_timesteps)
 
     @classmethod
@@ -318,7 +338,7 @@ class ClipGenerator:
     def clip_for(self, prompt: str, seed: int = 0) -> tuple[MotionClip, dict]:
         """(the generated 30-Hz clip, what to record of it)."""
         x = self.sample([prompt], seed)[0]
-        return self.codec.decode(x, texts=[prompt]), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
+        return self.codec.decode(x, texts=[prompt], smooth_s=self.smooth_s), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
 
     @torch.inference_mode()
     def plan(self, prompt: str, seed: int, past_qpos: np.ndarray, steps: int | None = None) -> MotionClip:
@@ -343,7 +363,7 @@ class ClipGenerator:
         shapes = {"m": (2, self.model.cfg.frames, FEATURES)}
         x = sample(self.model, self.sched, text, {}, shapes, steps=steps or self.steps, guidance=self.guidance, inpaint=inpaint,
                    generator=torch.Generator().manual_seed(int(seed)))["m"][0]  # fmt: skip
-        return anchored(self.codec.decode(x, texts=[prompt]), q[0, :, :2])
+        return anchored(self.codec.decode(x, texts=[prompt], smooth_s=self.smooth_s), q[0, :, :2])
 
 
 def kinematic_check(path, lib, split: str = "val", per_kind: int = 3, guidance: float | None = None, seed: int = 0) -> dict:

@@ -30,7 +30,7 @@ def cmd_baseline_export(args: argparse.Namespace) -> dict:
     from interagent.baselines.kinematic import export
 
     quality = json.loads(open(args.quality).read()) if args.quality else None
-    export(args.run, args.out, quality, guidance=args.guidance)
+    export(args.run, args.out, quality, guidance=args.guidance, smooth_s=args.smooth_s)
     return {"out": args.out}
 
 
@@ -66,6 +66,8 @@ def add_baseline_commands(group) -> None:
     sp.add_argument("--out", default="checkpoints/intergen.safetensors")
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="the guidance scale it samples with by default (else the run's)")
+    sp.add_argument("--smooth-s", type=flags.finite_float(0.0, 1.0, unit="seconds"), default=None,
+                    help="std of the Gaussian smoothing in time of its motion before tracking (else the run's, 0)")
 
     sp = add_command(group, "check", cmd_baseline_check, "kinematic motions alone: the share that passes its kind's interaction test")
     sp.add_argument("--checkpoint", default="checkpoints/intergen.safetensors")

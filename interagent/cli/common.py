@@ -37,7 +37,7 @@ def stop_after_s(args: argparse.Namespace) -> float | None:
 def control_args(sp: argparse.ArgumentParser) -> None:
     """The flags of a command that drives the pair with a shipped Inter-DiT."""
     sp.add_argument("--variant", default="sig3", help="which shipped Inter-DiT (checkpoints/inter_dit_<variant>), or a baseline followed by the tracker: 'retrieval' (the library clip whose text is nearest), 'intergen' (InterGen++'s generated motion), 'closd' (InterGen++'s denoiser replanning every second from the simulation)")
-    sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead")
+    sp.add_argument("--checkpoint", default=None, help="an Inter-DiT checkpoint file instead; with a generating baseline (intergen, closd), its model file")
     sp.add_argument("--steps", type=flags.sample_steps, default=None, help="DDIM steps (default: the model's)")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="classifier-free guidance scale (default: the model's own: 9 for the main model, 7 for the other shipped ones, else 3.5)")
     sp.add_argument("--rescale", type=flags.share, default=None, help="guidance rescale phi in [0, 1] (default: the model's own, else 0)")
@@ -66,11 +66,14 @@ def build_controller(args: argparse.Namespace, pairs: int | None = None):
     from interagent.batched_control import BatchedController
     from interagent.control import Controller
 
-    if args.variant in BASELINES and not args.checkpoint:  # a baseline: no Inter-DiT, the shipped tracker on its clips
+    if args.variant in BASELINES:  # a baseline: no Inter-DiT, the shipped tracker on its clips (--checkpoint: another model file of it)
         from interagent import paths
         from interagent.baselines import tracked_controller
 
-        return tracked_controller(args.variant, paths.checkpoint_dir(), seed=args.seed)
+        try:
+            return tracked_controller(args.variant, paths.checkpoint_dir(), seed=args.seed, generator=args.checkpoint)
+        except ValueError as err:
+            raise CliError(f"--checkpoint: {err}") from None
     path = dit_checkpoint(args)
     try:
         if pairs is None:
