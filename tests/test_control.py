@@ -240,6 +240,21 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     val = [lib.get(c) for c in lib.clip_ids("val")]
     assert [e["text"] for e in res["episodes_detail"]] == [c.texts[0] for c in val] and res["texts"] == "val"
+    # a sideways shove of agent 0 in every episode: the same episodes pushed differ from them unpushed
+    assert main([*common, "--kinds", "hug", "--seconds", "0.3", "--push", "0.6", "--push-at", "0.1"]) == 0
+    pushed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main([*common, "--kinds", "hug", "--seconds", "0.3"]) == 0
+    still = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert pushed["push"] == {"mps": 0.6, "at_s": 0.1, "agent": 0} and still["push"] is None
+    assert [e["extent_rad"] for e in pushed["episodes_detail"]] != [e["extent_rad"] for e in still["episodes_detail"]]
+
+
+def test_a_push_of_the_evaluation_is_one_sideways_shove_of_agent_0():
+    from interagent.evaluation.closed_loop import push_of
+
+    (step, agent, v), = push_of(0.6, 2.0)
+    assert step == 60 and agent == 0 and v.tolist() == [0.0, 0.6, 0.0]
+    assert push_of(0.0, 2.0) == []
 
 
 def test_the_prompts_clock_counts_control_steps_and_restarts_with_a_new_prompt():

@@ -49,7 +49,7 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(args.threads)
     res = evaluate_closed_loop(lambda pairs: build_controller(args, pairs=pairs), args.texts, args.kinds, args.limit, args.seconds, args.start_gap,
-                               args.pairs, seed=args.seed, progress=not args.json)  # fmt: skip
+                               args.pairs, seed=args.seed, progress=not args.json, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
     return {"variant": args.variant, **res}
 
 
@@ -132,6 +132,9 @@ def add_dit_commands(dit) -> None:
     sp.add_argument("--limit", type=flags.count, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=flags.episode_seconds, default=10.0)
     sp.add_argument("--pairs", type=flags.count, default=32, help="episodes run together in one batched closed loop")
+    sp.add_argument("--push", type=flags.finite_float(0.0, 3.0, unit="m/s"), default=0.0,
+                    help="shove agent 0 sideways at this speed in every episode (0.6: half the studio's push; 0: none)")
+    sp.add_argument("--push-at", type=flags.episode_span, default=2.0, help="seconds into the episode of the shove")
 
     sp = add_command(dit, "probe", cmd_dit_probe, "teacher-forced action error on recorded rollouts (offline, quick)")
     control_args(sp)

@@ -73,18 +73,25 @@ def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: floa
             **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
 
 
+def push_of(mps: float, at_s: float, agent: int = 0) -> list[tuple]:
+    """A `Job`'s pushes for one sideways shove of `mps` m/s at `at_s` seconds (none for 0): the
+    pelvis of `agent` pushed along +y, across the line the pair starts on (the studio's push
+    at `mps` / 1.2 of its strength)."""
+    return [(int(round(at_s * C.CONTROL_HZ)), agent, np.array([0.0, float(mps), 0.0]))] if mps > 0 else []
+
+
 def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start_gap, lib, seed: int = 0, progress: bool = True,
-                 keep_qpos: bool = False) -> dict:  # fmt: skip
+                 keep_qpos: bool = False, pushes: list | None = None) -> dict:  # fmt: skip
     """One episode per (kind, text) with a `BatchedController` (`controller.n` at a time),
     each from the rest pose `start_gap` m apart (a number, or 'data': each kind where its
-    training clips start), every one with sampling seed `seed`. Returns the per-episode
-    figures (`episodes_detail`; with `keep_qpos` each also holds its qpos), the summary
-    (`summarise`) and the data's reference figures."""
+    training clips start), every one with sampling seed `seed` and the same `pushes` (see
+    `push_of`). Returns the per-episode figures (`episodes_detail`; with `keep_qpos` each also
+    holds its qpos), the summary (`summarise`) and the data's reference figures."""
     from interagent.batched_control import Job, run_jobs
 
     data_extent, data_gaps = data_reference(lib, [k for k, _ in texts])
     gap = lambda kind: (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)  # noqa: E731
-    jobs = [Job(text, gap(kind), seed) for kind, text in texts]
+    jobs = [Job(text, gap(kind), seed, pushes=list(pushes or [])) for kind, text in texts]
     per = []
     for (kind, text), res in zip(texts, run_jobs(controller, jobs, seconds, progress=progress, desc="episodes")):
         fig = dict(text=text, **episode_figures(kind, res["qpos"].astype(np.float64), res, data_extent[kind]))
@@ -95,18 +102,21 @@ def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start
 
 
 def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None, seconds: float = 10.0,
-                         start_gap: float | str = REST_GAP, pairs: int = 32, seed: int = 0, progress: bool = True) -> dict:  # fmt: skip
+                         start_gap: float | str = REST_GAP, pairs: int = 32, seed: int = 0, progress: bool = True, push_mps: float = 0.0,
+                         push_at_s: float = 2.0) -> dict:  # fmt: skip
     """What `dit eval` prints: one episode from the standing start per text of `eval_texts`,
     run `pairs` at a time by the `BatchedController` `build(pairs)` makes (its checkpoint's
-    step and its sampler's settings are reported), with the figures of `run_episodes`."""
+    step and its sampler's settings are reported), with the figures of `run_episodes`; with
+    `push_mps`, agent 0 is shoved sideways at `push_at_s` in every episode."""
     from interagent.motion.library import MotionLibrary
 
     lib = MotionLibrary.open_default()
     texts = eval_texts(which, kinds, limit, lib)
     controller = build(min(pairs, len(texts)))
-    res = run_episodes(controller, texts, seconds, start_gap, lib, seed=seed, progress=progress)
+    res = run_episodes(controller, texts, seconds, start_gap, lib, seed=seed, progress=progress, pushes=push_of(push_mps, push_at_s))
     return {"step": controller.checkpoint_meta.get("step"), "texts": which, "seconds": seconds, "guidance": controller.guidance,
-            "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap, **res}  # fmt: skip
+            "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap,
+            "push": {"mps": push_mps, "at_s": push_at_s, "agent": 0} if push_mps > 0 else None, **res}  # fmt: skip
 
 
 def summarise(per: list[dict]) -> dict:
