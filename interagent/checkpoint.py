@@ -38,6 +38,15 @@ def file_hash(path: str | Path, chars: int = 16) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:chars]
 
 
+def checkpoint_hash(path: str | Path, chars: int = 16) -> str:
+    """The first `chars` hex digits of the SHA-256 of a checkpoint's weights and its metadata
+    file (where a model's sampling settings live: a re-export with another guidance is another
+    checkpoint)."""
+    path = Path(path)
+    meta = path.with_suffix(".json")
+    return hashlib.sha256(path.read_bytes() + (meta.read_bytes() if meta.is_file() else b"")).hexdigest()[:chars]
+
+
 def save(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
     """Write `path` (.safetensors) and `path` with .json, each atomically."""
     path = Path(path)

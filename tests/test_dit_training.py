@@ -337,3 +337,16 @@ def test_a_checkpoint_from_before_the_text_mlp_and_the_clock_loads_as_it_was_tra
     x0, hist, text, _ = _sampler(folder, old).batch(2, np.random.default_rng(0))
     assert "clock" not in hist
     assert model(x0, torch.tensor([3, 400]), text, hist)["a"].shape == x0["a"].shape
+
+
+def test_a_checkpoints_hash_covers_its_metadata(tmp_path):
+    """Generations are cached per checkpoint hash: a re-export with another guidance (metadata
+    only) is another checkpoint."""
+    from interagent import checkpoint
+
+    checkpoint.save(tmp_path / "a.safetensors", {"w": torch.ones(3)}, {"kind": "x", "guidance": 1.0})
+    first = checkpoint.checkpoint_hash(tmp_path / "a.safetensors")
+    checkpoint.save(tmp_path / "a.safetensors", {"w": torch.ones(3)}, {"kind": "x", "guidance": 4.0})
+    assert checkpoint.checkpoint_hash(tmp_path / "a.safetensors") != first
+    checkpoint.save(tmp_path / "a.safetensors", {"w": torch.ones(3)}, {"kind": "x", "guidance": 1.0})
+    assert checkpoint.checkpoint_hash(tmp_path / "a.safetensors") == first

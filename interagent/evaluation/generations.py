@@ -1,6 +1,6 @@
 """A variant's closed-loop episodes for the evaluation tables, cached on disk
-(`data/generations/<variant>-<checkpoint hash>/`, one file per prompt, start gap, seed, length
-and pinned agent), so that a rerun only runs what is missing."""
+(`data/generations/<variant>-<hash of the checkpoint's weights and metadata>/`, one file per
+prompt, start gap, seed, length and pinned agent), so that a rerun only runs what is missing."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from interagent import paths
-from interagent.checkpoint import file_hash
+from interagent.checkpoint import checkpoint_hash
 
 
 @lru_cache(maxsize=2)
@@ -66,7 +66,7 @@ def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, 
     from interagent.batched_control import Job, run_jobs
 
     ckpt = str(checkpoint)
-    folder = paths.data_dir() / "generations" / f"{baseline or Path(ckpt).stem}-{file_hash(ckpt, 12)}"
+    folder = paths.data_dir() / "generations" / f"{baseline or Path(ckpt).stem}-{checkpoint_hash(ckpt, 12)}"
     jobs, files = [], []
     for text, gap, seed, *pin in prompts:
         pin = tuple(pin[0]) if pin and pin[0] is not None else None
