@@ -14,14 +14,18 @@ RETRIEVAL = "retrieval"
 INTERGEN = "intergen"
 """The variant name of InterGen++ (`baselines.kinematic`: a kinematic two-person diffusion
 model whose motion the tracker follows)."""
+INTERMASK = "intermask"
+"""The variant name of InterMask++ (`baselines.masked`: a VQ tokeniser and a masked transformer
+over the pair's tokens, its decoded motion followed by the tracker)."""
 CLOSD = "closd"
 """The variant name of CLoSD (`baselines.closd`: InterGen++'s denoiser replanning from the
 simulation every second, in closed loop with the tracker)."""
 TRACKER_FILE = "tracker.safetensors"
-FILES = {RETRIEVAL: TRACKER_FILE, INTERGEN: "intergen.safetensors", CLOSD: "intergen.safetensors"}
+FILES = {RETRIEVAL: TRACKER_FILE, INTERGEN: "intergen.safetensors", INTERMASK: "intermask.safetensors", CLOSD: "intergen.safetensors"}
 """The shipped file that stands for each baseline (with the tracker beside it)."""
 _INTERGEN_HINT = "interagent baseline train intergen, then interagent baseline export"
-HINTS = {RETRIEVAL: "interagent track export", INTERGEN: _INTERGEN_HINT, CLOSD: _INTERGEN_HINT}
+HINTS = {RETRIEVAL: "interagent track export", INTERGEN: _INTERGEN_HINT, CLOSD: _INTERGEN_HINT,
+         INTERMASK: "interagent baseline train intermask, then interagent baseline export"}
 
 
 def tracked_controller(name: str, folder: str | Path, parts: tuple | None = None, lib=None, encoder=None, generator: str | Path | None = None,
@@ -59,10 +63,9 @@ def load_baseline_parts(name: str, folder: str | Path, lib=None, encoder=None, g
         from interagent.motion.library import MotionLibrary
 
         return tracker, env_cfg, ClipRetriever(lib or MotionLibrary.open_default(), encoder or make_text_encoder("minilm")), info
-    from interagent.baselines.kinematic import ClipGenerator
     from interagent.checkpoint import file_hash
 
-    source = ClipGenerator.from_checkpoint(model_file, encoder)
+    source = generator_from_checkpoint(model_file, encoder)
     return tracker, env_cfg, source, {**info, "step": source.step, "tracker_env_steps": info["step"], "generator": str(model_file),
                                       "generator_hash": file_hash(model_file)}  # fmt: skip
 
@@ -71,3 +74,18 @@ def baseline_names(folder: str | Path) -> list[str]:
     """The baselines whose shipped files are all in `folder`."""
     folder = Path(folder)
     return [n for n, f in FILES.items() if (folder / f).is_file() and (folder / TRACKER_FILE).is_file()]
+
+
+def generator_from_checkpoint(path: str | Path, encoder=None, guidance: float | None = None):
+    """The clip source of a generating baseline's file, by the kind its metadata names: InterGen++'s
+    `kinematic.ClipGenerator` or InterMask++'s `masked.TokenGenerator`; `guidance` overrides its own."""
+    from interagent.baselines import kinematic, masked
+    from interagent.checkpoint import read_kind
+
+    kind = read_kind(path)
+    if kind not in (kinematic.KIND, masked.KIND):
+        raise ValueError(f"{path} is no generating baseline's model (its kind: {kind!r}); expected {kinematic.KIND} or {masked.KIND}")
+    gen = (kinematic.ClipGenerator if kind == kinematic.KIND else masked.TokenGenerator).from_checkpoint(path, encoder)
+    if guidance is not None:
+        gen.guidance = guidance
+    return gen

@@ -370,17 +370,18 @@ def kinematic_check(path, lib, split: str = "val", per_kind: int = 3, guidance: 
     """Generated motions alone, before tracking: for the first text of `per_kind` clips of each
     kind in `split`, the share whose motion passes its kind's interaction test (overall and per
     kind), and the mean gap between the generated and the clip's first frames' pelvises."""
+    from interagent.baselines import generator_from_checkpoint
     from interagent.evaluation.interaction import acted_out
     from interagent.metrics import body_positions_from_qpos
     from interagent.motion.generator import KINDS
 
-    gen = ClipGenerator.from_checkpoint(path, guidance=guidance)
+    gen = generator_from_checkpoint(path, guidance=guidance)
     clips = [lib.get(c) for kind in sorted(KINDS) for c in lib.clip_ids(split, kind=kind)[:per_kind]]
     x = torch.cat([gen.sample([c.texts[0] for c in clips[k : k + 16]], seed + k) for k in range(0, len(clips), 16)])
     passed: dict[str, list[bool]] = {}
     gaps = []
     for c, xi in zip(clips, x):
-        m = gen.codec.decode(xi)
+        m = gen.codec.decode(xi, smooth_s=gen.smooth_s)
         passed.setdefault(c.kind, []).append(bool(acted_out(c.kind, body_positions_from_qpos(m.qpos()))))
         gaps.append(abs(np.linalg.norm(np.diff(m.root_pos[0, :, :2], axis=0)) - np.linalg.norm(np.diff(c.root_pos[0, :, :2], axis=0))))
     every = [v for vs in passed.values() for v in vs]

@@ -23,16 +23,17 @@ def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
     times faster than real time)."""
     import torch
 
-    from interagent.baselines import INTERGEN, RETRIEVAL, tracked_controller
+    from interagent.baselines import INTERGEN, INTERMASK, RETRIEVAL, tracked_controller
     from interagent.baselines.kinematic import KIND as INTERGEN_KIND
+    from interagent.baselines.masked import KIND as INTERMASK_KIND
     from interagent.batched_control import BatchedController
     from interagent.checkpoint import read_kind
     from interagent.tracking.policy import KIND
 
     torch.set_num_threads(2)
     kind = read_kind(checkpoint)
-    if baseline is None and kind in (KIND, INTERGEN_KIND):
-        baseline = RETRIEVAL if kind == KIND else INTERGEN
+    if baseline is None:
+        baseline = {KIND: RETRIEVAL, INTERGEN_KIND: INTERGEN, INTERMASK_KIND: INTERMASK}.get(kind)
     if baseline is not None:
         return tracked_controller(baseline, Path(checkpoint).parent, lib=_library())
     return BatchedController.from_checkpoint(checkpoint, pairs=pairs)

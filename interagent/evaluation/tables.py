@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from interagent import paths
-from interagent.baselines import CLOSD, INTERGEN, RETRIEVAL
+from interagent.baselines import CLOSD, INTERGEN, INTERMASK, RETRIEVAL
 from interagent.baselines import FILES as BASELINES
 from interagent.sim import constants as C
 
@@ -286,6 +286,9 @@ def main_table(lib, opts: TableOptions) -> dict:
     if any(m == CLOSD for m, *_ in rows):
         notes.append("closd: CLoSD, InterGen++'s denoiser replanning the motion every second from the simulated one (inpainted), "
                      "in closed loop with the shipped tracker.")  # fmt: skip
+    if any(m == INTERMASK for m, *_ in rows):
+        notes.append("intermask: InterMask++, VQ tokens of each person's motion and a masked transformer over the pair's tokens (after InterMask), "
+                     "trained on the train clips, its decoded motion followed by the shipped tracker.")  # fmt: skip
     if any(m == INTERGEN for m, *_ in rows):
         notes.append("intergen: InterGen++, a kinematic two-person diffusion model (after InterGen) trained on the train clips, its motion followed by "
                      "the shipped tracker; an episode starts where its generated motion starts.")  # fmt: skip
