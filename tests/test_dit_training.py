@@ -167,6 +167,10 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), *args, "--json"]) == 0
     shipped = load_inter_dit(out)[0].cfg
     assert shipped.guidance == 7.0 and shipped.guidance_interval == (0.2, 1.0)
+    bare = tmp_path / "bare"  # a name without the suffix gets it, its metadata beside it
+    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(bare), "--steps", "10", "--json"]) == 0
+    assert (tmp_path / "bare.safetensors").is_file() and (tmp_path / "bare.json").is_file() and not bare.exists()
+    assert load_inter_dit(tmp_path / "bare.safetensors")[0].cfg.sample_steps == 10
 
 
 def test_the_weights_moving_average_follows_the_weights_and_resumes(tmp_path):

@@ -79,7 +79,8 @@ def add_baseline_commands(group) -> None:
 
     sp = add_command(group, "export", cmd_baseline_export, "write a kinematic baseline's run for shipping (checkpoints/<method>.safetensors)")
     sp.add_argument("--run", required=True, help="the run's last.safetensors")
-    sp.add_argument("--out", default=None, help="default: checkpoints/intergen.safetensors or checkpoints/intermask.safetensors, by the run's kind")
+    sp.add_argument("--out", default=None, type=flags.checkpoint_file,
+                    help="default: checkpoints/intergen.safetensors or checkpoints/intermask.safetensors, by the run's kind")
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="the guidance scale it samples with by default (else the run's)")
     sp.add_argument("--smooth-s", type=flags.finite_float(0.0, 1.0, unit="seconds"), default=None,

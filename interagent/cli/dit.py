@@ -36,7 +36,7 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     from interagent.model.checkpoint import export_inter_dit
 
     return export_inter_dit(args.run, args.out, half=args.half, weights=args.weights, quality=args.quality, guidance=args.guidance,
-                            rescale=args.rescale, guidance_interval=args.guidance_interval)  # fmt: skip
+                            rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps)  # fmt: skip
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
@@ -147,11 +147,12 @@ def add_dit_commands(dit) -> None:
 
     sp = add_command(dit, "export", cmd_dit_export, "write a run's model for shipping (checkpoints/inter_dit_<variant>)")
     sp.add_argument("--run", required=True, help="run folder (its last.safetensors) or one of its checkpoint files")
-    sp.add_argument("--out", required=True)
+    sp.add_argument("--out", required=True, type=flags.checkpoint_file, help="the file to write (.safetensors is added when missing)")
     sp.add_argument("--half", action="store_true", help="store the weights in float16")
     sp.add_argument("--weights", choices=("ema", "raw"), default="ema", help="the weights' moving average (default) or the last weights")
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="the guidance scale the shipped model samples with by default (else the run's)")
+    sp.add_argument("--steps", type=flags.sample_steps, default=None, help="the DDIM steps it samples with by default (else the run's)")
     sp.add_argument("--rescale", type=flags.share, default=None, help="the guidance rescale phi it samples with by default (else the run's, 0)")
     sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
                     help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")

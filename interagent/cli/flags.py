@@ -72,6 +72,14 @@ seed = whole(0, MAX_SEED)
 threads = whole(1, MAX_THREADS)
 
 
+def checkpoint_file(text: str) -> str:
+    """A checkpoint file to write: `.safetensors` is added to a name without it (its metadata
+    goes beside it as `.json`)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a file")
+    return text if text.endswith(".safetensors") else text + ".safetensors"
+
+
 def gap_or_data(text: str) -> float | str:
     """A start gap in metres within the rules' GAP_RANGE, or 'data' (each kind where its clips start)."""
     if text == "data":

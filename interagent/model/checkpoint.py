@@ -120,12 +120,12 @@ def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, de
 
 
 def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weights: str = "ema", quality: str | Path | None = None,
-                     guidance: float | None = None, rescale: float | None = None, guidance_interval=None) -> dict:  # fmt: skip
+                     guidance: float | None = None, rescale: float | None = None, guidance_interval=None, steps: int | None = None) -> dict:  # fmt: skip
     """Ship a run: the model's weights (`weights` "ema": their moving average, "raw": the last
     ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
     measured figures of the JSON file `quality` if given, and the sampling defaults the model
-    ships with (guidance scale, rescale, interval; else the run's). `run` is a run folder (its
-    last state) or one of its checkpoint files."""
+    ships with (guidance scale, rescale, interval, DDIM steps; else the run's). `run` is a run
+    folder (its last state) or one of its checkpoint files."""
     from interagent.model.data import collection_info
 
     source = Path(run) if Path(run).is_file() else Path(run) / "last.safetensors"
@@ -140,7 +140,7 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
     data = meta.get("data") or {}
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
-    sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval}
+    sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval, "sample_steps": steps}
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, source_run=str(run), weights=weights))
     return {"out": out, "bytes": Path(out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if half else torch.float32)}
