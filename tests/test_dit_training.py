@@ -323,6 +323,29 @@ def test_closed_loop_windows_are_anchored_where_the_tracker_acted(tmp_path):
     assert orig(np.array([2, 11, 14, 15])).tolist() == [True, True, True, False]
 
 
+def test_a_rollout_driven_nearly_throughout_is_passed_over_not_a_failure(tmp_path):
+    """A failed attempt's prefix may hold no window the tracker executed: its draws go to
+    other rollouts, as many times as a batch needs."""
+    from interagent.tracking.collect import write_shard
+
+    cfg = replace(named_config("fig3"), **TINY)
+    folder = _rollouts(tmp_path / "roll", n=2, frames=40)
+    with np.load(folder / "shard_0000.npz") as z:
+        driver = np.zeros(len(z["qpos"]), np.uint8)
+        driver[: z["offsets"][1]] = 1  # Inter-DiT drove every frame of the first rollout
+        rolls = [{"qpos": z["qpos"][a:b], "qvel": z["qvel"][a:b], "target": z["target"][a:b], "driver": driver[a:b], "clip_id": f"clip_{r}",
+                  "kind": "test", "texts": ["t"], "rollout": 0, "try": 1} for r, (a, b) in enumerate(zip(z["offsets"][:-1], z["offsets"][1:]))]  # fmt: skip
+        first = int(z["offsets"][1])
+    write_shard(folder / "shard_0000.npz", rolls, {f"clip_{r}": "train" for r in range(2)})
+    sampler = WindowSampler(Rollouts.load(folder), cfg, {"t": torch.zeros(cfg.text_dim)})
+    drawn = []
+    orig = sampler.driven
+    sampler.driven = lambda frames: (drawn.append(frames.copy()), orig(frames))[1]
+    for seed in range(5):
+        sampler.batch(64, np.random.default_rng(seed))  # once raised "too few frames the tracker drove"
+        assert (drawn[-1] >= first).all()  # every window in the tracker's rollout
+
+
 def test_a_checkpoint_from_before_the_text_mlp_and_the_clock_loads_as_it_was_trained(tmp_path):
     from interagent.model.checkpoint import LEGACY, load_inter_dit, saved_config
 

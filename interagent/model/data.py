@@ -165,6 +165,8 @@ class WindowSampler:
                     bad = self.driven(d.offsets[self.rollouts[idx]] + n)
                     if not bad.any():
                         break
+                    # another rollout as well: in some (a failed attempt's prefix) Inter-DiT drove nearly every window
+                    idx[bad] = rng.choice(len(self.rollouts), size=int(bad.sum()), p=self.weights)
                     n[bad] = self.anchors(idx[bad], rng)
                 else:
                     raise ValueError("the closed-loop rollouts hold too few frames the tracker drove")
