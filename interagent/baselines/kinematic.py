@@ -204,6 +204,54 @@ class KinematicTrainConfig:
     save_every: int = 500
 
 
+@dataclass
+class RunStart:
+    """What a kinematic baseline's training run starts (or resumes) from: its last checkpoint's
+    path, step and tensors (None: a new run), its model config, the train clips' features through
+    a fitted codec (a resumed run keeps its own normaliser) and their texts' embeddings."""
+
+    last: Path
+    step: int
+    state: dict | None
+    model_cfg: object
+    codec: MotionCodec
+    x: torch.Tensor
+    """(N, 2, frames, 37) normalised features of the train clips."""
+    texts: list[list[str]]
+    table: dict[str, torch.Tensor]
+    info: dict
+
+    def batch(self, rng: np.random.Generator, size: int) -> tuple[np.ndarray, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(clip indices, their features with the agents swapped in about half (InterGen's
+        augmentation), which were swapped, one of each clip's texts embedded)."""
+        idx = rng.integers(0, len(self.texts), size)
+        x0 = self.x[idx].clone()
+        swap = torch.from_numpy(rng.random(size) < 0.5)
+        x0[swap] = x0[swap].flip(1)
+        text = torch.stack([self.table[self.texts[i][rng.integers(len(self.texts[i]))]] for i in idx])
+        return idx, x0, swap, text
+
+
+def start_run(lib, encoder, run_dir: str | Path, kind: str, model_cfg) -> RunStart:
+    """The `RunStart` of a run of `kind` in `run_dir`, `model_cfg` (a frozen config dataclass)
+    for a new one; the text encoder's name and width go into the config."""
+    last = Path(run_dir) / "last.safetensors"
+    step, state = 0, None
+    if last.is_file():  # a resumed run keeps its own model config and normaliser
+        state, meta = checkpoint.load(last, kind)
+        model_cfg, step = type(model_cfg)(**meta["model_config"]), meta["step"]
+    model_cfg = replace(model_cfg, text_dim=encoder.dim, text_encoder=encoder.name)
+    clips = [lib.get(i) for i in lib.clip_ids("train")]
+    codec = MotionCodec(model_cfg.frames, model_cfg.stride)
+    raw = codec.fit(clips)
+    if state is not None:
+        codec.norm = normalizer_of(state)
+    texts = [c.texts for c in clips]
+    table = {t: e for ts in texts for t, e in zip(ts, encoder.encode(ts).float())}
+    info = {"clips": len(clips), "library": paths.shown(getattr(lib, "path", ""))}
+    return RunStart(last, step, state, model_cfg, codec, codec.encode(raw), texts, table, info)
+
+
 def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None = None, cfg: KinematicTrainConfig | None = None,
           hours: float | None = None, log=print) -> Path:  # fmt: skip
     """Train (or resume, from `run_dir`/last.safetensors) on the library's train clips; returns
@@ -211,18 +259,8 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
     from tqdm import tqdm
 
     cfg = cfg or KinematicTrainConfig()
-    run_dir = Path(run_dir)
-    last = run_dir / "last.safetensors"
-    step, state = 0, None
-    if last.is_file():  # a resumed run keeps its own model config and normaliser
-        state, meta = checkpoint.load(last, KIND)
-        model_cfg, step = KinematicConfig(**meta["model_config"]), meta["step"]
-    model_cfg = replace(model_cfg or KinematicConfig(), text_dim=encoder.dim, text_encoder=encoder.name)
-    clips = [lib.get(i) for i in lib.clip_ids("train")]
-    codec = MotionCodec(model_cfg.frames, model_cfg.stride)
-    raw = codec.fit(clips)
-    if state is not None:
-        codec.norm = normalizer_of(state)
+    run = start_run(lib, encoder, run_dir, KIND, model_cfg or KinematicConfig())
+    last, step, state, model_cfg, codec = run.last, run.step, run.state, run.model_cfg, run.codec
     torch.manual_seed(cfg.seed)
     model, ema = InterGenDenoiser(model_cfg), InterGenDenoiser(model_cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -232,21 +270,13 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
         checkpoint.load_optimizer(opt, state)
     else:
         ema.load_state_dict(model.state_dict())
-    x_all = codec.encode(raw)  # (N, 2, frames, 37)
-    texts = [c.texts for c in clips]
-    table = {t: e for ts in texts for t, e in zip(ts, encoder.encode(ts).float())}
     sched = CosineSchedule(model_cfg.train_timesteps)
     deadline = time.time() + hours * 3600 if hours else None
     bar = tqdm(total=cfg.iterations, initial=step, desc="intergen train", unit="step")
-    info = {"clips": len(clips), "library": paths.shown(getattr(lib, "path", ""))}
     last_loss = float("nan")
     while step < cfg.iterations:
         rng = np.random.default_rng([cfg.seed, step])
-        idx = rng.integers(0, len(clips), cfg.batch)
-        x0 = x_all[idx].clone()
-        swap = torch.from_numpy(rng.random(cfg.batch) < 0.5)
-        x0[swap] = x0[swap].flip(1)  # the agents swapped (InterGen's augmentation)
-        text = torch.stack([table[texts[i][rng.integers(len(texts[i]))]] for i in idx])
+        idx, x0, swap, text = run.batch(rng, cfg.batch)
         g = torch.Generator().manual_seed(int(rng.integers(2**31)))
         t = torch.randint(0, sched.timesteps, (cfg.batch,), generator=g)
         keep = (torch.rand(cfg.batch, generator=g) >= model_cfg.cfg_dropout).float()[:, None]
@@ -269,7 +299,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
         bar.set_postfix(loss=f"{last_loss:.4f}")
         done = step >= cfg.iterations or (deadline is not None and time.time() > deadline)
         if step % cfg.save_every == 0 or done:
-            _save(last, ema, codec.norm, model_cfg, step, cfg, info, model, opt)
+            _save(last, ema, codec.norm, model_cfg, step, cfg, run.info, model, opt)
         if done:
             break
     bar.close()
@@ -285,12 +315,14 @@ def _save(path, ema, norm, model_cfg, step, cfg, info, model=None, opt=None) -> 
     checkpoint.save(path, tensors, {"kind": KIND, "model_config": asdict(model_cfg), "step": step, "train_config": asdict(cfg), "data": info})
 
 
-def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None, smooth_s: float | None = None) -> None:
-    """The shipped file: the moving-average weights in half precision and the normaliser, with
-    the guidance scale and the smoothing it samples with by default (else the run's)."""
-    tensors, meta = checkpoint.load(run_last, KIND)
-    keep = {k: (v.half() if k.startswith(checkpoint.MODEL) and v.is_floating_point() else v) for k, v in tensors.items()
-            if k.startswith((checkpoint.MODEL, checkpoint.NORM))}  # fmt: skip
+def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None, smooth_s: float | None = None,
+           kind: str = KIND, models: tuple[str, ...] = (checkpoint.MODEL,)) -> None:  # fmt: skip
+    """The shipped file of a kinematic baseline's run of `kind`: the weights under the prefixes
+    `models` (InterGen++: the moving average) in half precision and the normaliser, with the
+    guidance scale and the smoothing it samples with by default (else the run's)."""
+    tensors, meta = checkpoint.load(run_last, kind)
+    keep = {k: (v.half() if k.startswith(models) and v.is_floating_point() else v) for k, v in tensors.items()
+            if k.startswith((*models, checkpoint.NORM))}  # fmt: skip
     given = {"guidance": guidance, "smooth_s": smooth_s}
     model_config = dict(meta["model_config"], **{k: float(v) for k, v in given.items() if v is not None})
     checkpoint.save(out, keep, {**meta, "model_config": model_config, "quality": quality or meta.get("quality", {})})

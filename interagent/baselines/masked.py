@@ -37,8 +37,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from interagent import checkpoint, paths
-from interagent.baselines.kinematic import FEATURES, MotionCodec, normalizer_of
+from interagent import checkpoint
+from interagent.baselines import kinematic
+from interagent.baselines.kinematic import FEATURES, MotionCodec, normalizer_of, start_run
 from interagent.model.inter_dit import TextEmbedder
 from interagent.model.train import lr_at
 from interagent.motion.clip import MotionClip
@@ -202,18 +203,8 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
     from tqdm import tqdm
 
     cfg = cfg or MaskedTrainConfig()
-    run_dir = Path(run_dir)
-    last = run_dir / "last.safetensors"
-    step, state = 0, None
-    if last.is_file():  # a resumed run keeps its own model config and normaliser
-        state, meta = checkpoint.load(last, KIND)
-        model_cfg, step = MaskedConfig(**meta["model_config"]), meta["step"]
-    model_cfg = replace(model_cfg or MaskedConfig(), text_dim=encoder.dim, text_encoder=encoder.name)
-    clips = [lib.get(i) for i in lib.clip_ids("train")]
-    codec = MotionCodec(model_cfg.frames, model_cfg.stride)
-    raw = codec.fit(clips)
-    if state is not None:
-        codec.norm = normalizer_of(state)
+    run = start_run(lib, encoder, run_dir, KIND, model_cfg or MaskedConfig())
+    last, step, state, model_cfg, codec = run.last, run.step, run.state, run.model_cfg, run.codec
     torch.manual_seed(cfg.seed)
     vq, gen = MotionVQ(model_cfg), MaskedTransformer(model_cfg)
     opt_vq = torch.optim.AdamW(vq.parameters(), lr=cfg.lr, weight_decay=0.0)
@@ -223,21 +214,14 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
         gen.load_state_dict(checkpoint.unprefixed(checkpoint.MODEL, state))
         checkpoint.load_optimizer(opt_vq, state, prefix="opt_vq.")
         checkpoint.load_optimizer(opt, state)
-    x_all = codec.encode(raw)  # (N, 2, frames, 37)
-    texts = [c.texts for c in clips]
-    table = {t: e for ts in texts for t, e in zip(ts, encoder.encode(ts).float())}
     total = cfg.vq_iterations + cfg.iterations
     deadline = time.time() + hours * 3600 if hours else None
     bar = tqdm(total=total, initial=step, desc="intermask train", unit="step")
-    info = {"clips": len(clips), "library": paths.shown(getattr(lib, "path", ""))}
     usage = torch.zeros(model_cfg.codes)
     tokens_all = None
     while step < total:
         rng = np.random.default_rng([cfg.seed, step])
-        idx = rng.integers(0, len(clips), cfg.batch)
-        x0 = x_all[idx].clone()
-        swap = torch.from_numpy(rng.random(cfg.batch) < 0.5)
-        x0[swap] = x0[swap].flip(1)  # the persons swapped
+        idx, x0, swap, text = run.batch(rng, cfg.batch)  # the persons swapped in about half
         if step < cfg.vq_iterations:
             loss, parts = vq.loss(x0.reshape(-1, model_cfg.frames, FEATURES))
             _step(opt_vq, vq, loss, lr_at(step, replace(cfg, iterations=cfg.vq_iterations)))
@@ -253,10 +237,9 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
         else:
             if tokens_all is None:
                 with torch.no_grad():
-                    tokens_all = vq.eval().tokens(x_all.reshape(-1, model_cfg.frames, FEATURES)).view(len(clips), 2, -1)
+                    tokens_all = vq.eval().tokens(run.x.reshape(-1, model_cfg.frames, FEATURES)).view(len(run.x), 2, -1)
             tok = tokens_all[idx].clone()
             tok[swap] = tok[swap].flip(1)
-            text = torch.stack([table[texts[i][rng.integers(len(texts[i]))]] for i in idx])
             g = torch.Generator().manual_seed(int(rng.integers(2**31)))
             keep_text = (torch.rand(cfg.batch, generator=g) >= model_cfg.cfg_dropout).float()[:, None]
             share = mask_share(torch.rand(cfg.batch, generator=g))[:, None, None]
@@ -271,7 +254,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
         bar.set_postfix(shown)
         done = step >= total or (deadline is not None and time.time() > deadline)
         if step % cfg.save_every == 0 or done or step == cfg.vq_iterations:
-            _save(last, vq, gen, codec.norm, model_cfg, step, cfg, info, opt_vq, opt)
+            _save(last, vq, gen, codec.norm, model_cfg, step, cfg, run.info, opt_vq, opt)
         if done:
             break
     bar.close()
@@ -337,11 +320,6 @@ class TokenGenerator:
 
 
 def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None, smooth_s: float | None = None) -> None:
-    """The shipped file: the tokeniser, the transformer (half precision) and the normaliser, with
-    the sampling settings it uses by default (else the run's)."""
-    tensors, meta = checkpoint.load(run_last, KIND)
-    keep = {k: (v.half() if k.startswith((checkpoint.MODEL, "vq.")) and v.is_floating_point() else v) for k, v in tensors.items()
-            if k.startswith((checkpoint.MODEL, "vq.", checkpoint.NORM))}  # fmt: skip
-    given = {"guidance": guidance, "smooth_s": smooth_s}
-    model_config = dict(meta["model_config"], **{k: float(v) for k, v in given.items() if v is not None})
-    checkpoint.save(out, keep, {**meta, "model_config": model_config, "quality": quality or meta.get("quality", {})})
+    """The shipped file: the tokeniser and the transformer (half precision) and the normaliser,
+    with the sampling settings it uses by default (else the run's)."""
+    kinematic.export(run_last, out, quality, guidance, smooth_s, kind=KIND, models=(checkpoint.MODEL, "vq."))
