@@ -210,7 +210,7 @@ def test_export_stores_the_smoothing_and_a_run_file_drives_the_baseline(lib, tmp
     export(tmp_path / "last.safetensors", tmp_path / "g.safetensors", smooth_s=0.2)
     meta = checkpoint.load(tmp_path / "g.safetensors", INTERGEN)[1]
     assert meta["model_config"]["smooth_s"] == 0.2 and meta["model_config"]["guidance"] == TINY.guidance
-    assert ClipGenerator.from_checkpoint(tmp_path / "g.safetensors", encoder=_Text()).smooth_s == 0.2
+    assert ClipGenerator.from_checkpoint(tmp_path / "g.safetensors", encoder=_Text()).codec.smooth_s == 0.2
     with pytest.raises(FileNotFoundError, match="tracker.safetensors"):  # the tracker still comes from the folder
         load_baseline_parts(CLOSD, tmp_path / "nowhere", encoder=_Text(), generator=tmp_path / "g.safetensors")
     with pytest.raises(ValueError, match="no generator"):

@@ -84,8 +84,8 @@ def canonical(clip: MotionClip) -> MotionClip:
 class MotionCodec:
     """Clips <-> the model's normalised features (B, 2, frames, 37)."""
 
-    def __init__(self, frames: int, stride: int, norm: Normalizer | None = None):
-        self.frames, self.stride, self.norm = frames, stride, norm
+    def __init__(self, frames: int, stride: int, norm: Normalizer | None = None, smooth_s: float = 0.0):
+        self.frames, self.stride, self.norm, self.smooth_s = frames, stride, norm, smooth_s
 
     def raw(self, clip: MotionClip) -> np.ndarray:
         """(2, frames, 37) unnormalised features of a clip, canonicalised, every `stride`-th frame."""
@@ -104,8 +104,7 @@ class MotionCodec:
     def encode(self, raw: np.ndarray) -> torch.Tensor:
         return self.norm.normalize(torch.from_numpy(raw).float())
 
-    def decode(self, x: torch.Tensor, clip_id: str = "generated", kind: str = "generated", texts: list[str] | None = None,
-               smooth_s: float = 0.0) -> MotionClip:  # fmt: skip
+    def decode(self, x: torch.Tensor, clip_id: str = "generated", kind: str = "generated", texts: list[str] | None = None) -> MotionClip:
         """Normalised features (2, frames, 37) -> a 30-Hz clip (linear in time between the model's
         frames, then smoothed by a Gaussian of std `smooth_s` seconds; rotations through their
         6-D form, made orthonormal)."""
@@ -114,7 +113,7 @@ class MotionCodec:
         lo = np.minimum(np.floor(t).astype(int), self.frames - 1)
         hi = np.minimum(lo + 1, self.frames - 1)
         w = (t - lo)[:, None, None]
-        f = smoothed_in_time((1 - w) * f[lo] + w * f[hi], smooth_s * C.CONTROL_HZ)
+        f = smoothed_in_time((1 - w) * f[lo] + w * f[hi], self.smooth_s * C.CONTROL_HZ)
         quat = matrix_to_quat(sixd_to_matrix(torch.from_numpy(f[..., 3:9]))).numpy()
         return MotionClip(clip_id, kind, list(texts or []), f[..., :3].copy(), quat, f[..., 9:].copy(), float(C.CONTROL_HZ), {})
 
@@ -283,12 +282,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
         x0 = {"m": x0}
         noise = {"m": torch.randn(x0["m"].shape, generator=g)}
         loss = (model(q_sample(sched, x0, t, noise), t, text * keep)["m"] - x0["m"]).pow(2).mean()
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, cfg)  # Inter-DiT's warm-up and cosine
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
+        optimizer_step(opt, model, loss, lr_at(step, cfg))  # Inter-DiT's warm-up and cosine
         decay = min(cfg.ema, (1 + step) / (10 + step))  # a moving average that warms up, so short runs have one too
         with torch.no_grad():
             for pe, pm in zip(ema.parameters(), model.parameters()):
@@ -305,6 +299,16 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: KinematicConfig | None =
     bar.close()
     log(f"intergen: step {step} of {cfg.iterations}, loss {last_loss:.4f}")
     return last
+
+
+def optimizer_step(opt, model, loss, lr: float) -> None:
+    """One step of a kinematic baseline's optimiser at learning rate `lr`, gradients clipped to norm 1."""
+    for group in opt.param_groups:
+        group["lr"] = lr
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    opt.step()
 
 
 def _save(path, ema, norm, model_cfg, step, cfg, info, model=None, opt=None) -> None:
@@ -344,10 +348,9 @@ class ClipGenerator:
     def __init__(self, model: InterGenDenoiser, norm: Normalizer, encoder, guidance: float | None = None, steps: int | None = None,
                  trained_steps: int | None = None):  # fmt: skip
         self.model, self.encoder, self.step = model.eval(), encoder, trained_steps
-        self.codec = MotionCodec(model.cfg.frames, model.cfg.stride, norm)
+        self.codec = MotionCodec(model.cfg.frames, model.cfg.stride, norm, model.cfg.smooth_s)
         self.guidance = model.cfg.guidance if guidance is None else guidance
         self.steps = steps or model.cfg.sample_steps
-        self.smooth_s = model.cfg.smooth_s
         self.sched = CosineSchedule(model.cfg.train_timesteps)
 
     @classmethod
@@ -370,7 +373,7 @@ class ClipGenerator:
     def clip_for(self, prompt: str, seed: int = 0) -> tuple[MotionClip, dict]:
         """(the generated 30-Hz clip, what to record of it)."""
         x = self.sample([prompt], seed)[0]
-        return self.codec.decode(x, texts=[prompt], smooth_s=self.smooth_s), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
+        return self.codec.decode(x, texts=[prompt]), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
 
     @torch.inference_mode()
     def plan(self, prompt: str, seed: int, past_qpos: np.ndarray, steps: int | None = None) -> MotionClip:
@@ -395,7 +398,7 @@ class ClipGenerator:
         shapes = {"m": (2, self.model.cfg.frames, FEATURES)}
         x = sample(self.model, self.sched, text, {}, shapes, steps=steps or self.steps, guidance=self.guidance, inpaint=inpaint,
                    generator=torch.Generator().manual_seed(int(seed)))["m"][0]  # fmt: skip
-        return anchored(self.codec.decode(x, texts=[prompt], smooth_s=self.smooth_s), q[0, :, :2])
+        return anchored(self.codec.decode(x, texts=[prompt]), q[0, :, :2])
 
 
 def kinematic_check(path, lib, split: str = "val", per_kind: int = 3, guidance: float | None = None, seed: int = 0) -> dict:
@@ -413,7 +416,7 @@ def kinematic_check(path, lib, split: str = "val", per_kind: int = 3, guidance: 
     passed: dict[str, list[bool]] = {}
     gaps = []
     for c, xi in zip(clips, x):
-        m = gen.codec.decode(xi, smooth_s=gen.smooth_s)
+        m = gen.codec.decode(xi)
         passed.setdefault(c.kind, []).append(bool(acted_out(c.kind, body_positions_from_qpos(m.qpos()))))
         gaps.append(abs(np.linalg.norm(np.diff(m.root_pos[0, :, :2], axis=0)) - np.linalg.norm(np.diff(c.root_pos[0, :, :2], axis=0))))
     every = [v for vs in passed.values() for v in vs]

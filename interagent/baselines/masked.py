@@ -39,7 +39,7 @@ from torch.nn import functional as F
 
 from interagent import checkpoint
 from interagent.baselines import kinematic
-from interagent.baselines.kinematic import FEATURES, MotionCodec, normalizer_of, start_run
+from interagent.baselines.kinematic import FEATURES, MotionCodec, normalizer_of, optimizer_step, start_run
 from interagent.model.inter_dit import TextEmbedder
 from interagent.model.train import lr_at
 from interagent.motion.clip import MotionClip
@@ -224,7 +224,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
         idx, x0, swap, text = run.batch(rng, cfg.batch)  # the persons swapped in about half
         if step < cfg.vq_iterations:
             loss, parts = vq.loss(x0.reshape(-1, model_cfg.frames, FEATURES))
-            _step(opt_vq, vq, loss, lr_at(step, replace(cfg, iterations=cfg.vq_iterations)))
+            optimizer_step(opt_vq, vq, loss, lr_at(step, replace(cfg, iterations=cfg.vq_iterations)))
             usage.index_add_(0, parts["idx"].flatten(), torch.ones(parts["idx"].numel()))
             if (step + 1) % 100 == 0:  # restart the codes no latent chose lately
                 with torch.no_grad():
@@ -247,7 +247,7 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
             masked |= ~masked.flatten(1).any(-1)[:, None, None] & (torch.rand(tok.shape, generator=g) < 0.5)  # at least some tokens to learn
             logits = gen(torch.where(masked, torch.full_like(tok, gen.mask_id), tok), text * keep_text)
             loss = F.cross_entropy(logits[masked], tok[masked]) if masked.any() else logits.sum() * 0
-            _step(opt, gen, loss, lr_at(step - cfg.vq_iterations, cfg))
+            optimizer_step(opt, gen, loss, lr_at(step - cfg.vq_iterations, cfg))
             shown = {"ce": f"{loss.item():.3f}"}
         step += 1
         bar.update(1)
@@ -260,15 +260,6 @@ def train(lib, encoder, run_dir: str | Path, model_cfg: MaskedConfig | None = No
     bar.close()
     log(f"intermask: step {step} of {total}")
     return last
-
-
-def _step(opt, model, loss, lr: float) -> None:
-    for group in opt.param_groups:
-        group["lr"] = lr
-    opt.zero_grad(set_to_none=True)
-    loss.backward()
-    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-    opt.step()
 
 
 def _save(path, vq, gen, norm, model_cfg, step, cfg, info, opt_vq=None, opt=None) -> None:
@@ -291,8 +282,8 @@ class TokenGenerator:
     def __init__(self, vq: MotionVQ, gen: MaskedTransformer, norm, encoder, trained_steps: int | None = None):
         self.vq, self.gen, self.encoder, self.step = vq.eval(), gen.eval(), encoder, trained_steps
         self.cfg = gen.cfg
-        self.codec = MotionCodec(self.cfg.frames, self.cfg.stride, norm)
-        self.guidance, self.smooth_s = self.cfg.guidance, self.cfg.smooth_s
+        self.codec = MotionCodec(self.cfg.frames, self.cfg.stride, norm, self.cfg.smooth_s)
+        self.guidance = self.cfg.guidance
 
     @classmethod
     def from_checkpoint(cls, path, encoder=None) -> TokenGenerator:
@@ -316,7 +307,7 @@ class TokenGenerator:
     def clip_for(self, prompt: str, seed: int = 0) -> tuple[MotionClip, dict]:
         """(the generated 30-Hz clip, what to record of it)."""
         x = self.sample([prompt], seed)[0]
-        return self.codec.decode(x, texts=[prompt], smooth_s=self.smooth_s), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
+        return self.codec.decode(x, texts=[prompt]), {"generated": KIND, "seed": int(seed), "guidance": self.guidance}
 
 
 def export(run_last: str | Path, out: str | Path, quality: dict | None = None, guidance: float | None = None, smooth_s: float | None = None) -> None:

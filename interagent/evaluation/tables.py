@@ -322,11 +322,11 @@ def _table_variants(opts: TableOptions, names: tuple[str, ...]) -> tuple[list[tu
     return [(n, p) for n, p in have.items() if p.is_file()], [n for n, p in have.items() if not p.is_file()]
 
 
-def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[list[dict], list[str], list[dict]]:
-    """GT, Phys-GT and each variant on the test clips' training phrasings, scored; with the
-    missing variants and each variant's model config."""
+def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[list[dict], list[str]]:
+    """GT, Phys-GT and each variant on the test clips' training phrasings, scored, each row with
+    its model config (`config`; empty for GT and Phys-GT); and the missing variants."""
     from interagent.evaluation.evaluator import load_evaluator
-    from interagent.model.checkpoint import load, saved_config
+    from interagent.model.checkpoint import saved_config
 
     variants, missing = _table_variants(opts, names)
     if not variants:
@@ -338,11 +338,11 @@ def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[lis
         if name in BASELINES:
             raise ValueError(f"{name} is a baseline, not an Inter-DiT variant: it has no place in an ablation table")
         rows.append((name, variant_rows(lib, p, name, opts, held_out=False, mm=False)["train texts"]))
-        configs.append(saved_config(load(p)[1]).__dict__)
+        configs.append(saved_config(json.loads(p.with_suffix(".json").read_text())).__dict__)  # the metadata alone, not the weights
     embedder, _ = load_evaluator(opts.evaluator)
     gt_emb = embedder.positions(rows[0][1].positions)
     data = [dict(scored_row(embedder, gt_emb, m, "train", motions, None, opts.batch), config=c) for (m, motions), c in zip(rows, configs)]
-    return data, missing, configs
+    return data, missing
 
 
 def _ablation_notes(data: list[dict], missing: list[str], opts: TableOptions) -> list[str]:
@@ -358,7 +358,7 @@ EXTERO = {"rs": "RS", "fig": "FIG", "sig": "SIG"}
 
 def ablation_table(lib, opts: TableOptions) -> dict:
     """The paper's Table ablation_main: exteroception and the number of DiT streams."""
-    data, missing, _ = _variant_table(lib, opts, ABLATION)
+    data, missing = _variant_table(lib, opts, ABLATION)
     header = ["Method", "Exteroception", "Streams", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall"]
     table = [[d["method"], EXTERO.get(d["config"].get("extero"), "-"), d["config"].get("streams", "-"), d["top"][2], d["fid"], d["mm_dist"],
               d["acted_out_and_standing"], d["no_fall"]] for d in data]  # fmt: skip
@@ -381,11 +381,11 @@ def sparsity_table(lib, opts: TableOptions) -> dict:
     against the keep ratio (results/sparsity.png)."""
     from fractions import Fraction
 
-    data, missing, _ = _variant_table(lib, opts, SPARSITY)
+    data, missing = _variant_table(lib, opts, SPARSITY)
     header = ["Method", "IG attention", "Sparsity ratio", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall"]
     table = []
     for d in data:
-        mode, ratio = sparsity_of(d["config"]) if d["config"] else ("-", None)
+        mode, ratio = sparsity_of(d["config"])
         d["ig_attention"], d["ratio"] = mode, ratio
         shown = "-" if ratio is None or mode == "non-sparse" else str(Fraction(ratio).limit_denominator(16))
         table.append([d["method"], mode, shown, d["top"][2], d["fid"], d["mm_dist"], d["acted_out_and_standing"], d["no_fall"]])
