@@ -139,6 +139,39 @@ def test_env_is_deterministic(bank):
     torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=0)
 
 
+def test_a_shove_moves_one_agents_pelvis_sideways_at_the_asked_speed(bank):
+    env = TrackingEnv(bank, EnvConfig(num_envs=3, random_start=False, push_mps=(0.5, 0.5)), seed=0)
+    before = env.qvel.copy()
+    dv = env.shove(np.array([True, False, True]))
+    after = env.qvel.copy()
+    assert dv.shape == (2, 2, 3) and np.allclose(np.linalg.norm(dv, axis=-1).sum(1), 0.5) and (dv[..., 2] == 0).all()
+    np.testing.assert_array_equal(after[1], before[1])  # the env not asked is untouched
+    for k, e in enumerate((0, 2)):
+        for a in range(2):
+            np.testing.assert_allclose(after[e, env.qvel_idx[a][:3]] - before[e, env.qvel_idx[a][:3]], dv[k, a])
+        np.testing.assert_array_equal(np.delete(after[e], env.qvel_idx[:, :3].ravel()), np.delete(before[e], env.qvel_idx[:, :3].ravel()))
+
+
+def test_shoves_come_at_their_rate_in_training_and_never_in_evaluation(bank, monkeypatch):
+    shoved = []
+    orig = TrackingEnv.shove
+    monkeypatch.setattr(TrackingEnv, "shove", lambda self, which: shoved.append(int(which.sum())) or orig(self, which))
+    env = TrackingEnv(bank, EnvConfig(num_envs=8, threads=1, push_rate=3.0, max_drift=10.0), seed=0)
+    for _ in range(30):  # one simulated second of 8 pairs: about 3 x 8 shoves
+        env.step(np.zeros((8, 2, 28)))
+    assert len(shoved) == 30 and 12 <= sum(shoved) <= 40
+    shoved.clear()
+    TrackingEnv(bank, EnvConfig(num_envs=2, threads=1), seed=0).step(np.zeros((2, 2, 28)))
+    assert not shoved  # off by default
+    from interagent.tracking.evaluate import evaluate
+    from interagent.tracking.policy import ActorCritic
+
+    evaluate(ActorCritic(OBS_DIM, 28, hidden=(16,)), bank, EnvConfig(num_envs=2, threads=1, push_rate=3.0), clips=[0])
+    assert not shoved
+    with pytest.raises(ValueError, match="shoves need a rate >= 0"):
+        EnvConfig(push_mps=(0.9, 0.3))
+
+
 def _tiny_cfg(**kw) -> PPOConfig:
     return PPOConfig(env=EnvConfig(num_envs=8, threads=1), horizon=16, hidden=(64, 64), save_every=5, seed=1, **kw)
 
@@ -307,7 +340,7 @@ def test_a_stored_config_rebuilds_exactly():
 
     from interagent.tracking.ppo import config_from_dict, jsonable
 
-    cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3, curriculum_floor=0.05), lr=1e-4, hidden=(32, 16))
+    cfg = PPOConfig(env=EnvConfig(num_envs=7, action_scale=0.3, curriculum_floor=0.05, push_rate=0.2, push_mps=(0.2, 0.7)), lr=1e-4, hidden=(32, 16))
     stored = json.loads(json.dumps(jsonable(asdict(cfg))))
     assert config_from_dict(stored) == cfg
     stored["env"]["velocity_lead"] = 0.0  # a setting of an older or newer version
@@ -412,13 +445,16 @@ def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_s
     assert main([*args, "--steps", "256", "--curriculum-floor", "0.05"]) == 0
     _, meta = checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)
     assert meta["config"]["env"]["curriculum_floor"] == 0.05 and meta["env_steps"] == 256
+    assert main([*args, "--steps", "384", "--push-rate", "0.5", "--push-mps", "0.2", "0.6"]) == 0  # shoves from here on
+    env = checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)[1]["config"]["env"]
+    assert env["push_rate"] == 0.5 and env["push_mps"] == [0.2, 0.6] and env["curriculum_floor"] == 0.05
     capsys.readouterr()
     with pytest.raises(ValueError, match="curriculum floor must be > 0"):
         EnvConfig(curriculum_floor=0.0)
     ev = ["track", "eval", "--checkpoint", f"{run}/last.safetensors", "--motions", tiny_lib, "--clips", "2", "--threads", "1", "--json"]
     assert main([*ev, "--splits", "val"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["clips_val"] == 2 and 0 <= out["success_rate_val"] <= 1 and "success_rate_train" not in out and out["env_steps"] == 256
+    assert out["clips_val"] == 2 and 0 <= out["success_rate_val"] <= 1 and "success_rate_train" not in out and out["env_steps"] == 384
     assert main(ev) == 0  # train and test by default, with the test MPJPE as the headline
     out = json.loads(capsys.readouterr().out)
     assert {"success_rate_train", "success_rate_test", "mpjpe_mm"} <= out.keys() and "clips_val" not in out

@@ -20,7 +20,7 @@ def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
     """The batched closed loop of an Inter-DiT checkpoint; for baseline `baseline` (or, unnamed,
     a tracker's checkpoint: retrieval + tracker; an InterGen++ checkpoint: InterGen++) that
     baseline with the tracker beside its file (one pair at a time: the tracker runs several
-    times faster than real time)."""
+    times faster than real time); the physics uses as many threads as torch was given."""
     import torch
 
     from interagent.baselines import INTERGEN, INTERMASK, RETRIEVAL, tracked_controller
@@ -30,13 +30,12 @@ def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
     from interagent.checkpoint import read_kind
     from interagent.tracking.policy import KIND
 
-    torch.set_num_threads(2)
     kind = read_kind(checkpoint)
     if baseline is None:
         baseline = {KIND: RETRIEVAL, INTERGEN_KIND: INTERGEN, INTERMASK_KIND: INTERMASK}.get(kind)
     if baseline is not None:
         return tracked_controller(baseline, Path(checkpoint).parent, lib=_library())
-    return BatchedController.from_checkpoint(checkpoint, pairs=pairs)
+    return BatchedController.from_checkpoint(checkpoint, pairs=pairs, threads=torch.get_num_threads())
 
 
 @lru_cache(maxsize=1)

@@ -12,6 +12,10 @@ driven by one shared policy, so the policy sees 2 * num_envs samples per step.
   other agent (675), and the next reference: body position, orientation (6D) and velocity
   offsets of its own bodies (45 + 90 + 45), the other agent's reference bodies relative to its
   pelvis (45) and its reference pelvis height (1): 1124 numbers.
+* Shoves (`push_rate`, off by default): during training an env's pair is shoved at random,
+  on average `push_rate` times per simulated second, one agent's pelvis given a horizontal
+  velocity of `push_mps` in a random direction, as PHC and PDP perturb their trackers; the
+  reference goes on, so the policy learns to recover and catch up. Evaluation never shoves.
 * Termination: a fall (`rules.fell_from_heights`: the pelvis or the head too low), or a mean body position
   error above `max_drift` (lost track), or a blow-up (a non-finite state, or one MuJoCo
   reset as unstable); reaching the clip's last frame truncates the episode. Both agents end
@@ -61,6 +65,10 @@ class EnvConfig:
     """Start at a random frame (training) or at frame 0 (evaluation)."""
     curriculum_floor: float = 0.1
     """Every clip keeps at least this sampling weight next to its failure rate."""
+    push_rate: float = 0.0
+    """Shoves per simulated second per pair (training only); 0: none."""
+    push_mps: tuple[float, float] = (0.3, 0.9)
+    """m/s: the range of a shove's horizontal speed."""
     reward: RewardConfig = RewardConfig()
     compile: bool = True
     """Fuse the state reading, observation and reward with torch.compile (same results)."""
@@ -68,6 +76,8 @@ class EnvConfig:
     def __post_init__(self):
         if not self.curriculum_floor > 0:
             raise ValueError(f"the curriculum floor must be > 0 (every clip keeps some chance of being drawn), got {self.curriculum_floor}")
+        if not self.push_rate >= 0 or not 0 <= self.push_mps[0] <= self.push_mps[1]:
+            raise ValueError(f"shoves need a rate >= 0 and a speed range 0 <= lo <= hi, got rate {self.push_rate}, speeds {self.push_mps}")
 
 
 class _Fused:
@@ -253,6 +263,8 @@ class TrackingEnv:
         ctrl = self.ctrl.copy()
         ctrl[:, self.ctrl_idx] = self.targets(action)
         self.ctrl[:] = ctrl
+        if self.cfg.push_rate > 0:
+            self.shove(self.rng.random(self.cfg.num_envs) < self.cfg.push_rate * self._control_dt)
         start = self.time.copy()
         self.batch.step(nstep=C.SUBSTEPS, stage=mujoco.mjtStage.mjSTAGE_VEL)
         self.t += 1
@@ -301,6 +313,24 @@ class TrackingEnv:
         obs = self._observe(_cat(sim, last), _cat(self.ref_state(1), last_ref))
         info["final_obs"], info["trunc_ids"] = obs[self.cfg.num_envs :], trunc
         return obs[: self.cfg.num_envs], reward, terminated, truncated, info
+
+    def shove(self, which: np.ndarray) -> np.ndarray:
+        """Shove one agent (drawn at random) in each env where `which` is set: its pelvis gets a
+        horizontal velocity of a speed in `push_mps`, in a random direction. Returns the
+        velocity changes (n, 2, 3)."""
+        ids = np.flatnonzero(which)
+        dv = np.zeros((len(ids), 2, 3))
+        if not len(ids):
+            return dv
+        angle = self.rng.uniform(0.0, 2 * np.pi, len(ids))
+        speed = self.rng.uniform(*self.cfg.push_mps, len(ids))
+        dv[np.arange(len(ids)), self.rng.integers(0, 2, len(ids)), :2] = np.stack([np.cos(angle), np.sin(angle)], -1) * speed[:, None]
+        qvel = self.qvel[ids]
+        for a in range(2):
+            qvel[:, self.qvel_idx[a][:3]] += dv[:, a]
+        self.qvel[ids] = qvel
+        self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        return dv
 
     def _record(self, ids: np.ndarray, failed: np.ndarray, unstable: np.ndarray) -> None:
         for i, f, u in zip(ids, failed, unstable):

@@ -19,7 +19,7 @@ SUCCESS_MPJPE_M = 0.15
 def evaluate(model, bank: ReferenceBank, env_cfg: EnvConfig, clips: list[int] | None = None, deterministic: bool = True, seed: int = 0) -> dict:
     """Run each clip once; returns per-clip results and aggregates."""
     clips = list(range(bank.n_clips)) if clips is None else list(clips)
-    cfg = replace(env_cfg, random_start=False, num_envs=min(env_cfg.num_envs, len(clips)))
+    cfg = replace(env_cfg, random_start=False, push_rate=0.0, num_envs=min(env_cfg.num_envs, len(clips)))
     env = TrackingEnv(bank, cfg, seed=seed)
     results: dict[int, dict] = {}
     for chunk in range(0, len(clips), cfg.num_envs):

@@ -294,6 +294,8 @@ def config_from_dict(d: dict) -> PPOConfig:
     env = dict(known(EnvConfig, d["env"], "env"))
     reward = known(RewardConfig, env["reward"], "reward")
     env["reward"] = RewardConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in reward.items()})
+    if "push_mps" in env:
+        env["push_mps"] = tuple(env["push_mps"])
     out = {k: v for k, v in known(PPOConfig, d, "training").items() if k != "env"}
     out["hidden"] = tuple(out.get("hidden", (512, 256)))
     return PPOConfig(env=EnvConfig(**env), **out)
@@ -302,11 +304,13 @@ def config_from_dict(d: dict) -> PPOConfig:
 def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int = 2, seed: int = 0, clips: int | None = None,
                     motions: str | None = None, kinds: list[str] | None = None, lr: float | None = None, target_kl: float | None = None,
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
-                    init_other_library: bool = False, say=print) -> Trainer:  # fmt: skip
+                    init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
+                    say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
-    state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor` and
-    `snapshot_every` replace the settings where given, also a resumed run's. A new run starts
+    state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor`,
+    `snapshot_every` and the shoves (`push_rate`, `push_mps`) replace the settings where
+    given, also a resumed run's. A new run starts
     from the policy `init` if given (`Trainer.warm_start`). `say` reports a warm start or a
     resumption."""
     from interagent.tracking.reference import library_bank
@@ -324,6 +328,9 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
         cfg = replace(cfg, env=replace(cfg.env, curriculum_floor=curriculum_floor))
     if snapshot_every is not None:
         cfg = replace(cfg, snapshot_every=snapshot_every)
+    if push_rate is not None or push_mps is not None:
+        cfg = replace(cfg, env=replace(cfg.env, push_rate=cfg.env.push_rate if push_rate is None else push_rate,
+                                       push_mps=cfg.env.push_mps if push_mps is None else tuple(push_mps)))  # fmt: skip
     trainer = Trainer(bank, cfg, run, data_version=version)
     if lr is not None:
         trainer.set_lr(lr)
