@@ -1,5 +1,5 @@
 """InterAgent Studio in the browser: python app.py [--host H] [--port P] [--motions PATH]
-[--checkpoints DIR] [--threads N]. Runs the shipped Inter-DiT checkpoints live from a prompt."""
+[--checkpoints DIR] [--threads N] [--inference PATH]. Runs the shipped Inter-DiT checkpoints live from a prompt."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from interagent.control import Episode
 from interagent.motion.clip import MotionClip
 from interagent.motion.library import MotionLibrary, PreviewLibrary
 from interagent.motion.texts import HELD_OUT, TRAIN, fill
+from interagent.rules import INFERENCE_PATHS
 from ui.studio import ClipSource, create_studio
 from ui.variants import VariantStore
 
@@ -73,12 +74,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--port", type=int, default=8080, help="port to listen on")
     parser.add_argument("--motions", metavar="PATH", help="a motion library folder, or clip .npz file(s)")
     parser.add_argument("--checkpoints", metavar="DIR", help="folder of inter_dit_<variant>.safetensors (default: checkpoints/)")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads for sampling")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads for sampling (default 1: the model's many small operations gain little from a second thread, "
+                        "which then fights the page server and any other process for the cores)")  # fmt: skip
+    parser.add_argument("--inference", choices=INFERENCE_PATHS, default="compiled",
+                        help="how Inter-DiT runs: compiled (the default: about 1.5x the eager speed; compiled when a variant is first loaded, "
+                        "cached on disk, eager where no compiler is found), fast (eager) or reference")  # fmt: skip
     args = parser.parse_args(argv)
     import torch
 
     torch.set_num_threads(args.threads)
-    variants = VariantStore(args.checkpoints)
+    variants = VariantStore(args.checkpoints, inference=args.inference)
     print(f"[studio] variants: {', '.join(variants.names()) or 'none (clip playback only)'}")
     app = create_studio(open_clips(args.motions), host=args.host, port=args.port, variants=variants, examples=example_prompts())
     print(f"[studio] open http://{args.host}:{args.port} (Ctrl-C to stop)")

@@ -150,7 +150,7 @@ def bench_attention(base: str = "cpu", repeats: int = 30, ratio: float = 0.5) ->
 
 def bench_control(make_controller, make_batched, paths: tuple[str, ...] = ("reference", "fast"), seconds: float = 10.0, rounds: int = 4,
                   pairs: int = 0, prompt: str = "two people shake hands.") -> dict:
-    """The closed loop of one pair on each inference path (control.PATHS; the same episode,
+    """The closed loop of one pair on each inference path (rules.INFERENCE_PATHS; the same episode,
     the same numbers to float tolerance), in `rounds` interleaved slices of `seconds` in all,
     so that a change in the machine's speed hits every path alike: per path the ms per
     denoising step, the real-time factor and where the time goes, and the ratios against the

@@ -29,6 +29,7 @@ from interagent.features import state_features
 from interagent.model.config import checked_interval
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
+from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.rules import MAX_GUIDANCE, MAX_SAMPLE_STEPS, REST_GAP, check_prompt, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.scene import WorldConfig, build_world
@@ -36,14 +37,6 @@ from interagent.sim.scene import WorldConfig, build_world
 HEAD = C.BODY_INDEX["head"]
 DEFAULT_EXECUTE = 2
 """Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
-PATHS = ("reference", "fast", "compiled")
-"""How the controller runs the model, the same numbers to float tolerance: "reference"
-(autograd off with torch.no_grad, SDPA attention, the history's keys and values recomputed in
-every denoising step), "fast" (torch.inference_mode, attention written out, the history's
-keys and values once per sampling) and "compiled" (fast, through torch.compile with its C++
-wrapper and frozen weights; eager where compiling fails)."""
-
-
 class CompiledModel:
     """`model` through torch.compile for inference, and `model` itself where compiling (or a
     compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, so a
@@ -245,6 +238,22 @@ class Controller:
         actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
         self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
+
+    def warm_up(self) -> None:
+        """Compile the model for both of its call shapes now (the compiled path compiles on
+        first use: about a minute on a fresh machine, seconds from PyTorch's disk cache), so
+        that the first prompt does not stall; then start the episode afresh. Other paths need
+        no warming."""
+        if self.path != "compiled":
+            return
+        guidance = self.guidance
+        try:
+            for g in (1.0, 2.0):  # one forward of the conditional branch; the guided pair of branches
+                self.guidance = g
+                self.plan_actions()
+        finally:
+            self.guidance = guidance
+        self.reset()
 
     def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
         """A short impulse: add `velocity` (m/s, world frame) to the agent's pelvis."""

@@ -61,3 +61,11 @@ MAX_GUIDANCE = 50.0
 """The largest classifier-free guidance scale a controller accepts (the models use 3.5-9)."""
 MAX_SAMPLE_STEPS = 1000
 """The most DDIM steps a sampling may take (the models train on 1000 noise levels)."""
+
+
+INFERENCE_PATHS = ("reference", "fast", "compiled")
+"""How the controller runs the model, the same numbers to float tolerance: "reference"
+(autograd off with torch.no_grad, SDPA attention, the history's keys and values recomputed in
+every denoising step), "fast" (torch.inference_mode, attention written out, the history's
+keys and values once per sampling) and "compiled" (fast, through torch.compile with its C++
+wrapper and frozen weights; eager where compiling fails)."""

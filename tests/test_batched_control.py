@@ -117,6 +117,30 @@ def test_the_compiled_path_falls_back_to_eager_where_compiling_fails(monkeypatch
     np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(ref.episode.actions))
 
 
+def test_warming_up_compiles_both_call_shapes_and_leaves_the_episode_as_it_was(monkeypatch):
+    from interagent.control import Controller
+
+    shapes = []
+
+    def recording_compiler(model, **kwargs):  # stands in for torch.compile: the model itself, its calls' batch sizes noted
+        def run(x, *rest):
+            shapes.append(next(iter(x.values())).shape[0])
+            return model(x, *rest)
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", recording_compiler)
+    base = tiny_controller(seed=5)
+    c = Controller(base.model, base.norms, base.text_encoder, execute=2, seed=5, path="compiled")
+    c.warm_up()
+    assert set(shapes) == {1, 2} and not c.episode.qpos and c.step_count == 0  # compiled for guidance 1 and for the guided pair
+    run_episode(c, "two people shake hands.", 0.5)
+    np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(_episode("fast").episode.actions))
+    fast = Controller(base.model, base.norms, base.text_encoder, path="fast")
+    fast.warm_up()  # nothing to warm
+    assert fast.plan == [] and not fast.episode.qpos
+
+
 def test_bench_control_prints_every_path_and_the_batch(capsys):
     import json
 

@@ -29,7 +29,8 @@ def count_frames(port: int, seconds: float, node: str = BODY_NODE) -> dict:
     return {"fps": round(got["frames"] / wall, 1), "messages_per_s": round(got["messages"] / wall, 1), "kbytes_per_s": round(got["bytes"] / wall / 1024, 1)}
 
 
-def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | None = None, threads: int = 2) -> dict:
+def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | None = None, threads: int = 1, inference: str = "compiled") -> dict:
+    """The studio as `app.py` runs it (`inference`: the controllers' path, compiled by default)."""
     import torch
 
     from interagent.motion.library import MotionLibrary, PreviewLibrary
@@ -42,7 +43,7 @@ def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | No
     except FileNotFoundError:
         source = PreviewLibrary()
     port = free_port()
-    app = create_studio(source, port=port, verbose=False, variants=VariantStore())
+    app = create_studio(source, port=port, verbose=False, variants=VariantStore(inference=inference))
     try:
         app.start()
         app.gui.variant.value = variant
@@ -50,7 +51,7 @@ def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | No
             app.gui.compare.value, app.gui.variant_b.value = True, compare
         if not app.run_prompt("two people shake hands."):
             raise RuntimeError(app.gui.status.content)
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # loading, and compiling the first time
         while (app.session is None or app.session.head < 2) and time.monotonic() < deadline:
             time.sleep(0.05)
         cpu0, wall0, frames0 = os.times(), time.monotonic(), app.session.head
@@ -61,6 +62,6 @@ def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | No
     finally:
         app.close()
     cpu = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
-    return {"variant": variant, "compare": compare, **delivered, "target_fps": 30,
+    return {"variant": variant, "compare": compare, "inference": inference, **delivered, "target_fps": 30,
             "server_cpu_share": round(cpu / wall, 2), "server_cpu_share_of_machine": round(cpu / wall / (os.cpu_count() or 1), 2),
             "simulated_frames_per_s": round(sim_frames / wall, 1), "rtf": [f["rtf"] for f in figures]}  # fmt: skip
