@@ -141,6 +141,8 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     tiny = rows[("tiny", "train")]
     assert np.isfinite(tiny["fid"]["mean"]) and len(tiny["r_precision"]["mean"]) == 3 and np.isfinite(tiny["multimodality"]["mean"])
     assert tiny["acted_out_and_standing"] == 0.0  # 0.2 s episodes of an untrained model act nothing out
+    assert tiny["rtf"] > 0 and rows[("tiny", "held-out")]["rtf"] == tiny["rtf"]  # one pair alone, measured once for the method
+    assert len(json.loads(next((tmp_path / "data" / "generations").rglob("rtf.json")).read_text())) == 1
     md = (tmp_path / "results" / "main.md").read_text()
     assert "| GT | train |" in md and (tmp_path / "results" / "main.csv").is_file() and (tmp_path / "results" / "main_acted_out.png").is_file()
     cached = sorted((tmp_path / "data" / "generations").rglob("*.npz"))

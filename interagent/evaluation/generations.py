@@ -15,24 +15,36 @@ from interagent import paths
 from interagent.checkpoint import checkpoint_hash
 
 
+def _method(checkpoint: str, baseline: str | None) -> str | None:
+    """The baseline a file stands for: `baseline` where named, else by the file's kind (a
+    tracker's checkpoint: retrieval + tracker; an InterGen++ or InterMask++ checkpoint: that
+    model, tracked); None for an Inter-DiT."""
+    from interagent.baselines import INTERGEN, INTERMASK, RETRIEVAL
+    from interagent.baselines.kinematic import KIND as INTERGEN_KIND
+    from interagent.baselines.masked import KIND as INTERMASK_KIND
+    from interagent.checkpoint import read_kind
+    from interagent.tracking.policy import KIND
+
+    if baseline is not None:
+        return baseline
+    return {KIND: RETRIEVAL, INTERGEN_KIND: INTERGEN, INTERMASK_KIND: INTERMASK}.get(read_kind(checkpoint))
+
+
+def _folder(checkpoint: str, baseline: str | None) -> Path:
+    return paths.data_dir() / "generations" / f"{baseline or Path(checkpoint).stem}-{checkpoint_hash(checkpoint, 12)}"
+
+
 @lru_cache(maxsize=2)
 def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
-    """The batched closed loop of an Inter-DiT checkpoint; for baseline `baseline` (or, unnamed,
-    a tracker's checkpoint: retrieval + tracker; an InterGen++ checkpoint: InterGen++) that
+    """The batched closed loop of an Inter-DiT checkpoint; for a baseline (`_method`) that
     baseline with the tracker beside its file (one pair at a time: the tracker runs several
     times faster than real time); the physics uses as many threads as torch was given."""
     import torch
 
-    from interagent.baselines import INTERGEN, INTERMASK, RETRIEVAL, tracked_controller
-    from interagent.baselines.kinematic import KIND as INTERGEN_KIND
-    from interagent.baselines.masked import KIND as INTERMASK_KIND
+    from interagent.baselines import tracked_controller
     from interagent.batched_control import BatchedController
-    from interagent.checkpoint import read_kind
-    from interagent.tracking.policy import KIND
 
-    kind = read_kind(checkpoint)
-    if baseline is None:
-        baseline = {KIND: RETRIEVAL, INTERGEN_KIND: INTERGEN, INTERMASK_KIND: INTERMASK}.get(kind)
+    baseline = _method(checkpoint, baseline)
     if baseline is not None:
         return tracked_controller(baseline, Path(checkpoint).parent, lib=_library())
     return BatchedController.from_checkpoint(checkpoint, pairs=pairs, threads=torch.get_num_threads())
@@ -66,7 +78,7 @@ def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, 
     from interagent.batched_control import Job, run_jobs
 
     ckpt = str(checkpoint)
-    folder = paths.data_dir() / "generations" / f"{baseline or Path(ckpt).stem}-{checkpoint_hash(ckpt, 12)}"
+    folder = _folder(ckpt, baseline)
     jobs, files = [], []
     for text, gap, seed, *pin in prompts:
         pin = tuple(pin[0]) if pin and pin[0] is not None else None
@@ -86,3 +98,35 @@ def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, 
 
         run_jobs(_controller(ckpt, min(pairs, len(todo)), baseline), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
     return [_read_cached(f) for f in files]
+
+
+def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, baseline: str | None = None) -> float:
+    """One pair's real-time factor: simulated seconds per wall second of one episode of
+    `seconds` from `text` (the prompt included: a generating baseline plans its motion there),
+    run alone by the method's single controller (Inter-DiT's default eager path), after one
+    untimed prompt that loads what loads on first use. Measured once
+    per checkpoint and cached beside its episodes: a figure of the machine that measured it."""
+    import time
+
+    from interagent.baselines import tracked_controller
+    from interagent.control import Controller
+    from interagent.sim import constants as C
+
+    ckpt = str(checkpoint)
+    cache = _folder(ckpt, baseline) / "rtf.json"
+    key = json.dumps([text, round(gap, 3), seconds])
+    known = json.loads(cache.read_text()) if cache.is_file() else {}
+    if key not in known:
+        method = _method(ckpt, baseline)
+        c = Controller.from_checkpoint(ckpt) if method is None else tracked_controller(method, Path(ckpt).parent, lib=_library())
+        c.set_prompt(text)  # loads what loads on first use (the text encoder), outside the timing
+        c.reset(start_gap=gap)
+        start = time.perf_counter()
+        c.set_prompt(text)
+        for _ in range(max(1, int(round(seconds * C.CONTROL_HZ)))):
+            if c.step().unstable:
+                break
+        known[key] = round(len(c.episode.qpos) / C.CONTROL_HZ / (time.perf_counter() - start), 3)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        cache.write_text(json.dumps(known))
+    return known[key]

@@ -94,10 +94,11 @@ def test_clip_ids(lib, limit: int | None = None) -> list[str]:
     return ids
 
 
-def variant_rows(lib, checkpoint, name: str, opts: TableOptions, held_out: bool = True, mm: bool = True) -> dict[str, Motions]:
+def variant_rows(lib, checkpoint, name: str, opts: TableOptions, held_out: bool = True, mm: bool = True, rtf: bool = True) -> dict[str, Motions]:
     """A variant's episodes: one per test clip with its first text (train phrasing) and with its
-    held-out paraphrase, and `mm_repeats` seeds of `mm_texts` texts for multimodality."""
-    from interagent.evaluation.generations import generate
+    held-out paraphrase, and `mm_repeats` seeds of `mm_texts` texts for multimodality; `rtf`:
+    each row's real-time factor is one pair's alone (`single_pair_rtf`), else none."""
+    from interagent.evaluation.generations import generate, single_pair_rtf
     from interagent.metrics import pelvis_gap
 
     ids = test_clip_ids(lib, opts.limit)
@@ -107,9 +108,10 @@ def variant_rows(lib, checkpoint, name: str, opts: TableOptions, held_out: bool 
     para = lib.paraphrases["test_clips"]
     rows = {}
     sets = [("train texts", [c.texts[0] for c in clips])] + [("held-out texts", [para[c.clip_id] for c in clips])] * held_out
+    rtf = [single_pair_rtf(checkpoint, sets[0][1][0], gaps[0], min(4.0, opts.seconds), baseline)] if rtf else []  # one pair alone, whatever the batch ran
     for label, texts in sets:
         eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.seconds, opts.pairs, opts.progress, f"{name}, {label}", baseline)
-        rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], [e["rtf"] for e in eps])
+        rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], rtf)
     if mm and opts.mm_repeats >= 2 and opts.mm_texts > 0:
         picks = _one_per_kind(clips)[: opts.mm_texts]
         prompts = [(clips[i].texts[0], gaps[i], s) for i in picks for s in range(opts.mm_repeats)]
@@ -279,7 +281,10 @@ def main_table(lib, opts: TableOptions) -> dict:
     notes = [f"{len(rows[0][2].qpos)} test clips; every motion read as 10 s; 20 replications, mean ± 1.96 sigma / sqrt 20 (the replications reshuffle batches and pairs, they do not generate again).",
              f"Phys-GT: the tracker's rollouts of the test clips ({rows[1][2].missing} clips it failed count as fallen in 'acted out & standing' and 'no fall').",
              "Train texts: each clip's first text (a training phrasing); held-out: its paraphrase no training text uses.",
-             f"MModality: {opts.mm_texts} texts (one per kind) x {opts.mm_repeats} seeds, 10 pairs; evaluator: {opts.evaluator}."]  # fmt: skip
+             f"MModality: {opts.mm_texts} texts (one per kind) x {opts.mm_repeats} seeds, 10 pairs; evaluator: {opts.evaluator}.",
+             "RTF: one pair's real-time factor alone (simulated over wall seconds, the prompt included), 4 s (or the episode's length if shorter) from the first test clip's text, by the method's "
+             "single controller (Inter-DiT on its eager fast path; the studio's compiled path is about 1.5x faster), measured once on the machine that "
+             "first generated the row; the tables' episodes themselves run 32 Inter-DiT pairs per batch."]  # fmt: skip
     if any(m == RETRIEVAL for m, *_ in rows):
         notes.append("retrieval: the train clip whose text is nearest the prompt (MiniLM, cosine), followed by the shipped tracker; an episode starts "
                      "where its clip starts; one clip per text, so its multimodality is 0 by construction.")  # fmt: skip
@@ -337,7 +342,7 @@ def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[lis
     for name, p in variants:
         if name in BASELINES:
             raise ValueError(f"{name} is a baseline, not an Inter-DiT variant: it has no place in an ablation table")
-        rows.append((name, variant_rows(lib, p, name, opts, held_out=False, mm=False)["train texts"]))
+        rows.append((name, variant_rows(lib, p, name, opts, held_out=False, mm=False, rtf=False)["train texts"]))
         configs.append(saved_config(json.loads(p.with_suffix(".json").read_text())).__dict__)  # the metadata alone, not the weights
     embedder, _ = load_evaluator(opts.evaluator)
     gt_emb = embedder.positions(rows[0][1].positions)
@@ -445,14 +450,14 @@ def _per_kind_plot(path: Path, data: list[dict]) -> None:
 
     kinds = sorted({k for d in data for k in d["per_kind"]})
     shown = [d for d in data if d["texts"] != "held-out" or d["method"] in ("GT", "Phys-GT")]
-    fig, ax = plt.subplots(figsize=(12, 4))
+    fig, ax = plt.subplots(figsize=(12, 4.8))
     w = 0.8 / max(len(shown), 1)
     for i, d in enumerate(shown):
         ax.bar(np.arange(len(kinds)) + i * w, [d["per_kind"].get(k, 0.0) for k in kinds], w, label=d["method"])
     ax.set_xticks(np.arange(len(kinds)) + 0.4 - w / 2, kinds, rotation=45, ha="right")
     ax.set_ylabel("acted out and standing")
     ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=8, ncol=4)
+    ax.legend(fontsize=8, ncol=9, loc="upper center", bbox_to_anchor=(0.5, -0.3), frameon=False)  # below the axes: the bars stay clear
     ax.set_title("Acted out and standing per kind (test clips, training phrasings)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
