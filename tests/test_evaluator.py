@@ -183,6 +183,8 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     assert got == {"GT": ("-", None), "Phys-GT": ("-", None), "fig3": ("non-sparse", 1.0), "sig3_1of4": ("edge-based", 0.25),
                    "sig3_joint_1of2": ("joint-based", 0.5)}  # fmt: skip
     assert "sig3_1of8" in sp["missing"] and "fig3" not in sp["missing"] and (tmp_path / "results" / "sparsity.png").is_file()
+    tf = {r["method"]: r["teacher_forced"] for r in sp["rows"]}
+    assert tf["GT"] is None and tf["Phys-GT"] is None and all(tf[n] > 0 for n in ("fig3", "sig3_1of4", "sig3_joint_1of2"))
     md = (tmp_path / "results" / "sparsity.md").read_text()
     assert "| sig3_1of4 | edge-based | 1/4 |" in md and "Not in the table" in md
     assert main(["eval", "--table", "ablation", *table]) == 0

@@ -130,3 +130,25 @@ def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, bas
         cache.parent.mkdir(parents=True, exist_ok=True)
         cache.write_text(json.dumps(known))
     return known[key]
+
+
+def teacher_forced_share(checkpoint, rollouts: str, count: int = 24, every: int = 10) -> float:
+    """An Inter-DiT's first predicted action, teacher-forced on `count` of the tracker's val
+    rollouts in `rollouts` (every `every`-th frame, each with its own text), over holding the
+    pose, during the interaction (`control.teacher_forced_error`): 1 is no better than standing
+    still. It ranks what a model learnt where closed-loop episodes cannot (every one falls).
+    Cached beside the model's episodes."""
+    from interagent.control import Controller, teacher_forced_error
+    from interagent.model.data import Rollouts
+
+    ckpt = str(checkpoint)
+    cache = _folder(ckpt, None) / "teacher_forced.json"
+    key = json.dumps([str(Path(rollouts).resolve()), count, every])
+    known = json.loads(cache.read_text()) if cache.is_file() else {}
+    if key not in known:
+        data = Rollouts.load(rollouts, split="val")
+        tf = teacher_forced_error(Controller.from_checkpoint(ckpt), data, data.spread(count), every=every)
+        known[key] = tf["error_over_hold_during"]
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        cache.write_text(json.dumps(known))
+    return known[key]

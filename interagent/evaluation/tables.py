@@ -329,8 +329,11 @@ def _table_variants(opts: TableOptions, names: tuple[str, ...]) -> tuple[list[tu
 
 def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[list[dict], list[str]]:
     """GT, Phys-GT and each variant on the test clips' training phrasings, scored, each row with
-    its model config (`config`; empty for GT and Phys-GT); and the missing variants."""
+    its model config (`config`; empty for GT and Phys-GT) and its teacher-forced action error
+    over holding the pose on the val rollouts (`teacher_forced`, `teacher_forced_share`); and the
+    missing variants."""
     from interagent.evaluation.evaluator import load_evaluator
+    from interagent.evaluation.generations import teacher_forced_share
     from interagent.model.checkpoint import saved_config
 
     variants, missing = _table_variants(opts, names)
@@ -344,15 +347,20 @@ def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[lis
             raise ValueError(f"{name} is a baseline, not an Inter-DiT variant: it has no place in an ablation table")
         rows.append((name, variant_rows(lib, p, name, opts, held_out=False, mm=False, rtf=False)["train texts"]))
         configs.append(saved_config(json.loads(p.with_suffix(".json").read_text())).__dict__)  # the metadata alone, not the weights
+    tf = [None, None] + [teacher_forced_share(p, opts.rollouts) for _, p in variants]
     embedder, _ = load_evaluator(opts.evaluator)
     gt_emb = embedder.positions(rows[0][1].positions)
-    data = [dict(scored_row(embedder, gt_emb, m, "train", motions, None, opts.batch), config=c) for (m, motions), c in zip(rows, configs)]
+    data = [dict(scored_row(embedder, gt_emb, m, "train", motions, None, opts.batch), config=c, teacher_forced=t)
+            for (m, motions), c, t in zip(rows, configs, tf)]  # fmt: skip
     return data, missing
 
 
 def _ablation_notes(data: list[dict], missing: list[str], opts: TableOptions) -> list[str]:
     notes = [f"{data[0]['motions']} test clips with their first text (a training phrasing); every motion read as 10 s; 20 replications, mean ± 1.96 sigma / sqrt 20.",
-             f"Phys-GT: the tracker's rollouts of the test clips ({data[1]['missing']} it failed count as fallen); evaluator: {opts.evaluator}."]  # fmt: skip
+             f"Phys-GT: the tracker's rollouts of the test clips ({data[1]['missing']} it failed count as fallen); evaluator: {opts.evaluator}.",
+             f"TF error / hold: the first predicted action, teacher-forced on 24 of the tracker's val rollouts in {opts.rollouts} (every 10th frame of the "
+             "interaction, each with its own text), over the error of holding the pose: 1 is no better than standing still, lower is better; "
+             "it ranks what a variant learnt where the closed loop cannot (at this budget every episode falls)."]  # fmt: skip
     if missing:
         notes.append(f"Not in the table, no checkpoint in {table_variant_dir(opts)}: {', '.join(missing)} (`interagent dit train --variant NAME`, then `dit export`).")
     return notes
@@ -364,9 +372,9 @@ EXTERO = {"rs": "RS", "fig": "FIG", "sig": "SIG"}
 def ablation_table(lib, opts: TableOptions) -> dict:
     """The paper's Table ablation_main: exteroception and the number of DiT streams."""
     data, missing = _variant_table(lib, opts, ABLATION)
-    header = ["Method", "Exteroception", "Streams", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall"]
+    header = ["Method", "Exteroception", "Streams", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall", "TF error / hold"]
     table = [[d["method"], EXTERO.get(d["config"].get("extero"), "-"), d["config"].get("streams", "-"), d["top"][2], d["fid"], d["mm_dist"],
-              d["acted_out_and_standing"], d["no_fall"]] for d in data]  # fmt: skip
+              d["acted_out_and_standing"], d["no_fall"], d["teacher_forced"]] for d in data]  # fmt: skip
     md = write_table(Path(opts.out), "ablation", header, table, "Exteroception and DiT streams (test clips, training phrasings)", _ablation_notes(data, missing, opts))
     return {"table": "ablation", "markdown": md, "rows": data, "missing": missing}
 
@@ -387,13 +395,13 @@ def sparsity_table(lib, opts: TableOptions) -> dict:
     from fractions import Fraction
 
     data, missing = _variant_table(lib, opts, SPARSITY)
-    header = ["Method", "IG attention", "Sparsity ratio", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall"]
+    header = ["Method", "IG attention", "Sparsity ratio", "R-prec top-3", "FID", "MM-dist", "Acted out & standing", "No fall", "TF error / hold"]
     table = []
     for d in data:
         mode, ratio = sparsity_of(d["config"])
         d["ig_attention"], d["ratio"] = mode, ratio
         shown = "-" if ratio is None or mode == "non-sparse" else str(Fraction(ratio).limit_denominator(16))
-        table.append([d["method"], mode, shown, d["top"][2], d["fid"], d["mm_dist"], d["acted_out_and_standing"], d["no_fall"]])
+        table.append([d["method"], mode, shown, d["top"][2], d["fid"], d["mm_dist"], d["acted_out_and_standing"], d["no_fall"], d["teacher_forced"]])
     md = write_table(Path(opts.out), "sparsity", header, table, "IG attention and its sparsity ratio (test clips, training phrasings)",
                      _ablation_notes(data, missing, opts))  # fmt: skip
     _sparsity_plot(Path(opts.out) / "sparsity.png", data)
