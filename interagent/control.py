@@ -38,12 +38,10 @@ from interagent.sim.scene import WorldConfig, build_world
 HEAD = C.BODY_INDEX["head"]
 DEFAULT_EXECUTE = 2
 """Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
-
-
 class CompiledModel:
     """`model` through torch.compile for inference, and `model` itself where compiling (or a
     compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, yet tracing
-    the model again takes a while in each process (66-70 s on a loaded two-core machine).
+    the model again takes a while in each process (20 s to over a minute on two cores).
 
     With `background`, a call shape (the batch: the conditional branch alone, or the guided
     pair of branches) runs eagerly until a worker thread has compiled it on a copy of that
