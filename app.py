@@ -78,8 +78,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="torch threads for sampling (default 1: the model's many small operations gain little from a second thread, "
                         "which then fights the page server and any other process for the cores)")  # fmt: skip
     parser.add_argument("--inference", choices=INFERENCE_PATHS, default="compiled",
-                        help="how Inter-DiT runs: compiled (the default: about 1.5x the eager speed; eager until a worker thread has compiled "
-                        "the model, eager throughout where no compiler is found), fast (eager) or reference")  # fmt: skip
+                        help="how Inter-DiT runs: compiled (the default: about 1.5x the eager speed; compiled when a variant is first loaded, "
+                        "cached on disk, eager where no compiler is found), fast (eager) or reference")  # fmt: skip
     args = parser.parse_args(argv)
     import torch
 

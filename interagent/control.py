@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import copy
 import json
-import threading
 import time
 import warnings
 from collections import deque
@@ -40,64 +39,25 @@ DEFAULT_EXECUTE = 2
 """Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
 class CompiledModel:
     """`model` through torch.compile for inference, and `model` itself where compiling (or a
-    compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, yet tracing
-    the model again takes a while in each process (20 s to over a minute on two cores).
+    compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, so a
+    second process starts in seconds rather than a minute."""
 
-    With `background`, a call shape (the batch: the conditional branch alone, or the guided
-    pair of branches) runs eagerly until a worker thread has compiled it on a copy of that
-    call's inputs; then its calls go to the compiled code (the same numbers to float
-    tolerance). The live studio starts at once so, and speeds up when the compile is in. One
-    shape compiles at a time, and while one does every call runs eagerly, so the compiled code
-    is never called while it is being extended."""
-
-    def __init__(self, model, background: bool = False):
-        self.model, self.compiled, self.failed, self.background = model, None, False, background
-        self.ready: set[int] = set()  # call shapes (batch sizes) compiled, with `background`
-        self.compiling = False
+    def __init__(self, model):
+        self.model, self.compiled, self.failed = model, None, False
 
     def __getattr__(self, name):  # history_cues, cfg, ...: the model's own
         return getattr(self.model, name)
 
-    def _compiled(self, *args):
-        if self.compiled is None:
-            self.compiled = torch.compile(self.model, dynamic=False, options={"cpp_wrapper": True, "freezing": True})
-        return self.compiled(*args)
-
-    def _fail(self, err: Exception) -> None:
-        self.failed = True
-        warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); Inter-DiT runs eagerly", RuntimeWarning)
-
     def __call__(self, *args):
-        if self.failed:
-            return self.model(*args)
-        if not self.background:
+        if not self.failed:
             try:
-                return self._compiled(*args)
-            except Exception as err:  # no compiler here: the same ops, one by one
-                self._fail(err)
-                return self.model(*args)
-        shape = int(args[2].shape[0])  # the text's batch
-        if shape in self.ready and not self.compiling:
-            try:
+                if self.compiled is None:
+                    self.compiled = torch.compile(self.model, dynamic=False, options={"cpp_wrapper": True, "freezing": True})
                 return self.compiled(*args)
-            except Exception as err:  # noqa: BLE001  a compiled call that fails: eager from here on
-                self._fail(err)
-                return self.model(*args)
-        if not self.compiling:
-            self.compiling = True
-            threading.Thread(target=self._compile_shape, args=(shape, copy.deepcopy(args), torch.is_inference_mode_enabled()),
-                             name="inter-dit-compile", daemon=True).start()  # fmt: skip
+            except Exception as err:  # no compiler here: the same ops, one by one
+                self.failed = True
+                warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); Inter-DiT runs eagerly", RuntimeWarning)
         return self.model(*args)
-
-    def _compile_shape(self, shape: int, args: tuple, inference: bool) -> None:
-        try:
-            with torch.inference_mode(inference):  # grad mode is per thread: trace in the caller's
-                self._compiled(*args)
-            self.ready.add(shape)
-        except Exception as err:  # noqa: BLE001  eager from here on, and said so
-            self._fail(err)
-        finally:
-            self.compiling = False
 
 
 @dataclass
@@ -160,11 +120,11 @@ class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 start_gap: float = REST_GAP, path: str = "fast", compile_in_background: bool = False):  # fmt: skip
+                 start_gap: float = REST_GAP, path: str = "fast"):  # fmt: skip
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
         self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
-        self.net = CompiledModel(model, background=compile_in_background) if path == "compiled" else model
+        self.net = CompiledModel(model) if path == "compiled" else model
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg = cfg
@@ -278,6 +238,22 @@ class Controller:
         actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
         self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
+
+    def warm_up(self) -> None:
+        """Compile the model for both of its call shapes now (the compiled path compiles on
+        first use: about a minute on a fresh machine, seconds from PyTorch's disk cache), so
+        that the first prompt does not stall; then start the episode afresh. Other paths need
+        no warming."""
+        if self.path != "compiled":
+            return
+        guidance = self.guidance
+        try:
+            for g in (1.0, 2.0):  # one forward of the conditional branch; the guided pair of branches
+                self.guidance = g
+                self.plan_actions()
+        finally:
+            self.guidance = guidance
+        self.reset()
 
     def push(self, agent: int, velocity=(0.0, 1.2, 0.0)) -> None:
         """A short impulse: add `velocity` (m/s, world frame) to the agent's pelvis."""

@@ -117,58 +117,28 @@ def test_the_compiled_path_falls_back_to_eager_where_compiling_fails(monkeypatch
     np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(ref.episode.actions))
 
 
-def test_compiling_in_the_background_runs_eagerly_until_a_shape_is_compiled(monkeypatch):
-    import threading
-    import time
-
+def test_warming_up_compiles_both_call_shapes_and_leaves_the_episode_as_it_was(monkeypatch):
     from interagent.control import Controller
 
-    compiled_calls, traced = [], []
+    shapes = []
 
-    def slow_compiler(model, **kwargs):  # stands in for torch.compile: the model itself, slow to "compile" each new shape
-        def run(x, t, text, hist):
-            if text.shape[0] not in traced:
-                assert threading.current_thread().name == "inter-dit-compile"  # never on the caller's thread
-                time.sleep(0.3)
-                traced.append(text.shape[0])
-            else:
-                compiled_calls.append(text.shape[0])
-            return model(x, t, text, hist)
+    def recording_compiler(model, **kwargs):  # stands in for torch.compile: the model itself, its calls' batch sizes noted
+        def run(x, *rest):
+            shapes.append(next(iter(x.values())).shape[0])
+            return model(x, *rest)
 
         return run
 
-    monkeypatch.setattr(torch, "compile", slow_compiler)
+    monkeypatch.setattr(torch, "compile", recording_compiler)
     base = tiny_controller(seed=5)
-    c = Controller(base.model, base.norms, base.text_encoder, execute=2, seed=5, path="compiled", compile_in_background=True)
-    run_episode(c, "two people shake hands.", 0.5)  # the guided pair of branches: one shape
-    deadline = time.monotonic() + 10
-    while c.net.compiling and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert traced == [2] and c.net.ready == {2}
-    first = list(compiled_calls)
-    run_episode(c, "two people shake hands.", 0.5)  # once compiled, its calls go to the compiled code
-    assert len(compiled_calls) > len(first)
-    np.testing.assert_array_equal(np.asarray(c.episode.actions)[:15], np.asarray(_episode("fast").episode.actions))
-
-
-def test_a_background_compile_that_fails_leaves_the_model_eager(monkeypatch):
-    import time
-
-    from interagent.control import Controller
-
-    def no_compiler(*args, **kwargs):
-        raise RuntimeError("no C++ compiler")
-
-    monkeypatch.setattr(torch, "compile", no_compiler)
-    base = tiny_controller(seed=5)
-    c = Controller(base.model, base.norms, base.text_encoder, execute=2, seed=5, path="compiled", compile_in_background=True)
-    with pytest.warns(RuntimeWarning, match="torch.compile failed"):
-        run_episode(c, "two people shake hands.", 0.5)
-        deadline = time.monotonic() + 10
-        while c.net.compiling and time.monotonic() < deadline:
-            time.sleep(0.05)
-    assert c.net.failed and not c.net.ready
+    c = Controller(base.model, base.norms, base.text_encoder, execute=2, seed=5, path="compiled")
+    c.warm_up()
+    assert set(shapes) == {1, 2} and not c.episode.qpos and c.step_count == 0  # compiled for guidance 1 and for the guided pair
+    run_episode(c, "two people shake hands.", 0.5)
     np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(_episode("fast").episode.actions))
+    fast = Controller(base.model, base.norms, base.text_encoder, path="fast")
+    fast.warm_up()  # nothing to warm
+    assert fast.plan == [] and not fast.episode.qpos
 
 
 def test_bench_control_prints_every_path_and_the_batch(capsys):

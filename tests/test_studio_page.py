@@ -510,12 +510,15 @@ def test_variants_offer_inference_time_sig_ratios(tiny_variants):
         tiny_variants.controller("sig3@2/3")
 
 
-def test_the_studio_store_builds_controllers_on_its_inference_path(tiny_variants):
+def test_the_studio_store_warms_a_compiled_controller_up_as_it_loads(tiny_variants, monkeypatch):
     from ui.variants import VariantStore
 
-    c = VariantStore(tiny_variants.folder, inference="compiled").controller("sig3")
-    assert c.path == "compiled" and c.net.background  # compiled by a worker thread, eager until then
-    assert tiny_variants.controller("sig3").path == "fast"  # the tests' store
+    warmed, said = [], []
+    monkeypatch.setattr("interagent.control.Controller.warm_up", lambda self: warmed.append(self.path))
+    compiled = VariantStore(tiny_variants.folder, inference="compiled")
+    c = compiled.controller("sig3", progress=lambda f, text: said.append(text))
+    assert c.path == "compiled" and warmed == ["compiled"] and any("compiling" in t for t in said)
+    assert tiny_variants.controller("sig3").path == "fast" and warmed == ["compiled"]  # the tests' store: eager, nothing to warm
     with pytest.raises(ValueError, match="unknown inference path 'turbo'; paths: reference, fast, compiled"):
         VariantStore(tiny_variants.folder, inference="turbo")
 

@@ -25,8 +25,8 @@ def make_hint(variant: str) -> str:
 class VariantStore:
     """Lists `checkpoints/inter_dit_<variant>.safetensors` and builds controllers from them
     (model weights loaded once per variant, the text encoder once for all). `inference` is
-    the controllers' inference path (rules.INFERENCE_PATHS): the studio runs "compiled" (each
-    call shape eager until a worker thread has compiled it), the tests "fast"."""
+    the controllers' inference path (rules.INFERENCE_PATHS): the studio runs "compiled" (compiled
+    when a variant is first loaded), the tests "fast"."""
 
     def __init__(self, folder: str | Path | None = None, threads: int | None = None, inference: str = "fast"):
         if inference not in INFERENCE_PATHS:
@@ -77,9 +77,13 @@ class VariantStore:
         if not path.is_file():
             raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({path}); {make_hint(variant)}")
         loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
-        return Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
-                                          execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap,
-                                          path=self.inference, compile_in_background=True)  # fmt: skip
+        controller = Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
+                                                execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap,
+                                                path=self.inference)  # fmt: skip
+        if self.inference == "compiled":
+            progress(0.95, "compiling the model (the first time on this machine: about a minute)")
+            controller.warm_up()
+        return controller
 
     def _baseline(self, name: str, seed: int, progress, start_gap: float):
         """A baseline + the tracker; the tracker and the clip source (the library's text
