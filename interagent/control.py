@@ -39,8 +39,8 @@ DEFAULT_EXECUTE = 2
 """Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
 class CompiledModel:
     """`model` through torch.compile for inference, and `model` itself where compiling (or a
-    compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, so a
-    second process starts in seconds rather than a minute."""
+    compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, yet tracing
+    the model again takes 66-70 s per process on a loaded two-core machine."""
 
     def __init__(self, model):
         self.model, self.compiled, self.failed = model, None, False

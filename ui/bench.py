@@ -29,7 +29,7 @@ def count_frames(port: int, seconds: float, node: str = BODY_NODE) -> dict:
     return {"fps": round(got["frames"] / wall, 1), "messages_per_s": round(got["messages"] / wall, 1), "kbytes_per_s": round(got["bytes"] / wall / 1024, 1)}
 
 
-def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | None = None, threads: int = 1, inference: str = "compiled") -> dict:
+def bench_studio(variant: str = "sig3", seconds: float = 10.0, compare: str | None = None, threads: int = 1, inference: str = "fast") -> dict:
     """The studio as `app.py` runs it (`inference`: the controllers' path, compiled by default)."""
     import torch
 

@@ -27,7 +27,7 @@ def add_commands(groups: dict) -> None:
     sp = add_command(groups["bench"], "studio", cmd_bench_studio, "frames per second delivered to one client and the server's CPU share, live")
     sp.add_argument("--variant", default="sig3")
     sp.add_argument("--compare", default=None, help="a second variant side by side")
-    sp.add_argument("--inference", choices=INFERENCE_PATHS, default="compiled", help="the controllers' inference path (the studio's default: compiled)")
+    sp.add_argument("--inference", choices=INFERENCE_PATHS, default="fast", help="the controllers' inference path (the studio's default: fast)")
     sp.add_argument("--seconds", type=flags.wall_seconds, default=10.0)
     sp.add_argument("--threads", type=flags.threads, default=1, help="torch threads for sampling (the studio's default: 1)")
     sp = add_command(groups["bench"], "soak", cmd_bench_soak,

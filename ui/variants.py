@@ -25,8 +25,8 @@ def make_hint(variant: str) -> str:
 class VariantStore:
     """Lists `checkpoints/inter_dit_<variant>.safetensors` and builds controllers from them
     (model weights loaded once per variant, the text encoder once for all). `inference` is
-    the controllers' inference path (rules.INFERENCE_PATHS): the studio runs "compiled" (compiled
-    when a variant is first loaded), the tests "fast"."""
+    the controllers' inference path (rules.INFERENCE_PATHS): "fast" by default; with "compiled" each
+    variant is compiled for both of its call shapes as it loads (`app.py --inference compiled`)."""
 
     def __init__(self, folder: str | Path | None = None, threads: int | None = None, inference: str = "fast"):
         if inference not in INFERENCE_PATHS:
