@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="torch threads for sampling (default 1: the model's many small operations gain little from a second thread, "
                         "which then fights the page server and any other process for the cores)")  # fmt: skip
     parser.add_argument("--inference", choices=INFERENCE_PATHS, default="fast",
-                        help="how Inter-DiT runs: fast (the default: eager), compiled (about 1.5x faster once compiled, but each variant "
+                        help="how Inter-DiT runs: fast (the default: eager), compiled (about 1.35x faster once compiled, but each variant "
                         "is compiled as it loads, a minute or more per variant and process) or reference")  # fmt: skip
     args = parser.parse_args(argv)
     import torch

@@ -37,6 +37,8 @@ from interagent.sim.scene import WorldConfig, build_world
 HEAD = C.BODY_INDEX["head"]
 DEFAULT_EXECUTE = 2
 """Predicted actions executed per sampling (of m = 4): replanning every 2 steps."""
+
+
 class CompiledModel:
     """`model` through torch.compile for inference, and `model` itself where compiling (or a
     compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, yet tracing
@@ -241,9 +243,8 @@ class Controller:
 
     def warm_up(self) -> None:
         """Compile the model for both of its call shapes now (the compiled path compiles on
-        first use: about a minute on a fresh machine, seconds from PyTorch's disk cache), so
-        that the first prompt does not stall; then start the episode afresh. Other paths need
-        no warming."""
+        first use, a minute or more per process), so that the first prompt does not stall;
+        then start the episode afresh. Other paths need no warming."""
         if self.path != "compiled":
             return
         guidance = self.guidance

@@ -100,12 +100,23 @@ def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, 
     return [_read_cached(f) for f in files]
 
 
+def _cached_figure(cache: Path, key: list, compute):
+    """A figure kept in the JSON file `cache` under `key`, computed (and written) where missing."""
+    key = json.dumps(key)
+    known = json.loads(cache.read_text()) if cache.is_file() else {}
+    if key not in known:
+        known[key] = compute()
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        cache.write_text(json.dumps(known))
+    return known[key]
+
+
 def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, baseline: str | None = None) -> float:
     """One pair's real-time factor: simulated seconds per wall second of one episode of
     `seconds` from `text` (the prompt included: a generating baseline plans its motion there),
     run alone by the method's single controller (Inter-DiT's default eager path), after one
-    untimed prompt that loads what loads on first use. Measured once
-    per checkpoint and cached beside its episodes: a figure of the machine that measured it."""
+    untimed prompt that loads what loads on first use. Measured once per checkpoint and cached
+    beside its episodes: a figure of the machine that measured it."""
     import time
 
     from interagent.baselines import tracked_controller
@@ -113,10 +124,8 @@ def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, bas
     from interagent.sim import constants as C
 
     ckpt = str(checkpoint)
-    cache = _folder(ckpt, baseline) / "rtf.json"
-    key = json.dumps([text, round(gap, 3), seconds])
-    known = json.loads(cache.read_text()) if cache.is_file() else {}
-    if key not in known:
+
+    def measure() -> float:
         method = _method(ckpt, baseline)
         c = Controller.from_checkpoint(ckpt) if method is None else tracked_controller(method, Path(ckpt).parent, lib=_library())
         c.set_prompt(text)  # loads what loads on first use (the text encoder), outside the timing
@@ -126,10 +135,9 @@ def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, bas
         for _ in range(max(1, int(round(seconds * C.CONTROL_HZ)))):
             if c.step().unstable:
                 break
-        known[key] = round(len(c.episode.qpos) / C.CONTROL_HZ / (time.perf_counter() - start), 3)
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        cache.write_text(json.dumps(known))
-    return known[key]
+        return round(len(c.episode.qpos) / C.CONTROL_HZ / (time.perf_counter() - start), 3)
+
+    return _cached_figure(_folder(ckpt, baseline) / "rtf.json", [text, round(gap, 3), seconds], measure)
 
 
 def teacher_forced_share(checkpoint, rollouts: str, count: int = 24, every: int = 10) -> float:
@@ -142,13 +150,9 @@ def teacher_forced_share(checkpoint, rollouts: str, count: int = 24, every: int 
     from interagent.model.data import Rollouts
 
     ckpt = str(checkpoint)
-    cache = _folder(ckpt, None) / "teacher_forced.json"
-    key = json.dumps([str(Path(rollouts).resolve()), count, every])
-    known = json.loads(cache.read_text()) if cache.is_file() else {}
-    if key not in known:
+
+    def measure() -> float:
         data = Rollouts.load(rollouts, split="val")
-        tf = teacher_forced_error(Controller.from_checkpoint(ckpt), data, data.spread(count), every=every)
-        known[key] = tf["error_over_hold_during"]
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        cache.write_text(json.dumps(known))
-    return known[key]
+        return teacher_forced_error(Controller.from_checkpoint(ckpt), data, data.spread(count), every=every)["error_over_hold_during"]
+
+    return _cached_figure(_folder(ckpt, None) / "teacher_forced.json", [str(Path(rollouts).resolve()), count, every], measure)

@@ -283,7 +283,7 @@ def main_table(lib, opts: TableOptions) -> dict:
              "Train texts: each clip's first text (a training phrasing); held-out: its paraphrase no training text uses.",
              f"MModality: {opts.mm_texts} texts (one per kind) x {opts.mm_repeats} seeds, 10 pairs; evaluator: {opts.evaluator}.",
              "RTF: one pair's real-time factor alone (simulated over wall seconds, the prompt included), 4 s (or the episode's length if shorter) from the first test clip's text, by the method's "
-             "single controller (Inter-DiT on its eager fast path; the studio's compiled path is about 1.5x faster), measured once on the machine that "
+             "single controller (Inter-DiT on its eager fast path; the compiled path, `app.py --inference compiled`, is about 1.35x faster), measured once on the machine that "
              "first generated the row; the tables' episodes themselves run 32 Inter-DiT pairs per batch."]  # fmt: skip
     if any(m == RETRIEVAL for m, *_ in rows):
         notes.append("retrieval: the train clip whose text is nearest the prompt (MiniLM, cosine), followed by the shipped tracker; an episode starts "
