@@ -28,6 +28,7 @@ from interagent.control import (
     _limits,
     checkpoint_parts,
     decode_actions,
+    follower_beside,
     history_window,
     pin_overwrite,
     replay_window,  # fmt: skip
@@ -64,8 +65,10 @@ class Planner:
     whole ring with its first state, as the single controller's fresh buffer does."""
 
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
-                 execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None):  # fmt: skip
+                 execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
+                 follower=None):  # fmt: skip
         cfg = model.cfg
+        self.follower = follower  # plan_tracking.StateFollower: the tracked execution (targets need the rows' body states)
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
         self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval)
         for k, v in self.settings.items():
@@ -102,15 +105,21 @@ class Planner:
         self.hist_q[:, self.slot], self.hist_v[:, self.slot] = qpos, qvel
         self.frames += 1
 
-    def targets(self, ids, step: int) -> np.ndarray:
+    def targets(self, ids, step: int, me=None) -> np.ndarray:
         """The next PD targets (k, 2, 28) of rows `ids` (unclipped); rows whose plan is spent
         are sampled anew, all in one model call. `step` is the control step (a pinned
-        agent's replay is read from it)."""
+        agent's replay is read from it); `me`, the rows' simulated body states (k, 2, 15, ·),
+        is what the tracked execution's tracker reads."""
         ids = np.asarray(ids)
         need = ids[self.plan_pos[ids] >= self.execute]
         if len(need):
             self._sample(need, step)
-        out = self.plan[ids, self.plan_pos[ids]]
+        if self.follower is not None:
+            if me is None:
+                raise ValueError("the tracked execution needs the rows' simulated body states")
+            out = self.follower.targets(me, ids, self.plan_pos[ids])
+        else:
+            out = self.plan[ids, self.plan_pos[ids]]
         self.plan_pos[ids] += 1
         return out
 
@@ -128,8 +137,12 @@ class Planner:
                         inpaint=self._inpaint(rows, step), rescale=self.rescale, guidance_interval=self.guidance_interval, noise=noise)  # fmt: skip
         self.timing["features_s"] += t1 - t0
         self.timing["sampling_s"] += time.perf_counter() - t1
-        actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
-        self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)
+        if self.follower is not None:
+            now = self.hist_q[rows, self.slot], self.hist_v[rows, self.slot]
+            self.follower.plan(rows, self.norms["p"].denormalize(x0["p"]).numpy(), *now, self.n)
+        else:
+            actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
+            self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)
         self.plan_pos[rows] = 0
 
     def _inpaint(self, rows: np.ndarray, step: int):
@@ -148,10 +161,16 @@ class Planner:
 class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 threads: int = 2, world_config: WorldConfig | None = None):  # fmt: skip
+                 threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None):  # fmt: skip
+        from interagent.plan_tracking import checked_execution
+
         if pairs < 1:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
-        self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval)
+        self.execution = checked_execution(execution)
+        if execution == "tracked" and follower is None:
+            raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
+        self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval,
+                               follower if execution == "tracked" else None)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)
@@ -160,6 +179,7 @@ class BatchedController:
         self.batch = mujoco.batch.Batch(m, pairs, nthread=threads, persistent=True)
         self.qpos, self.qvel, self.ctrl, self.time = (self.batch.bind(k) for k in ("qpos", "qvel", "ctrl", "time"))
         self.xpos = self.batch.bind("xpos")
+        self._raw = [self.batch.bind(k) for k in ("xmat", "cvel", "subtree_com")]  # with xpos: the body states the tracked execution reads
         agents = self.world.agents
         self.qpos_idx = np.stack([np.r_[a.qpos] for a in agents])  # (2, 35)
         self.qvel_idx = np.stack([np.r_[a.qvel] for a in agents])  # (2, 34)
@@ -175,6 +195,8 @@ class BatchedController:
         """`pairs` pairs driven by the Inter-DiT checkpoint at `path`, with the constructor's
         `settings` (steps, guidance, execute, threads, ...), as `Controller.from_checkpoint`."""
         model, norms, meta, encoder = checkpoint_parts(path, cache=cache)
+        if settings.get("execution") == "tracked" and settings.get("follower") is None:
+            settings["follower"] = follower_beside(path)
         controller = cls(model, norms, encoder, pairs=pairs, **settings)
         controller.checkpoint_meta = meta
         return controller
@@ -212,6 +234,16 @@ class BatchedController:
     def _state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.qpos[:, self.qpos_idx].copy(), self.qvel[:, self.qvel_idx].copy()
 
+    def _body_states(self):
+        """Every pair's simulated body states (N, 2, 15, ·) float32."""
+        from interagent.sim.kinematics import BodyState
+        from interagent.tracking.env import body_states
+
+        agents = self.world.agents
+        body = np.stack([a.body_ids for a in agents])
+        raw = [torch.from_numpy(np.array(x)) for x in (self.xpos, *self._raw)]
+        return BodyState(*body_states(*raw, torch.from_numpy(body), torch.from_numpy(self.world.model.body_rootid[body])))
+
     def _apply_pins(self) -> None:
         ids = [i for i, p in enumerate(self.pins) if p is not None]
         if not ids:
@@ -227,7 +259,7 @@ class BatchedController:
 
     def step(self) -> None:
         """One control step of every pair."""
-        target = self.planner.targets(np.arange(self.n), self.step_count)  # (N, 2, 28)
+        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if self.execution == "tracked" else None)  # (N, 2, 28)
         sane = np.isfinite(target).all((1, 2))  # a non-finite sampled window is not executed: its pair is unstable
         target = np.clip(np.where(sane[:, None, None], target, self.ctrl[:, self.ctrl_idx]), self.lo, self.hi)
         self._push()

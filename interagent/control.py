@@ -122,7 +122,13 @@ class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 start_gap: float = REST_GAP, path: str = "fast"):  # fmt: skip
+                 start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None):  # fmt: skip
+        from interagent.plan_tracking import checked_execution
+
+        self.execution = checked_execution(execution)
+        if execution == "tracked" and follower is None:
+            raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
+        self.follower = follower
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
         self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
@@ -153,6 +159,8 @@ class Controller:
         edges SIG keeps per query at inference (on a copy of the weights); `progress(fraction,
         text)` hears how far it got. The checkpoint's metadata is kept as `checkpoint_meta`."""
         model, norms, meta, encoder = checkpoint_parts(path, sig_ratio, cache, progress)
+        if settings.get("execution") == "tracked" and settings.get("follower") is None:
+            settings["follower"] = follower_beside(path)
         controller = cls(model, norms, encoder, **settings)
         controller.checkpoint_meta = meta
         return controller
@@ -237,8 +245,13 @@ class Controller:
                         inpaint=self._inpaint(), generator=self.generator, rescale=self.rescale,
                         guidance_interval=self.guidance_interval, cache_history=not reference)  # fmt: skip
         t2 = time.perf_counter()
-        actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
-        self.plan = [actions[:, k] for k in range(self.execute)]
+        if self.execution == "tracked":  # the window's states become the tracker's reference; the plan holds their frame indices
+            qpos, qvel = self.history[-1]
+            self.follower.plan(np.array([0]), self.norms["p"].denormalize(x0["p"]).numpy(), qpos[None], qvel[None], 1)
+            self.plan = list(range(self.execute))
+        else:
+            actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
+            self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
 
     def warm_up(self) -> None:
@@ -284,6 +297,10 @@ class Controller:
             timings = self.plan_actions()
             sampled = True
         target = self.plan.pop(0)
+        if self.execution == "tracked":
+            from interagent.plan_tracking import world_body_states
+
+            target = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([target]))[0]
         if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
             return self._blown_up(timings, sampled)
         target = np.clip(target, *_limits())
@@ -334,6 +351,19 @@ def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=Non
     if progress is not None:
         progress(0.9, f"building the {checkpoint_name(path)} world")
     return model, norms, meta, encoder
+
+
+def follower_beside(path: str | Path):
+    """The tracker shipped beside the Inter-DiT checkpoint at `path` (tracker.safetensors in its
+    folder), as the `plan_tracking.StateFollower` of the tracked execution."""
+    from interagent.plan_tracking import StateFollower
+    from interagent.tracking.policy import load_tracker
+
+    tracker_file = Path(path).parent / "tracker.safetensors"
+    if not tracker_file.is_file():
+        raise FileNotFoundError(f"the tracked execution needs the tracker beside the model: {tracker_file} is missing (make it with `interagent track export`)")
+    tracker, env_cfg, _ = load_tracker(tracker_file)
+    return StateFollower(tracker, env_cfg)
 
 
 def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None) -> dict:

@@ -8,13 +8,23 @@ from pathlib import Path
 
 from interagent import paths
 from interagent.baselines import FILES as BASELINES
-from interagent.baselines import baseline_names
+from interagent.baselines import TRACKER_FILE, baseline_names
 from interagent.rules import INFERENCE_PATHS
 
 PREFIX = "inter_dit_"
 RATIOS = {"3/4": 0.75, "1/4": 0.25, "1/8": 0.125, "1": 1.0}
 """Inference-time SIG keep ratios offered for the main model: "sig3@1/4" is the sig3 checkpoint
 (trained at 1/2) keeping a quarter of the edges per query."""
+TRACKED = "+tracked"
+"""Suffix of a variant whose predicted states the shipped tracker follows (the tracked
+execution, `interagent.plan_tracking`): "sig3_dagger+tracked"."""
+TRACKED_VARIANTS = ("sig3", "sig3_dagger")
+"""The Inter-DiT variants offered with the tracked execution too (where the tracker is shipped)."""
+
+
+def checkpoint_variant(name: str) -> str:
+    """The checkpoint a studio variant name runs: "sig3@1/4" and "sig3+tracked" run sig3's."""
+    return name.removesuffix(TRACKED).partition("@")[0]
 
 
 def make_hint(variant: str) -> str:
@@ -43,7 +53,8 @@ class VariantStore:
         found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
         main = [n for n in found if n == "sig3"]
         baseline = baseline_names(self.folder)
-        return main + [n for n in found if n != "sig3"] + [f"sig3@{r}" for r in RATIOS if main] + baseline
+        tracked = [n + TRACKED for n in TRACKED_VARIANTS if n in found] if (self.folder / TRACKER_FILE).is_file() else []
+        return main + [n for n in found if n != "sig3"] + tracked + [f"sig3@{r}" for r in RATIOS if main] + baseline
 
     def path(self, variant: str) -> Path:
         return self.folder / f"{PREFIX}{variant}.safetensors"
@@ -57,7 +68,7 @@ class VariantStore:
         """The guidance scale the variant's checkpoint samples with (its metadata), or `default`
         where the metadata is missing or unreadable (loading the model then says why)."""
         try:
-            return float(self.describe(variant.partition("@")[0]).get("model_config", {}).get("guidance", default))
+            return float(self.describe(checkpoint_variant(variant)).get("model_config", {}).get("guidance", default))
         except (OSError, ValueError, TypeError, AttributeError):
             return default
 
@@ -70,7 +81,8 @@ class VariantStore:
 
         if variant in BASELINES:
             return self._baseline(variant, seed, progress, REST_GAP if start_gap is None else start_gap)
-        variant, _, ratio = variant.partition("@")
+        execution = "tracked" if variant.endswith(TRACKED) else "actions"
+        variant, _, ratio = variant.removesuffix(TRACKED).partition("@")
         if ratio and ratio not in RATIOS:
             raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
         path = self.path(variant)
@@ -79,7 +91,7 @@ class VariantStore:
         loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
         controller = Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
                                                 execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap,
-                                                path=self.inference)  # fmt: skip
+                                                path=self.inference, execution=execution)  # fmt: skip
         if self.inference == "compiled":
             progress(0.95, "compiling the model (the first time on this machine: about a minute)")
             controller.warm_up()

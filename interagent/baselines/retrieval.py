@@ -26,11 +26,12 @@ import torch
 from interagent.baselines import RETRIEVAL
 from interagent.control import Episode, StepInfo
 from interagent.motion.clip import MotionClip
+from interagent.plan_tracking import world_body_states
 from interagent.rules import REST_GAP, check_prompt, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState, skeleton
 from interagent.sim.scene import build_world
-from interagent.tracking.env import body_states, observation
+from interagent.tracking.env import observation
 from interagent.tracking.reference import ReferenceBank
 
 
@@ -100,9 +101,6 @@ class TrackedClipController:
         self.checkpoint_meta = meta or {}
         self.guidance = None  # no sampler: the studio's guidance slider does not apply
         self.world = build_world()
-        m = self.world.model
-        body = np.stack([a.body_ids for a in self.world.agents])
-        self.body, self.root = torch.from_numpy(body), torch.from_numpy(m.body_rootid[body])
         rng = skeleton().dof_range
         self.dof_lo, self.dof_hi = rng[:, 0], rng[:, 1]
         self.clip: MotionClip | None = None
@@ -163,8 +161,7 @@ class TrackedClipController:
         if self.clip is None:
             raise RuntimeError(f"set a prompt first: {self.source.name} needs a text to make the clip the tracker follows")
         d = self.world.data
-        raw = [torch.from_numpy(np.array(x))[None] for x in (d.xpos, d.xmat, d.cvel, d.subtree_com)]
-        me = BodyState(*body_states(*raw, self.body, self.root))
+        me = world_body_states(self.world)
         f = min(self.t + 1, self.bank.length[0] - 1)
         b = self.bank
         ref = BodyState(*(torch.from_numpy(x[f : f + 1]) for x in (b.body_pos, b.body_rot, b.body_linvel, b.body_angvel)))

@@ -1,0 +1,174 @@
+"""Inter-DiT's predicted states, followed by the tracker: the execution mode "tracked".
+
+The paper executes the action stream of Inter-DiT's window as PD targets. Its window also
+predicts the proprioception stream of the next m frames (Eq. "state": pelvis height, body
+positions, 6D orientations and velocities in each agent's heading frame). In the mode
+"tracked" those predicted states become a short reference motion that the shipped tracking
+policy follows, the way the generate-then-track baselines follow a clip: the pair does what
+the model predicts it does, and the tracker, trained with the interaction-graph reward (and
+with shoves), keeps it on its feet. Beyond the paper; the mode "actions" is the paper's.
+
+From a window to a reference (`plan_qpos`), per agent, anchored at the simulated state when
+the window was sampled (frame 0):
+
+* heading: psi_k = psi_{k-1} + dt (w_{k-1} + w_k) / 2, w the pelvis's vertical angular rate
+  (the heading frame turns about z only, so its z rate is the world's);
+* pelvis: x_k = x_{k-1} + dt (R(psi_{k-1}) v_{k-1} + R(psi_k) v_k) / 2 on the floor, the
+  predicted pelvis height above it;
+* body orientations: R(psi_k) times the predicted ones (6D, Gram-Schmidt);
+* joint angles: each body's rotation in its parent's frame (the heading cancels), the three
+  hinges of a ball joint as y-x-z Euler angles (of the two branches and 2-pi shifts, the one
+  nearest the current angles, limit violations costing 3 per radian, as `motion.rig`), the
+  knees' and elbows' one hinge about +-y; clipped to the joint ranges.
+
+The reference's body states then come from forward kinematics and finite-difference
+velocities, as every reference bank's (`tracking.reference.ReferenceBank`), so the tracker
+sees what it was trained on. It reads the reference one frame ahead (`tracking.env
+.observation`) and acts around the reference's joint angles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from interagent import rotations as R
+from interagent.features import PROPRIO_SLICES
+from interagent.motion.rig import yxz_branches
+from interagent.sim import constants as C
+from interagent.sim.kinematics import BodyState, forward, skeleton
+from interagent.tracking.env import observation
+
+EXECUTIONS = ("actions", "tracked")
+"""How a sampled window is executed: its actions as PD targets (the paper), or its predicted
+states followed by the tracker (this module)."""
+DT = 1.0 / C.CONTROL_HZ
+
+
+def world_body_states(world) -> BodyState:
+    """Both agents' simulated body states (1, 2, 15, ·) float32 from a `sim.scene.World`, of its
+    current state: `mj_step` leaves the body frames and velocities of the state before its last
+    substep, so they are brought up to date first (what the tracker's batched training
+    environment reads after every step)."""
+    import mujoco
+
+    from interagent.tracking.env import body_states
+
+    d, m = world.data, world.model
+    mujoco.mj_forward(m, d)
+    body = np.stack([a.body_ids for a in world.agents])
+    raw = [torch.from_numpy(np.array(x))[None] for x in (d.xpos, d.xmat, d.cvel, d.subtree_com)]
+    return BodyState(*body_states(*raw, torch.from_numpy(body), torch.from_numpy(m.body_rootid[body])))
+
+
+def checked_execution(execution: str) -> str:
+    if execution not in EXECUTIONS:
+        raise ValueError(f"unknown execution {execution!r}; executions: {', '.join(EXECUTIONS)}")
+    return execution
+
+
+def _joint_angles(rot: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """Body rotations (..., 15, 3, 3) in the world -> hinge angles (..., 28), the ball joints'
+    branch chosen nearest `current` (..., 28)."""
+    sk = skeleton()
+    out = np.zeros(rot.shape[:-3] + (C.N_DOF,))
+    for b, p in enumerate(sk.parent):
+        dofs = sk.hinges[b]
+        if p < 0 or not dofs:
+            continue
+        local = sk.local_rot[b].T @ np.swapaxes(rot[..., p, :, :], -1, -2) @ rot[..., b, :, :]  # the hinges' product
+        if len(dofs) == 3:
+            ang = np.arctan2(local[..., 0, 2], local[..., 2, 2]), np.arcsin(np.clip(-local[..., 1, 2], -1, 1)), np.arctan2(local[..., 1, 0], local[..., 1, 1])
+            cands = _branches(np.stack(ang, -1))  # (6, ..., 3)
+            lim = sk.dof_range[list(dofs)]
+            over = (np.maximum(lim[:, 0] - cands, 0) + np.maximum(cands - lim[:, 1], 0)).sum(-1)
+            cost = 3.0 * over + np.abs(cands - current[..., list(dofs)]).sum(-1)
+            out[..., list(dofs)] = np.take_along_axis(cands, cost.argmin(0)[None, ..., None], 0)[0]
+        else:  # one hinge about +-y
+            (d,) = dofs
+            out[..., d] = np.sign(sk.hinge_axes[d, 1]) * np.arctan2(local[..., 0, 2], local[..., 0, 0])
+    return np.clip(out, sk.dof_range[:, 0], sk.dof_range[:, 1])
+
+
+def _branches(ang: np.ndarray) -> np.ndarray:
+    """Both y-x-z triples of each rotation, each wrapped and with y also shifted by -+2 pi
+    (only y's range reaches past +-pi): (6, ..., 3)."""
+    both = (yxz_branches(ang) + np.pi) % (2 * np.pi) - np.pi
+    return np.concatenate([both + np.array([s, 0.0, 0.0]) for s in (0.0, -2 * np.pi, 2 * np.pi)])
+
+
+def plan_qpos(proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray) -> np.ndarray:
+    """Predicted proprioception (N, 2, m, 223), raw units, of the m frames after states
+    qpos_now (N, 2, 35) / qvel_now (N, 2, 34) -> the reference's qpos (N, m, 2, 35); see the
+    module's docstring."""
+    p = np.asarray(proprio, np.float64).transpose(0, 2, 1, 3)  # (N, m, 2, 223)
+    n, m = p.shape[:2]
+    now = forward(qpos_now, qvel_now)
+    psi0 = R.heading(now.rot[..., 0, :, :]).numpy()  # (N, 2)
+    w = np.concatenate([now.angvel[:, None, :, 0, 2].numpy(), p[..., PROPRIO_SLICES["angvel"]][..., 2]], 1)  # (N, m+1, 2): the pelvis comes first
+    psi = psi0[:, None] + np.concatenate([np.zeros((n, 1, 2)), np.cumsum(DT * (w[:, 1:] + w[:, :-1]) / 2, 1)], 1)
+    yaw = R.yaw_matrix(torch.from_numpy(psi)).numpy()  # (N, m+1, 2, 3, 3)
+    v_world = np.concatenate([now.linvel[:, None, :, 0].numpy(), np.einsum("nkaij,nkaj->nkai", yaw[:, 1:], p[..., PROPRIO_SLICES["linvel"]][..., :3])], 1)
+    step = DT * (v_world[:, 1:] + v_world[:, :-1]) / 2
+    xy = np.asarray(qpos_now)[:, None, :, :2] + np.cumsum(step[..., :2], 1)  # (N, m, 2, 2)
+    rot_h = R.sixd_to_matrix(torch.from_numpy(p[..., PROPRIO_SLICES["rot6d"]].reshape(n, m, 2, C.N_BODIES, 6))).numpy()
+    rot = yaw[:, 1:, :, None] @ rot_h  # (N, m, 2, 15, 3, 3)
+    out = np.zeros((n, m, 2, C.QPOS_PER_AGENT))
+    out[..., :2], out[..., 2] = xy, p[..., 0]
+    out[..., 3:7] = R.matrix_to_quat(torch.from_numpy(rot[..., 0, :, :])).numpy()
+    current = np.asarray(qpos_now)[:, :, 7:]
+    for k in range(m):  # each frame's branches nearest the frame before
+        out[:, k, :, 7:] = current = _joint_angles(rot[:, k], current)
+    return out
+
+
+def reference_states(ref_qpos: np.ndarray) -> tuple[BodyState, np.ndarray]:
+    """Reference qpos (N, m, 2, 35) -> its body states (N, m, 2, 15, ·) float32 with forward
+    differences as velocities (the last frame's repeated), as `ReferenceBank` builds them, and
+    its qvel (N, m, 2, 34)."""
+    q = torch.from_numpy(np.asarray(ref_qpos, np.float64))
+    if q.shape[1] < 2:
+        v = torch.zeros(q.shape[:-1] + (C.QVEL_PER_AGENT,), dtype=q.dtype)
+    else:
+        quat = q[..., 3:7]
+        ang = R.quat_to_axis_angle(R.quat_mul(R.quat_conj(quat[:, :-1]), quat[:, 1:])) / DT
+        lin = (q[:, 1:, :, :3] - q[:, :-1, :, :3]) / DT
+        dof = (q[:, 1:, :, 7:] - q[:, :-1, :, 7:]) / DT
+        v = torch.cat([lin, ang, dof], -1)
+        v = torch.cat([v, v[:, -1:]], 1)
+    bs = forward(q, v)
+    return BodyState(*(x.float() for x in (bs.pos, bs.rot, bs.linvel, bs.angvel))), v.numpy()
+
+
+class StateFollower:
+    """The tracker following planned reference frames: `plan(proprio, qpos, qvel)` turns N
+    sampled windows into references, `targets(me, rows, k)` gives rows' PD targets for their
+    k-th planned frame, `me` their simulated body states (k, 2, 15, ·)."""
+
+    def __init__(self, tracker, env_cfg):
+        self.tracker, self.scale = tracker, env_cfg.action_scale
+        r = skeleton().dof_range
+        self.lo, self.hi = r[:, 0], r[:, 1]
+        self.qpos: np.ndarray | None = None  # (N, m, 2, 35)
+        self.body: BodyState | None = None
+
+    def plan(self, rows: np.ndarray, proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray, total: int) -> None:
+        """New references for `rows` (of `total`) from their windows' raw proprioception."""
+        q = plan_qpos(proprio, qpos_now, qvel_now)
+        body, _ = reference_states(q)
+        if self.qpos is None or self.qpos.shape[0] != total or self.qpos.shape[1] != q.shape[1]:
+            self.qpos = np.zeros((total,) + q.shape[1:])
+            self.body = BodyState(*(torch.zeros((total,) + x.shape[1:]) for x in (body.pos, body.rot, body.linvel, body.angvel)))
+        self.qpos[rows] = q
+        idx = torch.from_numpy(np.asarray(rows))
+        for mine, new in zip((self.body.pos, self.body.rot, self.body.linvel, self.body.angvel), (body.pos, body.rot, body.linvel, body.angvel)):
+            mine[idx] = new
+
+    def targets(self, me: BodyState, rows: np.ndarray, k: np.ndarray) -> np.ndarray:
+        """PD targets (len(rows), 2, 28) of `rows` following their planned frame `k` (per row)."""
+        rows, k = np.asarray(rows), np.asarray(k)
+        r, kk = torch.from_numpy(rows), torch.from_numpy(k)
+        ref = BodyState(*(x[r, kk] for x in (self.body.pos, self.body.rot, self.body.linvel, self.body.angvel)))
+        with torch.inference_mode():
+            action = self.tracker.act(observation(me, ref), deterministic=True).numpy()
+        return np.clip(self.qpos[rows, k][..., 7:] + self.scale * action, self.lo, self.hi)

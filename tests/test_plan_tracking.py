@@ -1,0 +1,139 @@
+"""The tracked execution: Inter-DiT's predicted states become the reference the tracker follows.
+A window of true states gives back the clip's own poses; the shipped tracker follows such
+windows, re-anchored every two steps, as it follows the clip; the single and batched closed
+loops agree; a missing tracker is named."""
+
+import numpy as np
+import pytest
+import torch
+from test_control import tiny_controller
+
+from interagent import paths
+from interagent.batched_control import BatchedController, Job
+from interagent.control import Controller, run_episode
+from interagent.features import state_features
+from interagent.motion import generator as G
+from interagent.motion.clip import clip_qvel
+from interagent.plan_tracking import StateFollower, plan_qpos, reference_states, world_body_states
+from interagent.rules import fell_from_heights
+from interagent.sim import constants as C
+from interagent.sim.scene import build_world
+from interagent.tracking.env import EnvConfig
+from interagent.tracking.policy import ActorCritic, load_tracker
+
+torch.set_num_threads(1)
+
+
+def _clip(kind="handshake", seed=0):
+    clip, _ = G.generate(kind, G.sample_params(kind, np.random.default_rng(seed)), "c", ["two people shake hands."])
+    return clip, clip.qpos(), clip_qvel(clip)
+
+
+def _window(q, v, t, m=4):
+    """The true proprioception of frames t+1..t+m as a predicted window (1, 2, m, 223)."""
+    return state_features(q[t + 1 : t + 1 + m][None], v[t + 1 : t + 1 + m][None], "fig")["p"].numpy().transpose(0, 2, 1, 3)
+
+
+@pytest.mark.parametrize("kind", ["handshake", "hug", "kick", "approach"])
+def test_a_window_of_true_states_gives_back_the_clips_poses(kind):
+    _, q, v = _clip(kind)
+    for t in range(0, len(q) - 5, 9):
+        out = plan_qpos(_window(q, v, t), q[t][None], v[t][None])[0]  # (m, 2, 35)
+        np.testing.assert_allclose(out[..., 7:], q[t + 1 : t + 5, :, 7:], atol=1e-5)  # joint angles exactly
+        np.testing.assert_allclose(out[..., 2], q[t + 1 : t + 5, :, 2], atol=1e-5)  # pelvis height
+        assert np.abs(out[..., :2] - q[t + 1 : t + 5, :, :2]).max() < 0.01  # the floor position integrated: mm off
+        dot = np.abs((out[..., 3:7] * q[t + 1 : t + 5, :, 3:7]).sum(-1))
+        assert (dot > 1 - 1e-6).all()
+
+
+def test_reference_velocities_are_forward_differences_as_the_banks():
+    _, q, v = _clip("wave")
+    body, qvel = reference_states(q[None, 10:14])
+    np.testing.assert_allclose(qvel[0, :3], v[10:13], atol=1e-6)
+    assert body.pos.shape == (1, 4, 2, 15, 3) and body.pos.dtype == torch.float32
+
+
+def test_the_shipped_tracker_follows_windows_of_true_states_re_anchored_every_two_steps():
+    tracker, env_cfg, _ = load_tracker(paths.checkpoint_dir() / "tracker.safetensors")
+    follower = StateFollower(tracker, env_cfg)
+    _, q, v = _clip("handshake", 1)
+    world = build_world()
+    world.reset(q[0])
+    d = world.data
+    steps = min(len(q) - 6, 90)
+    for t in range(steps):
+        if t % 2 == 0:
+            qn = np.stack([d.qpos[a.qpos] for a in world.agents])
+            vn = np.stack([d.qvel[a.qvel] for a in world.agents])
+            follower.plan(np.array([0]), _window(q, v, t), qn[None], vn[None], 1)
+        world.step_control(follower.targets(world_body_states(world), np.array([0]), np.array([t % 2]))[0])
+        for a in world.agents:
+            assert not fell_from_heights(d.xpos[a.body_ids[0], 2], d.xpos[a.body_ids[C.BODY_INDEX["head"]], 2])
+    reached = np.stack([d.qpos[a.qpos] for a in world.agents])
+    assert np.linalg.norm(reached[:, :2] - q[steps, :, :2], axis=-1).max() < 0.1
+    assert np.abs(reached[:, 7:] - q[steps, :, 7:]).mean() < 0.1
+
+
+def _tracked(seed=0):
+    c = tiny_controller(seed=seed)
+    return Controller(c.model, c.norms, c.text_encoder, execute=2, seed=seed, execution="tracked",
+                      follower=StateFollower(ActorCritic().eval(), EnvConfig()))  # fmt: skip
+
+
+def test_the_tracked_closed_loop_is_deterministic_and_the_batch_lives_the_same_episodes():
+    jobs = [Job("two people shake hands.", 1.0, 3), Job("one person kicks the other.", 1.4, 5)]
+    singles = []
+    for job in jobs:
+        c = _tracked(job.seed)
+        c.reset(start_gap=job.start_gap)
+        res = run_episode(c, job.text, 0.5)
+        assert res["steps"] == 15 and not res["unstable"]
+        singles.append(np.asarray(c.episode.qpos))
+    again = _tracked(3)
+    again.reset(start_gap=1.0)
+    run_episode(again, jobs[0].text, 0.5)
+    np.testing.assert_array_equal(np.asarray(again.episode.qpos), singles[0])
+    t = _tracked()
+    b = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1, execution="tracked", follower=t.follower)
+    for res, single in zip(b.run(jobs, 0.5), singles):
+        np.testing.assert_allclose(res["qpos"], single, atol=1e-4)
+    # the tracked execution differs from executing the actions
+    plain = tiny_controller(seed=3)
+    plain.reset(start_gap=1.0)
+    run_episode(plain, jobs[0].text, 0.5)
+    assert np.abs(np.asarray(plain.episode.qpos) - singles[0]).max() > 1e-3
+
+
+def test_the_tracked_execution_names_what_it_lacks(tmp_path):
+    c = tiny_controller()
+    with pytest.raises(ValueError, match="needs the tracker"):
+        Controller(c.model, c.norms, c.text_encoder, execution="tracked")
+    with pytest.raises(ValueError, match="unknown execution 'plan'"):
+        Controller(c.model, c.norms, c.text_encoder, execution="plan")
+    with pytest.raises(ValueError, match="needs the tracker"):
+        BatchedController(c.model, c.norms, c.text_encoder, pairs=1, execution="tracked")
+    from interagent.control import follower_beside
+
+    with pytest.raises(FileNotFoundError, match="tracker.safetensors is missing"):
+        follower_beside(tmp_path / "inter_dit_sig3.safetensors")
+
+
+def test_the_studio_offers_the_tracked_execution_where_the_tracker_is_shipped(tmp_path):
+    import shutil
+
+    from test_control import save_tiny_checkpoint
+
+    from ui.variants import VariantStore
+
+    save_tiny_checkpoint(tmp_path / "inter_dit_sig3.safetensors", "sig3")
+    store = VariantStore(tmp_path)
+    assert "sig3+tracked" not in store.names()  # no tracker beside the models
+    for f in ("tracker.safetensors", "tracker.json"):
+        shutil.copy(paths.checkpoint_dir() / f, tmp_path / f)
+    names = store.names()
+    assert "sig3+tracked" in names and names.index("sig3+tracked") > names.index("sig3")
+    tracked, plain = store.controller("sig3+tracked"), store.controller("sig3")
+    assert tracked.execution == "tracked" and plain.execution == "actions" and tracked.model is plain.model  # one set of weights
+    assert store.guidance("sig3+tracked") == store.guidance("sig3")
+    res = run_episode(tracked, "two people wave.", 0.2)
+    assert res["steps"] == 6 and not res["unstable"]
