@@ -66,11 +66,11 @@ class Planner:
 
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 follower=None):  # fmt: skip
+                 follower=None, temperature: float = 1.0):  # fmt: skip
         cfg = model.cfg
         self.follower = follower  # plan_tracking.StateFollower: the tracked execution (targets need the rows' body states)
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
-        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval)
+        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature)
         for k, v in self.settings.items():
             setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
@@ -129,7 +129,7 @@ class Planner:
         hist = history_window(self.hist_q[rows][:, slots], self.hist_v[rows][:, slots], self.cfg, self.norms, self.frames[rows] / C.CONTROL_HZ)
         shapes = window_shapes(self.cfg)
         per = [{k: torch.randn((1, *sh), generator=self.generators[i]) for k, sh in shapes.items()} for i in rows]
-        noise = {k: torch.cat([x[k] for x in per]) for k in shapes}  # each row's x_T from its own generator, in the single controller's order
+        noise = {k: self.temperature * torch.cat([x[k] for x in per]) for k in shapes}  # each row's x_T from its own generator, in the single controller's order
         t1 = time.perf_counter()
         self.model.explicit_attention(True)
         with torch.inference_mode():
@@ -161,7 +161,7 @@ class Planner:
 class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None):  # fmt: skip
+                 threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0):  # fmt: skip
         from interagent.plan_tracking import checked_execution
 
         if pairs < 1:
@@ -170,7 +170,7 @@ class BatchedController:
         if execution == "tracked" and follower is None:
             raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
         self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval,
-                               follower if execution == "tracked" else None)  # fmt: skip
+                               follower if execution == "tracked" else None, temperature)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)

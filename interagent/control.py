@@ -30,7 +30,15 @@ from interagent.model.config import checked_interval
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import INFERENCE_PATHS as PATHS
-from interagent.rules import MAX_GUIDANCE, MAX_SAMPLE_STEPS, REST_GAP, check_prompt, checked_gap, fell_from_heights
+from interagent.rules import (
+    MAX_GUIDANCE,
+    MAX_SAMPLE_STEPS,
+    MAX_TEMPERATURE,
+    REST_GAP,
+    check_prompt,
+    checked_gap,
+    fell_from_heights,
+)
 from interagent.sim import constants as C
 from interagent.sim.scene import WorldConfig, build_world
 
@@ -122,7 +130,7 @@ class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None):  # fmt: skip
+                 start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0):  # fmt: skip
         from interagent.plan_tracking import checked_execution
 
         self.execution = checked_execution(execution)
@@ -136,7 +144,7 @@ class Controller:
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg = cfg
-        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval).items():
+        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature).items():
             setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.seed = seed
@@ -240,10 +248,11 @@ class Controller:
         t1 = time.perf_counter()
         reference = self.path == "reference"
         self.model.explicit_attention(not reference)
+        shapes = window_shapes(self.cfg)
+        noise = {k: self.temperature * torch.randn((1, *s), generator=self.generator) for k, s in shapes.items()}  # x_T, as `sample` draws it
         with torch.no_grad() if reference else torch.inference_mode():
-            x0 = sample(self.net, self.sched, self.text, hist, window_shapes(self.cfg), steps=self.steps, guidance=self.guidance,
-                        inpaint=self._inpaint(), generator=self.generator, rescale=self.rescale,
-                        guidance_interval=self.guidance_interval, cache_history=not reference)  # fmt: skip
+            x0 = sample(self.net, self.sched, self.text, hist, shapes, steps=self.steps, guidance=self.guidance, inpaint=self._inpaint(),
+                        rescale=self.rescale, guidance_interval=self.guidance_interval, cache_history=not reference, noise=noise)  # fmt: skip
         t2 = time.perf_counter()
         if self.execution == "tracked":  # the window's states become the tracker's reference; the plan holds their frame indices
             qpos, qvel = self.history[-1]
@@ -366,10 +375,14 @@ def follower_beside(path: str | Path):
     return StateFollower(tracker, env_cfg)
 
 
-def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None) -> dict:
+def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None,
+                      temperature: float = 1.0) -> dict:  # fmt: skip
     """The sampler's settings, the model config's own where not given: DDIM steps, guidance
-    scale, guidance rescale (refused outside [0, 1]), guidance interval, and the predicted
-    actions executed per sampling (1..m)."""
+    scale, guidance rescale (refused outside [0, 1]), guidance interval, the predicted
+    actions executed per sampling (1..m), and the temperature: the scale of the starting noise
+    x_T (1: the model's distribution; 0: one deterministic window per history, whatever the seed)."""
+    if not (np.isfinite(temperature) and 0.0 <= temperature <= MAX_TEMPERATURE):
+        raise ValueError(f"the sampler's temperature must be a number in [0, {MAX_TEMPERATURE:g}], got {temperature}")
     rescale = cfg.guidance_rescale if rescale is None else rescale
     if not 0.0 <= rescale <= 1.0:
         raise ValueError(f"the guidance rescale must be in [0, 1], got {rescale}")
@@ -379,7 +392,7 @@ def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXE
         raise ValueError(f"the sampler's steps must be a whole number in [1, {MAX_SAMPLE_STEPS}], got {steps}")
     return {"steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
             "guidance_interval": cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval),
-            "execute": max(1, min(execute, cfg.horizon))}  # fmt: skip
+            "execute": max(1, min(execute, cfg.horizon)), "temperature": float(temperature)}  # fmt: skip
 
 
 def window_shapes(cfg) -> dict[str, tuple]:

@@ -58,6 +58,8 @@ def checked_gap(gap) -> float:
 MAX_EPISODE_S = 600.0
 """The longest single episode a command simulates (s)."""
 MAX_GUIDANCE = 50.0
+MAX_TEMPERATURE = 2.0
+"""The largest sampler temperature (the scale of the starting noise x_T)."""
 """The largest classifier-free guidance scale a controller accepts (the models use 3.5-9)."""
 MAX_SAMPLE_STEPS = 1000
 """The most DDIM steps a sampling may take (the models train on 1000 noise levels)."""

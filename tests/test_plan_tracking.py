@@ -137,3 +137,27 @@ def test_the_studio_offers_the_tracked_execution_where_the_tracker_is_shipped(tm
     assert store.guidance("sig3+tracked") == store.guidance("sig3")
     res = run_episode(tracked, "two people wave.", 0.2)
     assert res["steps"] == 6 and not res["unstable"]
+
+
+def test_the_samplers_temperature_scales_the_starting_noise():
+    c = tiny_controller(seed=1)
+    base = tiny_controller(seed=1)
+    assert c.temperature == 1.0
+    for ctrl in (c, base):
+        ctrl.set_prompt("two people wave.")
+    c.plan_actions()
+    base.plan_actions()
+    np.testing.assert_array_equal(np.stack(c.plan), np.stack(base.plan))
+    cold = [Controller(c.model, c.norms, c.text_encoder, seed=s, temperature=0.0) for s in (1, 2)]
+    warm = [Controller(c.model, c.norms, c.text_encoder, seed=s, temperature=1.0) for s in (1, 2)]
+    for group in (cold, warm):
+        for ctrl in group:
+            ctrl.set_prompt("two people wave.")
+            ctrl.plan_actions()
+    np.testing.assert_array_equal(np.stack(cold[0].plan), np.stack(cold[1].plan))  # no noise: the seed does not matter
+    assert np.abs(np.stack(warm[0].plan) - np.stack(warm[1].plan)).max() > 0
+    b = BatchedController(c.model, c.norms, c.text_encoder, pairs=2, threads=1, temperature=0.0)
+    one, two = b.run([Job("two people wave.", 1.0, 1), Job("two people wave.", 1.0, 2)], 0.2)
+    np.testing.assert_allclose(one["actions"], two["actions"], atol=1e-6)
+    with pytest.raises(ValueError, match="temperature must be a number in"):
+        Controller(c.model, c.norms, c.text_encoder, temperature=-1.0)

@@ -44,6 +44,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
                     help="guide only the sampling steps of noise level t/T in [LO, HI] (default: the model's own, else 0 1: every step)")
     sp.add_argument("--execute", type=flags.count, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
+    sp.add_argument("--temperature", type=flags.temperature, default=1.0,
+                    help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
     sp.add_argument("--execution", choices=("actions", "tracked"), default="actions",
                     help="how a sampled window drives the pair: its actions as PD targets (the paper), or its predicted states followed by the shipped tracker (tracker.safetensors beside the model)")
     sp.add_argument("--threads", type=flags.threads, default=2)
@@ -60,7 +62,7 @@ def dit_checkpoint(args: argparse.Namespace) -> str:
 def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
-            "execution": args.execution}  # fmt: skip
+            "execution": args.execution, "temperature": args.temperature}  # fmt: skip
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):

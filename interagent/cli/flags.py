@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from interagent.rules import GAP_RANGE, MAX_EPISODE_S, MAX_GUIDANCE, MAX_SAMPLE_STEPS
+from interagent.rules import GAP_RANGE, MAX_EPISODE_S, MAX_GUIDANCE, MAX_SAMPLE_STEPS, MAX_TEMPERATURE
 
 MAX_SEED = 2**32 - 1
 """The largest seed a flag takes (32 bits)."""
@@ -65,6 +65,7 @@ share = finite_float(0.0, 1.0)
 positive = finite_float(0.0, above=True)
 non_negative = finite_float(0.0)
 guidance = finite_float(0.0, MAX_GUIDANCE)
+temperature = finite_float(0.0, MAX_TEMPERATURE)
 sample_steps = whole(1, MAX_SAMPLE_STEPS)
 count = whole(1)
 """How many of something (at least one)."""
