@@ -191,11 +191,15 @@ class LiveSession:
             self.running = bool(running) and self.prompt is not None
             self._wake.set()
 
-    def set_guidance(self, guidance: float, run: int | None = None) -> None:
-        """The guidance scale every run (or run number `run` alone) samples with from its next
-        sampling on."""
+    def set_sampler(self, setting: str, value: float, run: int | None = None) -> None:
+        """A sampler setting, the "guidance" scale or the "temperature" of the starting noise,
+        that every run (or run number `run` alone) samples with from its next sampling on; a
+        baseline, which samples nothing, keeps none."""
+        if setting not in ("guidance", "temperature"):
+            raise ValueError(f"unknown sampler setting {setting!r}; settings: guidance, temperature")
         for r in self.runs if run is None else [self.runs[run]]:
-            r.controller.guidance = float(guidance)
+            if getattr(r.controller, setting, None) is not None:
+                setattr(r.controller, setting, float(value))
 
     def set_start_gap(self, gap: float) -> bool:
         """Where the episodes start (metres between the pelvises, checked); True if it changed.

@@ -165,10 +165,14 @@ def test_a_message_is_handed_out_once_and_a_new_prompt_clears_it(session):
 def test_the_studio_calls_reach_every_run(session, tmp_path):
     s = session(runs=2, lead=2)
     assert s.names == ["r0", "r1"] and s.episode_clip() is None and s.recent_attention(10) == (0, [])
-    s.set_guidance(3.5)
+    s.set_sampler("guidance", 3.5)
     assert [r.controller.guidance for r in s.runs] == [3.5, 3.5]
-    s.set_guidance(2.0, run=0)  # the studio's slider: the first variant's alone
+    s.set_sampler("guidance", 2.0, run=0)  # the studio's slider: the first variant's alone
     assert [r.controller.guidance for r in s.runs] == [2.0, 3.5]
+    s.set_sampler("temperature", 0.0, run=0)
+    assert [r.controller.temperature for r in s.runs] == [0.0, 1.0]
+    with pytest.raises(ValueError, match="unknown sampler setting 'steps'"):
+        s.set_sampler("steps", 3)
     assert s.set_start_gap(2.0) and not s.set_start_gap(2.0) and s.start_gap == 2.0
     assert [r.controller.start_gap for r in s.runs] == [2.0, 2.0]
     with pytest.raises(ValueError, match="start gap"):

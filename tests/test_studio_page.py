@@ -327,6 +327,8 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert app.run_prompt("two people shake hands.") and app.gui.status.content == ""
         app.gui.guidance.value = 4.5  # applies to the live run from its next sampling on
         assert wait_for(lambda: app.session.runs[0].controller.guidance == 4.5, timeout=5.0)
+        app.gui.temperature.value = 0.5  # so does the starting noise's scale
+        assert wait_for(lambda: app.session.runs[0].controller.temperature == 0.5, timeout=5.0)
         app.gui.start_gap.value = 2.8  # the live episode starts again, 2.8 m apart
         assert wait_for(lambda: app.session.runs[0].controller.start_gap == 2.8 and app.session.head > 10, timeout=60.0)
         qpos0 = app.session.runs[0].controller.episode.qpos[0]

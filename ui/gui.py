@@ -26,6 +26,7 @@ class StudioGui:
     variant_b: viser.GuiDropdownHandle
     prompt: viser.GuiTextHandle
     guidance: viser.GuiSliderHandle
+    temperature: viser.GuiSliderHandle
     start_gap: viser.GuiSliderHandle
     run: viser.GuiButtonHandle
     examples: viser.GuiDropdownHandle
@@ -103,6 +104,9 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         own = variants.guidance(names[0]) if names else 7.0
         guidance = g.add_slider("Guidance", min=1.0, max=12.0, step=0.5, initial_value=own,
                                 hint="classifier-free guidance: higher acts the prompt out more and falls more often, lower stands steadier")  # fmt: skip
+        temperature = g.add_slider("Temperature", min=0.0, max=1.5, step=0.05, initial_value=1.0,
+                                   hint="scale of the sampler's starting noise: 1 samples the model's distribution, 0 its one steadiest window "
+                                        "(steadier with the +tracked variants, and livelier at 1)")  # fmt: skip
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
@@ -148,7 +152,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         info = g.add_markdown("")
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
-    return StudioGui(variant, compare, variant_b, prompt, guidance, start_gap, run, examples_dd, recent, status, loading, figures,
+    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, start_gap, run, examples_dd, recent, status, loading, figures,
                      play, step, reset, replay, frame, speed, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

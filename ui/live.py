@@ -175,10 +175,11 @@ class LivePlayer:
         self._shown = None
 
     # ---- commands ------------------------------------------------------------------------
-    def set_guidance(self, value: float) -> None:
-        """The slider is the first variant's; a second one (side by side) samples with its own."""
+    def set_sampler(self, setting: str, value: float) -> None:
+        """A sampler slider (guidance, temperature) is the first variant's; a second one (side
+        by side) samples with its own."""
         if self.session is not None:
-            self.session.set_guidance(value, run=0)
+            self.session.set_sampler(setting, value, run=0)
 
     def set_start_gap(self, value: float) -> bool:
         """True when the session's start gap changed (a new session takes the slider's value)."""

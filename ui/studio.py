@@ -107,7 +107,8 @@ class StudioApp:
         gui.frame.on_update(on_frame)
         gui.play.on_click(lambda _: self.toggle_play())
         gui.speed.on_update(lambda e: self.set_speed(e.target.value))
-        gui.guidance.on_update(lambda e: self.set_guidance(e.target.value))
+        gui.guidance.on_update(lambda e: self.live.set_sampler("guidance", e.target.value))
+        gui.temperature.on_update(lambda e: self.live.set_sampler("temperature", e.target.value))
         gui.variant.on_update(lambda e: self.show_own_guidance(e.target.value))
         gui.start_gap.on_update(lambda e: self.set_start_gap(e.target.value))
         gui.run.on_click(lambda _: self.run_prompt(gui.prompt.value))
@@ -277,7 +278,8 @@ class StudioApp:
         return self.live.run(text, on_ready=self._go_live)
 
     def _go_live(self, text: str) -> None:
-        self.set_guidance(self.gui.guidance.value)
+        for setting in ("guidance", "temperature"):
+            self.live.set_sampler(setting, getattr(self.gui, setting).value)
         with self._lock:
             self.live.start_prompt(text)
             self.player = self.live
@@ -288,10 +290,6 @@ class StudioApp:
             else:  # a message from before goes; a prompt the text encoder cannot read is flagged
                 self.say(english_only_notice(text) or "")
         self.frame_all_cameras()
-
-    def set_guidance(self, value: float) -> None:
-        """The guidance scale the first live run samples with from its next sampling on."""
-        self.live.set_guidance(value)
 
     def show_own_guidance(self, variant: str) -> None:
         """A variant picked: the slider moves to the guidance its checkpoint samples with (a
