@@ -98,8 +98,6 @@ class Planner:
             self.pins[i] = pin
         self.plan_pos[ids] = self.execute
         self.frames[ids] = 0
-        if self.follower is not None:
-            self.follower.forget(ids)
 
     def remember(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""

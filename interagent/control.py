@@ -188,8 +188,6 @@ class Controller:
         self.generator.manual_seed(self.seed)
         self.history: deque = deque(maxlen=self.cfg.history)
         self.plan: list[np.ndarray] = []
-        if self.follower is not None:
-            self.follower.forget([0])
         self.episode = Episode(meta={"config": self.cfg.__dict__.copy()})
         self.step_count = 0
         self.prompt_step = 0  # the control step the prompt began at (the prompt's clock)

@@ -140,59 +140,25 @@ def reference_states(ref_qpos: np.ndarray) -> tuple[BodyState, np.ndarray]:
     return BodyState(*(x.float() for x in (bs.pos, bs.rot, bs.linvel, bs.angvel))), v.numpy()
 
 
-def blend_windows(new: np.ndarray, old: np.ndarray, keep: float) -> np.ndarray:
-    """Reference qpos (k, f, 2, 35) of a new window's first f frames and the same frames of the
-    window before: the old one's share `keep` of the floor position, height and joint angles,
-    and of the pelvis orientation (normalised mean of the two quaternions, same hemisphere)."""
-    out = (1 - keep) * new + keep * old
-    q_old = np.where((new[..., 3:7] * old[..., 3:7]).sum(-1, keepdims=True) < 0, -old[..., 3:7], old[..., 3:7])
-    quat = (1 - keep) * new[..., 3:7] + keep * q_old
-    out[..., 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
-    return out
-
-
 class StateFollower:
     """The tracker following planned reference frames: `plan(proprio, qpos, qvel)` turns N
     sampled windows into references, `targets(me, rows, k)` gives rows' PD targets for their
-    k-th planned frame, `me` their simulated body states (k, 2, 15, ·).
+    k-th planned frame, `me` their simulated body states (k, 2, 15, ·)."""
 
-    With `keep` > 0 the frames a new window shares with the one before (those not yet
-    followed when it was sampled) are blended with the old window's, its share `keep`: a
-    temporal ensemble of overlapping windows (after Zhao et al. 2023, "ACT"), which smooths the
-    jumps between windows sampled from independent noise. `forget(rows)` starts rows afresh."""
-
-    def __init__(self, tracker, env_cfg, keep: float = 0.0):
-        if not 0.0 <= keep < 1.0:
-            raise ValueError(f"the old window's share must be in [0, 1), got {keep}")
-        self.tracker, self.scale, self.keep = tracker, env_cfg.action_scale, keep
+    def __init__(self, tracker, env_cfg):
+        self.tracker, self.scale = tracker, env_cfg.action_scale
         r = skeleton().dof_range
         self.lo, self.hi = r[:, 0], r[:, 1]
         self.qpos: np.ndarray | None = None  # (N, m, 2, 35)
         self.body: BodyState | None = None
-        self.used = np.zeros(0, np.int64)  # per row, frames of its window followed (m: none to blend with)
-
-    def forget(self, rows) -> None:
-        """Rows start afresh: their next window is blended with nothing."""
-        if len(self.used):
-            self.used[np.asarray(rows)] = self.qpos.shape[1]
 
     def plan(self, rows: np.ndarray, proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray, total: int) -> None:
         """New references for `rows` (of `total`) from their windows' raw proprioception."""
-        rows = np.asarray(rows)
         q = plan_qpos(proprio, qpos_now, qvel_now)
-        m = q.shape[1]
-        if self.qpos is None or self.qpos.shape[0] != total or self.qpos.shape[1] != m:
-            self.qpos = np.zeros((total,) + q.shape[1:])
-            self.body = BodyState(*(torch.zeros((total, *q.shape[1:3], C.N_BODIES) + s) for s in ((3,), (3, 3), (3,), (3,))))
-            self.used = np.full(total, m)
-        if self.keep > 0:
-            for shift in np.unique(self.used[rows]):
-                if shift >= m:
-                    continue
-                sel = np.flatnonzero(self.used[rows] == shift)
-                q[sel, : m - shift] = blend_windows(q[sel, : m - shift], self.qpos[rows[sel], shift:], self.keep)
         body, _ = reference_states(q)
-        self.used[rows] = 0
+        if self.qpos is None or self.qpos.shape[0] != total or self.qpos.shape[1] != q.shape[1]:
+            self.qpos = np.zeros((total,) + q.shape[1:])
+            self.body = BodyState(*(torch.zeros((total,) + x.shape[1:]) for x in (body.pos, body.rot, body.linvel, body.angvel)))
         self.qpos[rows] = q
         idx = torch.from_numpy(np.asarray(rows))
         for mine, new in zip((self.body.pos, self.body.rot, self.body.linvel, self.body.angvel), (body.pos, body.rot, body.linvel, body.angvel)):
@@ -205,5 +171,4 @@ class StateFollower:
         ref = BodyState(*(x[r, kk] for x in (self.body.pos, self.body.rot, self.body.linvel, self.body.angvel)))
         with torch.inference_mode():
             action = self.tracker.act(observation(me, ref), deterministic=True).numpy()
-        self.used[rows] = k + 1
         return np.clip(self.qpos[rows, k][..., 7:] + self.scale * action, self.lo, self.hi)

@@ -161,29 +161,3 @@ def test_the_samplers_temperature_scales_the_starting_noise():
     np.testing.assert_allclose(one["actions"], two["actions"], atol=1e-6)
     with pytest.raises(ValueError, match="temperature must be a number in"):
         Controller(c.model, c.norms, c.text_encoder, temperature=-1.0)
-
-
-def test_overlapping_windows_are_blended_with_the_old_ones_share_and_a_fresh_row_with_none():
-    _, q, v = _clip("wave")
-    f = StateFollower(ActorCritic().eval(), EnvConfig(), keep=0.5)
-    f.plan(np.array([0, 1]), np.concatenate([_window(q, v, 10)] * 2), np.stack([q[10]] * 2), np.stack([v[10]] * 2), 2)
-    first = f.qpos.copy()
-    for k in range(2):  # both rows follow two frames of it
-        f.targets(_body_states(np.stack([q[10]] * 2), np.stack([v[10]] * 2)), np.array([0, 1]), np.array([k, k]))
-    f.forget([1])
-    later = _window(q, v, 12) + 0.05  # another window over frames 13..16
-    f.plan(np.array([0, 1]), np.concatenate([later] * 2), np.stack([q[12]] * 2), np.stack([v[12]] * 2), 2)
-    alone = plan_qpos(later, q[12][None], v[12][None])[0]
-    np.testing.assert_allclose(f.qpos[1], alone)  # forgotten: nothing to blend with
-    np.testing.assert_allclose(f.qpos[0, :2, :, 7:], 0.5 * alone[:2, :, 7:] + 0.5 * first[0, 2:, :, 7:])  # frames 13, 14 shared
-    np.testing.assert_allclose(f.qpos[0, 2:], alone[2:])  # frames 15, 16 are the new window's alone
-    with pytest.raises(ValueError, match="share must be in"):
-        StateFollower(ActorCritic().eval(), EnvConfig(), keep=1.0)
-
-
-def _body_states(qpos, qvel):
-    """Body states (k, 2, 15, ·) float32 of states qpos (k, 2, 35) / qvel (k, 2, 34)."""
-    from interagent.sim.kinematics import BodyState, forward
-
-    b = forward(qpos, qvel)
-    return BodyState(*(x.float() for x in (b.pos, b.rot, b.linvel, b.angvel)))
