@@ -5,8 +5,8 @@ predicts the proprioception stream of the next m frames (Eq. "state": pelvis hei
 positions, 6D orientations and velocities in each agent's heading frame). In the mode
 "tracked" those predicted states become a short reference motion that the shipped tracking
 policy follows, the way the generate-then-track baselines follow a clip: the pair does what
-the model predicts it does, and the tracker, trained with the interaction-graph reward (and
-with shoves), keeps it on its feet. Beyond the paper; the mode "actions" is the paper's.
+the model predicts it does, and the tracker, trained with the interaction-graph reward to
+follow such references from wherever the pair is, keeps it on its feet. Beyond the paper; the mode "actions" is the paper's.
 
 From a window to a reference (`plan_qpos`), per agent, anchored at the simulated state when
 the window was sampled (frame 0):
