@@ -363,14 +363,17 @@ def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=Non
 
 
 def follower_beside(path: str | Path):
-    """The tracker shipped beside the Inter-DiT checkpoint at `path` (tracker.safetensors in its
-    folder), as the `plan_tracking.StateFollower` of the tracked execution."""
+    """The tracker beside the Inter-DiT checkpoint at `path` (tracker.safetensors in its folder),
+    else the shipped one (a run's checkpoint has none beside it), as the
+    `plan_tracking.StateFollower` of the tracked execution."""
+    from interagent import paths
     from interagent.plan_tracking import StateFollower
     from interagent.tracking.policy import load_tracker
 
-    tracker_file = Path(path).parent / "tracker.safetensors"
-    if not tracker_file.is_file():
-        raise FileNotFoundError(f"the tracked execution needs the tracker beside the model: {tracker_file} is missing (make it with `interagent track export`)")
+    candidates = [Path(path).parent / "tracker.safetensors", paths.checkpoint_dir() / "tracker.safetensors"]
+    tracker_file = next((f for f in candidates if f.is_file()), None)
+    if tracker_file is None:
+        raise FileNotFoundError(f"the tracked execution needs the tracker: neither {candidates[0]} nor {candidates[1]} exists (make it with `interagent track export`)")
     tracker, env_cfg, _ = load_tracker(tracker_file)
     return StateFollower(tracker, env_cfg)
 

@@ -104,7 +104,7 @@ def test_the_tracked_closed_loop_is_deterministic_and_the_batch_lives_the_same_e
     assert np.abs(np.asarray(plain.episode.qpos) - singles[0]).max() > 1e-3
 
 
-def test_the_tracked_execution_names_what_it_lacks(tmp_path):
+def test_the_tracked_execution_names_what_it_lacks(tmp_path, monkeypatch):
     c = tiny_controller()
     with pytest.raises(ValueError, match="needs the tracker"):
         Controller(c.model, c.norms, c.text_encoder, execution="tracked")
@@ -114,7 +114,9 @@ def test_the_tracked_execution_names_what_it_lacks(tmp_path):
         BatchedController(c.model, c.norms, c.text_encoder, pairs=1, execution="tracked")
     from interagent.control import follower_beside
 
-    with pytest.raises(FileNotFoundError, match="tracker.safetensors is missing"):
+    assert follower_beside(tmp_path / "inter_dit_sig3.safetensors").tracker is not None  # none beside it: the shipped one
+    monkeypatch.setenv("INTERAGENT_CHECKPOINTS", str(tmp_path / "none"))
+    with pytest.raises(FileNotFoundError, match="needs the tracker: neither"):
         follower_beside(tmp_path / "inter_dit_sig3.safetensors")
 
 
