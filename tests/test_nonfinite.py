@@ -48,8 +48,8 @@ def test_the_batched_loop_stops_only_the_pair_whose_actions_are_not_finite(monke
     batch = BatchedController(c.model, c.norms, c.text_encoder, pairs=2, execute=c.execute, threads=1)
     targets = batch.planner.targets
 
-    def poisoned(ids, step):
-        out = targets(ids, step)
+    def poisoned(ids, step, me=None):
+        out = targets(ids, step, me)
         if step == 5:
             out[1] = np.nan
         return out
