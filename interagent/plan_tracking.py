@@ -18,7 +18,7 @@ the window was sampled (frame 0):
 * body orientations: R(psi_k) times the predicted ones (6D, Gram-Schmidt);
 * joint angles: each body's rotation in its parent's frame (the heading cancels), the three
   hinges of a ball joint as y-x-z Euler angles (of the two branches and 2-pi shifts, the one
-  nearest the current angles, limit violations costing 3 per radian, as `motion.rig`), the
+  nearest the current pose's angles, limit violations costing 3 per radian, as `motion.rig`), the
   knees' and elbows' one hinge about +-y; clipped to the joint ranges.
 
 The reference's body states then come from forward kinematics and finite-difference
@@ -103,12 +103,14 @@ def plan_qpos(proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray) -
     module's docstring."""
     p = np.asarray(proprio, np.float64).transpose(0, 2, 1, 3)  # (N, m, 2, 223)
     n, m = p.shape[:2]
-    now = forward(qpos_now, qvel_now)
-    psi0 = R.heading(now.rot[..., 0, :, :]).numpy()  # (N, 2)
-    w = np.concatenate([now.angvel[:, None, :, 0, 2].numpy(), p[..., PROPRIO_SLICES["angvel"]][..., 2]], 1)  # (N, m+1, 2): the pelvis comes first
+    qpos_now, qvel_now = np.asarray(qpos_now, np.float64), np.asarray(qvel_now, np.float64)
+    pelvis = R.quat_to_matrix(torch.from_numpy(qpos_now[..., 3:7])).numpy()  # (N, 2, 3, 3); the free joint's qvel: world linear, pelvis-frame angular
+    psi0 = R.heading(torch.from_numpy(pelvis)).numpy()  # (N, 2)
+    w_now = np.einsum("naij,naj->nai", pelvis, qvel_now[..., 3:6])[..., 2]
+    w = np.concatenate([w_now[:, None], p[..., PROPRIO_SLICES["angvel"]][..., 2]], 1)  # (N, m+1, 2): the pelvis comes first
     psi = psi0[:, None] + np.concatenate([np.zeros((n, 1, 2)), np.cumsum(DT * (w[:, 1:] + w[:, :-1]) / 2, 1)], 1)
     yaw = R.yaw_matrix(torch.from_numpy(psi)).numpy()  # (N, m+1, 2, 3, 3)
-    v_world = np.concatenate([now.linvel[:, None, :, 0].numpy(), np.einsum("nkaij,nkaj->nkai", yaw[:, 1:], p[..., PROPRIO_SLICES["linvel"]][..., :3])], 1)
+    v_world = np.concatenate([qvel_now[:, None, :, :3], np.einsum("nkaij,nkaj->nkai", yaw[:, 1:], p[..., PROPRIO_SLICES["linvel"]][..., :3])], 1)
     step = DT * (v_world[:, 1:] + v_world[:, :-1]) / 2
     xy = np.asarray(qpos_now)[:, None, :, :2] + np.cumsum(step[..., :2], 1)  # (N, m, 2, 2)
     rot_h = R.sixd_to_matrix(torch.from_numpy(p[..., PROPRIO_SLICES["rot6d"]].reshape(n, m, 2, C.N_BODIES, 6))).numpy()
@@ -116,9 +118,7 @@ def plan_qpos(proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray) -
     out = np.zeros((n, m, 2, C.QPOS_PER_AGENT))
     out[..., :2], out[..., 2] = xy, p[..., 0]
     out[..., 3:7] = R.matrix_to_quat(torch.from_numpy(rot[..., 0, :, :])).numpy()
-    current = np.asarray(qpos_now)[:, :, 7:]
-    for k in range(m):  # each frame's branches nearest the frame before
-        out[:, k, :, 7:] = current = _joint_angles(rot[:, k], current)
+    out[..., 7:] = _joint_angles(rot, np.broadcast_to(qpos_now[:, None, :, 7:], (n, m, 2, C.N_DOF)))  # every frame's branches nearest the current pose
     return out
 
 
