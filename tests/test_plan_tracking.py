@@ -137,6 +137,7 @@ def test_the_studio_offers_the_tracked_execution_where_the_tracker_is_shipped(tm
     tracked, plain = store.controller("sig3+tracked"), store.controller("sig3")
     assert tracked.execution == "tracked" and plain.execution == "actions" and tracked.model is plain.model  # one set of weights
     assert store.guidance("sig3+tracked") == store.guidance("sig3")
+    assert store.temperature("sig3+tracked") == 0.0 and store.temperature("sig3") == 1.0  # the tracked windows' steady setting
     res = run_episode(tracked, "two people wave.", 0.2)
     assert res["steps"] == 6 and not res["unstable"]
 

@@ -292,9 +292,10 @@ class StudioApp:
         self.frame_all_cameras()
 
     def show_own_guidance(self, variant: str) -> None:
-        """A variant picked: the slider moves to the guidance its checkpoint samples with (a
-        main model at 9 and one at 1 are not run at one scale by mistake)."""
+        """A variant picked: the sliders move to the guidance its checkpoint samples with (a
+        main model at 9 and one at 1 are not run at one scale by mistake) and to its temperature."""
         self.gui.guidance.value = self.live.variants.guidance(variant)
+        self.gui.temperature.value = self.live.variants.temperature(variant)
 
     def set_start_gap(self, value: float) -> None:
         """Where the live pair starts, metres between the pelvises: the episode starts again

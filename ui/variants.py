@@ -72,6 +72,12 @@ class VariantStore:
         except (OSError, ValueError, TypeError, AttributeError):
             return default
 
+    def temperature(self, variant: str) -> float:
+        """The sampler temperature a variant starts at in the studio: 0 (noiseless windows) for a
+        tracked one, whose followed windows jitter at 1 and fell the pair in most val episodes
+        (lab notes, "Executing the window"); 1 for the others."""
+        return 0.0 if variant.endswith(TRACKED) else 1.0
+
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None):
         """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
         controller's); FileNotFoundError names the command that makes it."""
