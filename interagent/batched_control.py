@@ -28,19 +28,21 @@ from interagent.control import (
     _limits,
     checkpoint_parts,
     decode_actions,
-    follower_beside,
     history_window,
     pin_overwrite,
     replay_window,  # fmt: skip
     sampling_settings,
     window_shapes,
+    with_follower,
 )
 from interagent.diffusion import CosineSchedule, sample
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import REST_GAP, checked_gap, fell_from_heights
 from interagent.sim import constants as C
+from interagent.sim.kinematics import BodyState
 from interagent.sim.scene import WorldConfig, build_world
+from interagent.tracking.env import body_index, body_states
 
 
 @dataclass
@@ -166,9 +168,7 @@ class BatchedController:
 
         if pairs < 1:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
-        self.execution = checked_execution(execution)
-        if execution == "tracked" and follower is None:
-            raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
+        self.execution = checked_execution(execution, follower)
         self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval,
                                follower if execution == "tracked" else None, temperature)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
@@ -180,6 +180,7 @@ class BatchedController:
         self.qpos, self.qvel, self.ctrl, self.time = (self.batch.bind(k) for k in ("qpos", "qvel", "ctrl", "time"))
         self.xpos = self.batch.bind("xpos")
         self._raw = [self.batch.bind(k) for k in ("xmat", "cvel", "subtree_com")]  # with xpos: the body states the tracked execution reads
+        self._body_index = body_index(self.world)
         agents = self.world.agents
         self.qpos_idx = np.stack([np.r_[a.qpos] for a in agents])  # (2, 35)
         self.qvel_idx = np.stack([np.r_[a.qvel] for a in agents])  # (2, 34)
@@ -195,9 +196,7 @@ class BatchedController:
         """`pairs` pairs driven by the Inter-DiT checkpoint at `path`, with the constructor's
         `settings` (steps, guidance, execute, threads, ...), as `Controller.from_checkpoint`."""
         model, norms, meta, encoder = checkpoint_parts(path, cache=cache)
-        if settings.get("execution") == "tracked" and settings.get("follower") is None:
-            settings["follower"] = follower_beside(path)
-        controller = cls(model, norms, encoder, pairs=pairs, **settings)
+        controller = cls(model, norms, encoder, pairs=pairs, **with_follower(path, settings))
         controller.checkpoint_meta = meta
         return controller
 
@@ -235,14 +234,10 @@ class BatchedController:
         return self.qpos[:, self.qpos_idx].copy(), self.qvel[:, self.qvel_idx].copy()
 
     def _body_states(self):
-        """Every pair's simulated body states (N, 2, 15, ·) float32."""
-        from interagent.sim.kinematics import BodyState
-        from interagent.tracking.env import body_states
-
-        agents = self.world.agents
-        body = np.stack([a.body_ids for a in agents])
+        """Every pair's simulated body states (N, 2, 15, ·) float32 (stepping ends with the
+        velocity stage: they are the current state's)."""
         raw = [torch.from_numpy(np.array(x)) for x in (self.xpos, *self._raw)]
-        return BodyState(*body_states(*raw, torch.from_numpy(body), torch.from_numpy(self.world.model.body_rootid[body])))
+        return BodyState(*body_states(*raw, *self._body_index))
 
     def _apply_pins(self) -> None:
         ids = [i for i, p in enumerate(self.pins) if p is not None]

@@ -133,10 +133,7 @@ class Controller:
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0):  # fmt: skip
         from interagent.plan_tracking import checked_execution
 
-        self.execution = checked_execution(execution)
-        if execution == "tracked" and follower is None:
-            raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
-        self.follower = follower
+        self.execution, self.follower = checked_execution(execution, follower), follower
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
         self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
@@ -167,9 +164,7 @@ class Controller:
         edges SIG keeps per query at inference (on a copy of the weights); `progress(fraction,
         text)` hears how far it got. The checkpoint's metadata is kept as `checkpoint_meta`."""
         model, norms, meta, encoder = checkpoint_parts(path, sig_ratio, cache, progress)
-        if settings.get("execution") == "tracked" and settings.get("follower") is None:
-            settings["follower"] = follower_beside(path)
-        controller = cls(model, norms, encoder, **settings)
+        controller = cls(model, norms, encoder, **with_follower(path, settings))
         controller.checkpoint_meta = meta
         return controller
 
@@ -360,6 +355,14 @@ def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=Non
     if progress is not None:
         progress(0.9, f"building the {checkpoint_name(path)} world")
     return model, norms, meta, encoder
+
+
+def with_follower(path: str | Path, settings: dict) -> dict:
+    """A controller's `settings` for the checkpoint at `path`; the tracked execution without a
+    follower given gets `follower_beside(path)`."""
+    if settings.get("execution") == "tracked" and settings.get("follower") is None:
+        return {**settings, "follower": follower_beside(path)}
+    return settings
 
 
 def follower_beside(path: str | Path):

@@ -35,13 +35,11 @@ import torch
 from interagent import rotations as R
 from interagent.features import PROPRIO_SLICES
 from interagent.motion.rig import yxz_branches
+from interagent.rules import EXECUTIONS
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState, forward, skeleton
 from interagent.tracking.env import observation
 
-EXECUTIONS = ("actions", "tracked")
-"""How a sampled window is executed: its actions as PD targets (the paper), or its predicted
-states followed by the tracker (this module)."""
 DT = 1.0 / C.CONTROL_HZ
 
 
@@ -52,18 +50,20 @@ def world_body_states(world) -> BodyState:
     environment reads after every step)."""
     import mujoco
 
-    from interagent.tracking.env import body_states
+    from interagent.tracking.env import body_index, body_states
 
-    d, m = world.data, world.model
-    mujoco.mj_forward(m, d)
-    body = np.stack([a.body_ids for a in world.agents])
+    d = world.data
+    mujoco.mj_forward(world.model, d)
     raw = [torch.from_numpy(np.array(x))[None] for x in (d.xpos, d.xmat, d.cvel, d.subtree_com)]
-    return BodyState(*body_states(*raw, torch.from_numpy(body), torch.from_numpy(m.body_rootid[body])))
+    return BodyState(*body_states(*raw, *body_index(world)))
 
 
-def checked_execution(execution: str) -> str:
+def checked_execution(execution: str, follower) -> str:
+    """`execution` if it is one of EXECUTIONS and, tracked, has its `StateFollower`."""
     if execution not in EXECUTIONS:
         raise ValueError(f"unknown execution {execution!r}; executions: {', '.join(EXECUTIONS)}")
+    if execution == "tracked" and follower is None:
+        raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
     return execution
 
 
@@ -112,7 +112,7 @@ def plan_qpos(proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray) -
     yaw = R.yaw_matrix(torch.from_numpy(psi)).numpy()  # (N, m+1, 2, 3, 3)
     v_world = np.concatenate([qvel_now[:, None, :, :3], np.einsum("nkaij,nkaj->nkai", yaw[:, 1:], p[..., PROPRIO_SLICES["linvel"]][..., :3])], 1)
     step = DT * (v_world[:, 1:] + v_world[:, :-1]) / 2
-    xy = np.asarray(qpos_now)[:, None, :, :2] + np.cumsum(step[..., :2], 1)  # (N, m, 2, 2)
+    xy = qpos_now[:, None, :, :2] + np.cumsum(step[..., :2], 1)  # (N, m, 2, 2)
     rot_h = R.sixd_to_matrix(torch.from_numpy(p[..., PROPRIO_SLICES["rot6d"]].reshape(n, m, 2, C.N_BODIES, 6))).numpy()
     rot = yaw[:, 1:, :, None] @ rot_h  # (N, m, 2, 15, 3, 3)
     out = np.zeros((n, m, 2, C.QPOS_PER_AGENT))

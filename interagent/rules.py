@@ -58,9 +58,9 @@ def checked_gap(gap) -> float:
 MAX_EPISODE_S = 600.0
 """The longest single episode a command simulates (s)."""
 MAX_GUIDANCE = 50.0
+"""The largest classifier-free guidance scale a controller accepts (the models use 3.5-9)."""
 MAX_TEMPERATURE = 2.0
 """The largest sampler temperature (the scale of the starting noise x_T)."""
-"""The largest classifier-free guidance scale a controller accepts (the models use 3.5-9)."""
 MAX_SAMPLE_STEPS = 1000
 """The most DDIM steps a sampling may take (the models train on 1000 noise levels)."""
 
@@ -71,3 +71,6 @@ INFERENCE_PATHS = ("reference", "fast", "compiled")
 every denoising step), "fast" (torch.inference_mode, attention written out, the history's
 keys and values once per sampling) and "compiled" (fast, through torch.compile with its C++
 wrapper and frozen weights; eager where compiling fails)."""
+EXECUTIONS = ("actions", "tracked")
+"""How a sampled window drives the pair: its actions as PD targets (the paper), or its
+predicted states followed by the tracker (`plan_tracking`)."""

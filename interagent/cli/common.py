@@ -9,6 +9,7 @@ from pathlib import Path
 
 from interagent.baselines import FILES as BASELINES
 from interagent.cli import flags
+from interagent.rules import EXECUTIONS
 
 
 class CliError(Exception):
@@ -46,8 +47,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--execute", type=flags.count, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
     sp.add_argument("--temperature", type=flags.temperature, default=1.0,
                     help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
-    sp.add_argument("--execution", choices=("actions", "tracked"), default="actions",
-                    help="how a sampled window drives the pair: its actions as PD targets (the paper), or its predicted states followed by the shipped tracker (tracker.safetensors beside the model)")
+    sp.add_argument("--execution", choices=EXECUTIONS, default="actions",
+                    help="how a sampled window drives the pair: its actions as PD targets (the paper), or its predicted states followed by the tracker (tracker.safetensors beside the model, else the shipped one)")
     sp.add_argument("--threads", type=flags.threads, default=2)
     sp.add_argument("--seed", type=flags.seed, default=0)
 

@@ -152,6 +152,13 @@ def body_states(xpos, xmat, cvel, com, body, root) -> tuple[torch.Tensor, ...]:
     return tuple(x.float() for x in (pos, rot, lin, ang))
 
 
+def body_index(world) -> tuple[torch.Tensor, torch.Tensor]:
+    """Both agents' MuJoCo body ids (2, 15) and their tree roots (2, 15): what `body_states`
+    reads the pair's bodies by."""
+    body = np.stack([a.body_ids for a in world.agents])
+    return torch.from_numpy(body), torch.from_numpy(world.model.body_rootid[body])
+
+
 def assess(sim: BodyState, ref: BodyState, cfg: RewardConfig) -> tuple[dict, torch.Tensor, torch.Tensor]:
     """Reward terms, mean body position error (N, 2) in m and fall flags (N,) of stepped
     states against their reference frames."""
@@ -171,8 +178,7 @@ class TrackingEnv:
         self._control_dt = C.SUBSTEPS * m.opt.timestep
         # Outputs of every call: MuJoCo's own body frames and com-based velocities.
         self.xpos, self.xmat, self.cvel, self.subtree_com = (self.batch.bind(n) for n in ("xpos", "xmat", "cvel", "subtree_com"))
-        body_idx = np.stack([a.body_ids for a in self.world.agents])  # (2, 15)
-        self.body_idx, self.root_of = torch.from_numpy(body_idx), torch.from_numpy(m.body_rootid[body_idx])  # (2, 15) each
+        self.body_idx, self.root_of = body_index(self.world)  # (2, 15) each
         with warnings.catch_warnings():  # read-only views of MuJoCo's outputs, never written through
             warnings.simplefilter("ignore", UserWarning)
             self._raw = [torch.from_numpy(x) for x in (self.xpos, self.xmat, self.cvel, self.subtree_com)]
