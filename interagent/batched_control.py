@@ -28,6 +28,7 @@ from interagent.control import (
     _limits,
     checkpoint_parts,
     decode_actions,
+    decode_states,
     history_window,
     pin_overwrite,
     replay_window,  # fmt: skip
@@ -141,7 +142,7 @@ class Planner:
         self.timing["sampling_s"] += time.perf_counter() - t1
         if self.follower is not None:
             now = self.hist_q[rows, self.slot], self.hist_v[rows, self.slot]
-            self.follower.plan(rows, self.norms["p"].denormalize(x0["p"]).numpy(), *now, self.n)
+            self.follower.plan(rows, decode_states(x0["p"], hist["p"], self.norms, self.cfg), *now, self.n)
         else:
             actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
             self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)

@@ -251,7 +251,7 @@ class Controller:
         t2 = time.perf_counter()
         if self.execution == "tracked":  # the window's states become the tracker's reference; the plan holds their frame indices
             qpos, qvel = self.history[-1]
-            self.follower.plan(np.array([0]), self.norms["p"].denormalize(x0["p"]).numpy(), qpos[None], qvel[None], 1)
+            self.follower.plan(np.array([0]), decode_states(x0["p"], hist["p"], self.norms, self.cfg), qpos[None], qvel[None], 1)
             self.plan = list(range(self.execute))
         else:
             actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
@@ -420,9 +420,11 @@ def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict, clock=0
 def replay_window(clip: MotionClip, clip_qvel: np.ndarray, agent: int, step: int, cfg, norms: dict) -> torch.Tensor:
     """The pinned agent's normalised proprioception over the window after control step
     `step`, (m, 223): what inpainting writes into every predicted clean window."""
-    f = np.minimum(step + 1 + np.arange(cfg.horizon), clip.num_frames - 1)
-    feats = state_features(clip.qpos()[f][None], clip_qvel[f][None], cfg.extero)
-    return norms["p"].normalize(feats["p"][0, :, agent])
+    f = np.minimum(step + np.arange(cfg.horizon + 1), clip.num_frames - 1)  # the pinned agent's current frame, then the window's
+    p = state_features(clip.qpos()[f][None], clip_qvel[f][None], cfg.extero)["p"][0, :, agent]
+    if cfg.state == "residual":
+        return norms["dp"].normalize(p[1:] - p[:1])
+    return norms["p"].normalize(p[1:])
 
 
 def pin_overwrite(mask: np.ndarray, replay: torch.Tensor):
@@ -435,6 +437,14 @@ def pin_overwrite(mask: np.ndarray, replay: torch.Tensor):
         return {**x0, "p": torch.where(keep, replay, x0["p"])}
 
     return overwrite
+
+
+def decode_states(p: torch.Tensor, hist_p: torch.Tensor, norms: dict, cfg) -> np.ndarray:
+    """Predicted normalised proprioception (B, 2, m, 223) -> raw features; residual states
+    are relative to the current frame's, the newest of the normalised history hist_p (B, 2, L, 223)."""
+    if cfg.state == "residual":
+        return (norms["dp"].denormalize(p) + norms["p"].denormalize(hist_p[:, :, -1:])).numpy()
+    return norms["p"].denormalize(p).numpy()
 
 
 def decode_actions(a: torch.Tensor, norms: dict, cfg, qpos_now: np.ndarray) -> np.ndarray:

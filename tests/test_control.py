@@ -38,7 +38,9 @@ def tiny_controller(seed=0, name="sig3"):
         if p.abs().sum() == 0 and p.dim() > 1:
             torch.nn.init.normal_(p, std=0.02)
     dims = {"p": 223, "e": cfg.extero_dim, "a": 28}
-    norms = {k: Normalizer(np.zeros(d, np.float32), np.full(d, 0.05 if k == "a" else 1.0, np.float32)) for k, d in dims.items()}
+    if cfg.state == "residual":
+        dims["dp"] = 223
+    norms = {k: Normalizer(np.zeros(d, np.float32), np.full(d, 0.05 if k in ("a", "dp") else 1.0, np.float32)) for k, d in dims.items()}
     return Controller(model, norms, _Text(), execute=2, seed=seed)
 
 

@@ -377,3 +377,48 @@ def test_a_checkpoints_hash_covers_its_metadata(tmp_path):
     assert checkpoint.checkpoint_hash(tmp_path / "a.safetensors") != first
     checkpoint.save(tmp_path / "a.safetensors", {"w": torch.ones(3)}, {"kind": "x", "guidance": 1.0})
     assert checkpoint.checkpoint_hash(tmp_path / "a.safetensors") == first
+
+
+def test_residual_states_are_the_windows_change_from_the_current_frame_and_decode_back(tmp_path):
+    from interagent.control import decode_states, replay_window
+    from interagent.motion.clip import MotionClip, clip_qvel
+
+    folder = _rollouts(tmp_path / "roll")
+    cfg = replace(named_config("sig3_residual_state"), **TINY)
+    sampler = _sampler(folder, cfg)
+    assert "dp" in sampler.norm
+    x0, hist, _, _ = sampler.batch(5, np.random.default_rng(1))
+    absolute = _sampler(folder, replace(cfg, state="absolute"))
+    x0_abs, hist_abs, _, _ = absolute.batch(5, np.random.default_rng(1))  # the same draws
+    torch.testing.assert_close(hist["p"], hist_abs["p"])
+    torch.testing.assert_close(x0["a"], x0_abs["a"])
+    raw = absolute.norm["p"].denormalize(x0_abs["p"])
+    now = absolute.norm["p"].denormalize(hist_abs["p"][:, :, -1:])  # the history's newest frame is the current one
+    torch.testing.assert_close(sampler.norm["dp"].denormalize(x0["p"]), raw - now, atol=1e-4, rtol=1e-4)
+    # the controllers' decoding gives the absolute states back, as the absolute model's does
+    np.testing.assert_allclose(decode_states(x0["p"], hist["p"], sampler.norm, cfg), raw.numpy(), atol=1e-4)
+    np.testing.assert_allclose(decode_states(x0_abs["p"], hist_abs["p"], absolute.norm, absolute.cfg), raw.numpy(), atol=1e-5)
+    # a pinned agent's replay is written in the same terms: its change from the clip's current frame
+    d = sampler.data
+    q = d.qpos[:30].astype(np.float64)
+    clip = MotionClip("test", "test", ["text"], q[:, :, :3], q[:, :, 3:7], q[:, :, 7:])
+    rep = replay_window(clip, clip_qvel(clip), 1, 5, cfg, sampler.norm)
+    p = state_features(clip.qpos()[5:10][None], clip_qvel(clip)[5:10][None], cfg.extero)["p"][0, :, 1]
+    torch.testing.assert_close(sampler.norm["dp"].denormalize(rep), p[1:] - p[:1], atol=1e-4, rtol=1e-4)
+
+
+def test_a_residual_state_run_saves_its_normaliser_and_an_old_checkpoint_loads_without_it(tmp_path):
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("sig3_residual_state"), **TINY)
+    trainer = InterDiTTrainer(_sampler(folder, cfg), TrainConfig(batch=4, iterations=2, warmup=1), tmp_path / "run", model_cfg=cfg)
+    trainer.run(log=lambda *_: None)
+    model, norms, meta = load_inter_dit(tmp_path / "run" / "last.safetensors")
+    assert model.cfg.state == "residual" and set(norms) == {"p", "e", "a", "dp"}
+    plain = replace(cfg, state="absolute")
+    InterDiTTrainer(_sampler(folder, plain), TrainConfig(batch=4, iterations=2, warmup=1), tmp_path / "plain", model_cfg=plain).run(log=lambda *_: None)
+    meta_path = tmp_path / "plain" / "last.json"
+    old = json.loads(meta_path.read_text())
+    del old["model_config"]["state"]  # as written before the setting existed
+    meta_path.write_text(json.dumps(old))
+    model, norms, _ = load_inter_dit(tmp_path / "plain" / "last.safetensors")
+    assert model.cfg.state == "absolute" and set(norms) == {"p", "e", "a"}

@@ -74,26 +74,27 @@ def test_the_shipped_tracker_follows_windows_of_true_states_re_anchored_every_tw
     assert np.abs(reached[:, 7:] - q[steps, :, 7:]).mean() < 0.1
 
 
-def _tracked(seed=0):
-    c = tiny_controller(seed=seed)
+def _tracked(seed=0, name="sig3"):
+    c = tiny_controller(seed=seed, name=name)
     return Controller(c.model, c.norms, c.text_encoder, execute=2, seed=seed, execution="tracked",
                       follower=StateFollower(ActorCritic().eval(), EnvConfig()))  # fmt: skip
 
 
-def test_the_tracked_closed_loop_is_deterministic_and_the_batch_lives_the_same_episodes():
+@pytest.mark.parametrize("name", ["sig3", "sig3_residual_state"])
+def test_the_tracked_closed_loop_is_deterministic_and_the_batch_lives_the_same_episodes(name):
     jobs = [Job("two people shake hands.", 1.0, 3), Job("one person kicks the other.", 1.4, 5)]
     singles = []
     for job in jobs:
-        c = _tracked(job.seed)
+        c = _tracked(job.seed, name)
         c.reset(start_gap=job.start_gap)
         res = run_episode(c, job.text, 0.5)
         assert res["steps"] == 15 and not res["unstable"]
         singles.append(np.asarray(c.episode.qpos))
-    again = _tracked(3)
+    again = _tracked(3, name)
     again.reset(start_gap=1.0)
     run_episode(again, jobs[0].text, 0.5)
     np.testing.assert_array_equal(np.asarray(again.episode.qpos), singles[0])
-    t = _tracked()
+    t = _tracked(0, name)
     b = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1, execution="tracked", follower=t.follower)
     for res, single in zip(b.run(jobs, 0.5), singles):
         np.testing.assert_allclose(res["qpos"], single, atol=1e-4)

@@ -28,6 +28,8 @@ HINT = "interagent dit train"
 """How to make an Inter-DiT checkpoint (named when one is missing)."""
 MODALITIES = ("p", "e", "a")
 """The normalised streams: proprioception, exteroception, actions."""
+OPTIONAL_NORMS = ("dp",)
+"""Normalisers only some configs have: "dp", the window's residual states (config `state`)."""
 SAMPLING = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps")
 """The model config's sampling defaults: a warm start may differ in these, not in the model."""
 
@@ -65,7 +67,8 @@ LEGACY = {"action": "absolute", "text_embed": "linear", "clock_s": 0.0}
 
 def normalizers_of(tensors: dict) -> dict[str, Normalizer]:
     """The normalisers stored in an Inter-DiT checkpoint."""
-    return {k: Normalizer(tensors[f"{NORM}{k}.mean"].float().numpy(), tensors[f"{NORM}{k}.std"].float().numpy()) for k in MODALITIES}
+    keys = [*MODALITIES, *(k for k in OPTIONAL_NORMS if f"{NORM}{k}.mean" in tensors)]
+    return {k: Normalizer(tensors[f"{NORM}{k}.mean"].float().numpy(), tensors[f"{NORM}{k}.std"].float().numpy()) for k in keys}
 
 
 def saved_config(meta: dict) -> InterDiTConfig:

@@ -60,6 +60,13 @@ class InterDiTConfig:
     wording; checkpoints written before this setting existed hold absolute ones). A residual
     spares the network from rebuilding q_n out of body rotations, and its spread is a
     fraction of the poses', so the same normalised error moves the servos far less."""
+    state: str = "absolute"
+    """What the window's proprioception stream holds: "absolute", the next m frames' features
+    (Eq. "state"); or "residual", beyond the paper, their change from the current frame
+    (p_{n+k} - p_n), normalised with its own statistics as residual actions are. Over a
+    4-frame window a feature moves about a quarter of its spread, the size of the model's
+    loss on absolute states, so absolute predicted states barely carry the motion that the
+    tracked execution follows."""
     text_encoder: str = "minilm"
     text_dim: int = 384
     text_embed: str = "mlp"
@@ -100,6 +107,8 @@ class InterDiTConfig:
             raise ValueError(f"clock_s must be >= 0, not {self.clock_s}")
         if self.action not in ("residual", "absolute"):
             raise ValueError(f"action must be residual or absolute, not {self.action!r}")
+        if self.state not in ("residual", "absolute"):
+            raise ValueError(f"state must be residual or absolute, not {self.state!r}")
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
 
     @property
@@ -135,6 +144,8 @@ _VARIANTS = {
     # The PDP baseline (after Truong et al. 2024, extended to two agents): a single-stream
     # state-action diffusion policy per agent, the other agent seen through relative states only.
     "pdp": dict(extero="rs", streams=1, mutual=False),
+    # The window's states as their change from the current frame (for the tracked execution).
+    "sig3_residual_state": dict(extero="sig", streams=3, state="residual"),
     # The released code's layout: sparse edge attention inside every block, straight-through top-k.
     "sig3_block": dict(extero="sig", streams=3, sig_layout="block", sig_topk="straight_through"),
     **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},

@@ -4,7 +4,8 @@ A sample is anchored at a frame n of one rollout (n = the current state, the new
 the history):
     history  S = states at n + offsets (config.history_offsets(); frames before the rollout's
              start repeat its first frame, as the controller's buffer does at the start)
-    window   X = states n+1 .. n+m and the clean actions (PD targets) a_n .. a_{n+m-1}
+    window   X = states n+1 .. n+m and the clean actions (PD targets) a_n .. a_{n+m-1}; residual
+             actions / states (config `action`, `state`) as their change from frame n
 Features (proprioception, RS or FIG) come from the raw qpos / qvel on the fly, through the
 same functions the controller uses; everything is normalised with statistics of the data.
 """
@@ -141,13 +142,17 @@ class WindowSampler:
         idx = rng.choice(len(self.data.qpos), size=min(frames, len(self.data.qpos)), replace=False)
         f = state_features(self.data.qpos[idx], self.data.qvel[idx], self.cfg.extero)
         stats = {k: Normalizer.fit(v.reshape(-1, v.shape[-1]).numpy()) for k, v in f.items()}
+        last = self.data.offsets[np.searchsorted(self.data.offsets, idx, side="right")] - 1  # each frame's rollout's last
         if self.cfg.action == "residual":  # a_{n+k} - q_n over the window's k, within the rollout
-            last = self.data.offsets[np.searchsorted(self.data.offsets, idx, side="right")] - 1
             later = np.minimum(idx + rng.integers(0, self.cfg.horizon, size=len(idx)), last)
             actions = self.data.target[later] - self.data.qpos[idx, :, 7:]
         else:
             actions = self.data.target[idx]
         stats["a"] = Normalizer.fit(actions.reshape(-1, 28))
+        if self.cfg.state == "residual":  # p_{n+k} - p_n over the window's k = 1..m, within the rollout
+            later = np.minimum(idx + 1 + rng.integers(0, self.cfg.horizon, size=len(idx)), last)
+            ahead = state_features(self.data.qpos[later], self.data.qvel[later], self.cfg.extero)["p"]
+            stats["dp"] = Normalizer.fit((ahead - f["p"]).reshape(-1, ahead.shape[-1]).numpy())
         return stats
 
     def batch(self, size: int, rng: np.random.Generator) -> tuple[dict, dict, torch.Tensor, list[str]]:
@@ -181,6 +186,8 @@ class WindowSampler:
         to_agents = lambda x: x.transpose(1, 2)  # noqa: E731  (B, T, 2, ·) -> (B, 2, T, ·)
         hist = {k: to_agents(self.norm[k].normalize(v[:, :L])) for k, v in f.items()}
         x0 = {k: to_agents(self.norm[k].normalize(v[:, L:])) for k, v in f.items()}
+        if self.cfg.state == "residual":  # the change from the current frame n, the history's newest
+            x0["p"] = to_agents(self.norm["dp"].normalize(f["p"][:, L:] - f["p"][:, L - 1 : L]))
         actions = d.target[act_idx]  # (B, m, 2, 28)
         if self.cfg.action == "residual":  # relative to the current joint angles q_n
             actions = actions - d.qpos[start + n][:, None, :, 7:]
