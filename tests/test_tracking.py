@@ -668,3 +668,21 @@ def test_a_pushed_rollout_records_the_shove_and_the_recovery(bank):
         assert 30 <= frame <= 180 and np.linalg.norm(v) == pytest.approx(0.3, abs=1e-3)
         jump = r["qvel"][frame + 1, agent, :2] - r["qvel"][frame, agent, :2]
         assert np.dot(jump, v[:2]) / 0.3 > 0.2  # the pelvis took the shove
+
+
+def test_the_balance_probe_shoves_both_agents_along_their_heading_and_reports_the_fastest_survived():
+    from interagent import paths
+    from interagent.tracking.balance import balance_probe, shove_velocities
+
+    back = shove_velocities("backward", 0.5)  # agent 0 faces +x, agent 1 -x: away from each other
+    np.testing.assert_allclose(back[0], [-0.5, 0, 0])
+    np.testing.assert_allclose(back[1], [0.5, 0, 0])
+    np.testing.assert_allclose(shove_velocities("sideways", 1.0)[1], [0, -1.0, 0])
+    with pytest.raises(ValueError, match="upward"):
+        shove_velocities("upward", 1.0)
+    res = balance_probe(paths.checkpoint_dir() / "tracker.safetensors", speeds=(0.1, 2.5), directions=("sideways",), after_s=2.0)
+    rows = res["directions"]["sideways"]["shoves"]
+    assert [r["fell"] for r in rows] == [False, True] and rows[1]["fell_at_s"] > 1.0  # the shove comes at 1 s
+    assert res["directions"]["sideways"]["survived_mps"] == 0.1
+    again = balance_probe(paths.checkpoint_dir() / "tracker.safetensors", speeds=(0.1, 2.5), directions=("sideways",), after_s=2.0)
+    assert again == res

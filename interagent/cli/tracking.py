@@ -7,6 +7,7 @@ from pathlib import Path
 
 from interagent.cli import flags
 from interagent.cli.common import CliError, add_command, quiet_log, stop_after_s
+from interagent.tracking.balance import DIRECTIONS, SPEEDS
 
 
 def cmd_track_train(args: argparse.Namespace) -> dict:
@@ -37,6 +38,21 @@ def cmd_track_eval(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(args.threads)
     return evaluate_splits(args.checkpoint, args.splits, clips=args.clips, motions=args.motions, kinds=args.kinds)
+
+
+def cmd_track_balance(args: argparse.Namespace) -> dict:
+    import torch
+
+    from interagent.tracking.balance import balance_probe
+
+    torch.set_num_threads(args.threads)
+    if not Path(args.checkpoint).is_file():
+        raise CliError(f"--checkpoint: no tracker at {args.checkpoint} (make one with `interagent track export`)")
+    res = balance_probe(args.checkpoint, speeds=sorted(args.speeds), directions=args.directions)
+    if not args.json:
+        for d, r in res["directions"].items():
+            print(f"{d:>9}: survives {r['survived_mps']:.2f} m/s; " + ", ".join(f"{s['mps']:g}: {'fell' if s['fell'] else 'up'}" for s in r["shoves"]))
+    return res
 
 
 def cmd_collect(args: argparse.Namespace) -> dict:
@@ -93,6 +109,11 @@ def add_track_commands(track) -> None:
     sp.add_argument("--kinds", nargs="+", default=None, metavar="KIND", help="evaluate these interaction kinds only")
     sp.add_argument("--threads", type=flags.threads, default=2)
     sp.add_argument("--motions", default=None, help="motion library folder")
+    sp = add_command(track, "balance", cmd_track_balance, "the fastest shove the tracker survives while it holds the pair standing, per direction")
+    sp.add_argument("--checkpoint", default="checkpoints/tracker.safetensors")
+    sp.add_argument("--speeds", type=flags.positive, nargs="+", default=list(SPEEDS), metavar="MPS", help="shove speeds in m/s")
+    sp.add_argument("--directions", nargs="+", default=list(DIRECTIONS), choices=list(DIRECTIONS), help="shove directions in each agent's heading frame")
+    sp.add_argument("--threads", type=flags.threads, default=1)
 
 
 def add_collect_command(sub) -> None:
