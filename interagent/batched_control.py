@@ -39,7 +39,8 @@ from interagent.control import (
 from interagent.diffusion import CosineSchedule, sample
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
-from interagent.rules import REST_GAP, checked_gap, fell_from_heights
+from interagent.plan_tracking import blend_targets
+from interagent.rules import DEFAULT_FOLLOW_SHARE, REST_GAP, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState
 from interagent.sim.scene import WorldConfig, build_world
@@ -69,9 +70,13 @@ class Planner:
 
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 follower=None, temperature: float = 1.0):  # fmt: skip
+                 follower=None, temperature: float = 1.0, weights: np.ndarray | None = None):  # fmt: skip
         cfg = model.cfg
-        self.follower = follower  # plan_tracking.StateFollower: the tracked execution (targets need the rows' body states)
+        self.follower = follower  # plan_tracking.StateFollower: the tracked or blended execution (targets need the rows' body states)
+        # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); with a follower and none given: tracked
+        self.weights = np.asarray(weights if weights is not None else np.full(C.N_DOF, 1.0 if follower is not None else 0.0), np.float64)
+        if self.weights.any() and follower is None:
+            raise ValueError("the tracker's share of the targets needs the tracker (a plan_tracking.StateFollower)")
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
         self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature)
         for k, v in self.settings.items():
@@ -117,12 +122,11 @@ class Planner:
         need = ids[self.plan_pos[ids] >= self.execute]
         if len(need):
             self._sample(need, step)
-        if self.follower is not None:
+        out = self.plan[ids, self.plan_pos[ids]]
+        if self.weights.any():
             if me is None:
-                raise ValueError("the tracked execution needs the rows' simulated body states")
-            out = self.follower.targets(me, ids, self.plan_pos[ids])
-        else:
-            out = self.plan[ids, self.plan_pos[ids]]
+                raise ValueError("the tracked and blended executions need the rows' simulated body states")
+            out = blend_targets(out, self.follower.targets(me, ids, self.plan_pos[ids]), self.weights)
         self.plan_pos[ids] += 1
         return out
 
@@ -140,12 +144,11 @@ class Planner:
                         inpaint=self._inpaint(rows, step), rescale=self.rescale, guidance_interval=self.guidance_interval, noise=noise)  # fmt: skip
         self.timing["features_s"] += t1 - t0
         self.timing["sampling_s"] += time.perf_counter() - t1
-        if self.follower is not None:
+        if self.weights.any():  # the window's states become the tracker's reference
             now = self.hist_q[rows, self.slot], self.hist_v[rows, self.slot]
             self.follower.plan(rows, decode_states(x0["p"], hist["p"], self.norms, self.cfg), *now, self.n)
-        else:
-            actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
-            self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)
+        actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
+        self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)
         self.plan_pos[rows] = 0
 
     def _inpaint(self, rows: np.ndarray, step: int):
@@ -164,14 +167,16 @@ class Planner:
 class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0):  # fmt: skip
-        from interagent.plan_tracking import checked_execution
+                 threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
+                 follow_share: float = DEFAULT_FOLLOW_SHARE):  # fmt: skip
+        from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
         self.execution = checked_execution(execution, follower)
+        self.follow_share = float(follow_share)
         self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval,
-                               follower if execution == "tracked" else None, temperature)  # fmt: skip
+                               follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share))  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)
@@ -255,7 +260,7 @@ class BatchedController:
 
     def step(self) -> None:
         """One control step of every pair."""
-        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if self.execution == "tracked" else None)  # (N, 2, 28)
+        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if self.execution != "actions" else None)  # (N, 2, 28)
         sane = np.isfinite(target).all((1, 2))  # a non-finite sampled window is not executed: its pair is unstable
         target = np.clip(np.where(sane[:, None, None], target, self.ctrl[:, self.ctrl_idx]), self.lo, self.hi)
         self._push()

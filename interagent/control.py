@@ -29,8 +29,8 @@ from interagent.features import state_features
 from interagent.model.config import checked_interval
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
-from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.rules import (
+    DEFAULT_FOLLOW_SHARE,
     MAX_GUIDANCE,
     MAX_SAMPLE_STEPS,
     MAX_TEMPERATURE,
@@ -39,6 +39,7 @@ from interagent.rules import (
     checked_gap,
     fell_from_heights,
 )
+from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.sim import constants as C
 from interagent.sim.scene import WorldConfig, build_world
 
@@ -130,10 +131,13 @@ class Controller:
     def __init__(self, model, norms: dict, text_encoder, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0):  # fmt: skip
-        from interagent.plan_tracking import checked_execution
+                 start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
+                 follow_share: float = DEFAULT_FOLLOW_SHARE):  # fmt: skip
+        from interagent.plan_tracking import checked_execution, execution_weights
 
         self.execution, self.follower = checked_execution(execution, follower), follower
+        self.follow_share = float(follow_share)
+        self.weights = execution_weights(execution, follow_share)  # per hinge, the tracker's share of the executed target
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
         self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
@@ -249,13 +253,11 @@ class Controller:
             x0 = sample(self.net, self.sched, self.text, hist, shapes, steps=self.steps, guidance=self.guidance, inpaint=self._inpaint(),
                         rescale=self.rescale, guidance_interval=self.guidance_interval, cache_history=not reference, noise=noise)  # fmt: skip
         t2 = time.perf_counter()
-        if self.execution == "tracked":  # the window's states become the tracker's reference; the plan holds their frame indices
+        if self.weights.any():  # the window's states become the tracker's reference
             qpos, qvel = self.history[-1]
             self.follower.plan(np.array([0]), decode_states(x0["p"], hist["p"], self.norms, self.cfg), qpos[None], qvel[None], 1)
-            self.plan = list(range(self.execute))
-        else:
-            actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
-            self.plan = [actions[:, k] for k in range(self.execute)]
+        actions = decode_actions(x0["a"], self.norms, self.cfg, self.history[-1][0][None])[0]  # (2, m, 28)
+        self.plan = [actions[:, k] for k in range(self.execute)]
         return {"features_s": t1 - t0, "sampling_s": t2 - t1}
 
     def warm_up(self) -> None:
@@ -300,11 +302,13 @@ class Controller:
         if not self.plan:
             timings = self.plan_actions()
             sampled = True
+        frame = self.execute - len(self.plan)  # the planned frame this step executes
         target = self.plan.pop(0)
-        if self.execution == "tracked":
-            from interagent.plan_tracking import world_body_states
+        if self.weights.any():
+            from interagent.plan_tracking import blend_targets, world_body_states
 
-            target = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([target]))[0]
+            tracker = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([frame]))[0]
+            target = blend_targets(target, tracker, self.weights)
         if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
             return self._blown_up(timings, sampled)
         target = np.clip(target, *_limits())
@@ -358,9 +362,9 @@ def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=Non
 
 
 def with_follower(path: str | Path, settings: dict) -> dict:
-    """A controller's `settings` for the checkpoint at `path`; the tracked execution without a
-    follower given gets `follower_beside(path)`."""
-    if settings.get("execution") == "tracked" and settings.get("follower") is None:
+    """A controller's `settings` for the checkpoint at `path`; the tracked or blended execution
+    without a follower given gets `follower_beside(path)`."""
+    if settings.get("execution", "actions") != "actions" and settings.get("follower") is None:
         return {**settings, "follower": follower_beside(path)}
     return settings
 

@@ -35,7 +35,7 @@ import torch
 from interagent import rotations as R
 from interagent.features import PROPRIO_SLICES
 from interagent.motion.rig import yxz_branches
-from interagent.rules import EXECUTIONS
+from interagent.rules import DEFAULT_FOLLOW_SHARE, EXECUTIONS
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState, forward, skeleton
 from interagent.tracking.env import observation
@@ -59,12 +59,33 @@ def world_body_states(world) -> BodyState:
 
 
 def checked_execution(execution: str, follower) -> str:
-    """`execution` if it is one of EXECUTIONS and, tracked, has its `StateFollower`."""
+    """`execution` if it is one of EXECUTIONS and, tracked or blended, has its `StateFollower`."""
     if execution not in EXECUTIONS:
         raise ValueError(f"unknown execution {execution!r}; executions: {', '.join(EXECUTIONS)}")
-    if execution == "tracked" and follower is None:
-        raise ValueError("the tracked execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
+    if execution != "actions" and follower is None:
+        raise ValueError(f"the {execution} execution needs the tracker to follow the predicted states (a plan_tracking.StateFollower)")
     return execution
+
+
+LEGS = np.array([name.split("_")[1] in ("hip", "knee", "ankle") for name in C.DOF_NAMES])
+"""The hinges of the hips, knees and ankles: what the blended execution hands partly to the tracker."""
+
+
+def execution_weights(execution: str, follow_share: float = DEFAULT_FOLLOW_SHARE) -> np.ndarray:
+    """Per hinge (28,), the tracker's share w of the executed PD target
+    q* = (1 - w) q*_model + w q*_tracker: 0 everywhere for "actions" (the paper), 1 everywhere
+    for "tracked", and `follow_share` on the legs for "blended" (the arms, torso and neck keep
+    the model's actions)."""
+    if not 0.0 <= follow_share <= 1.0:
+        raise ValueError(f"the follow share must be in [0, 1], got {follow_share}")
+    checked_execution(execution, follower=True)
+    return {"actions": np.zeros(C.N_DOF), "tracked": np.ones(C.N_DOF), "blended": np.where(LEGS, follow_share, 0.0)}[execution]
+
+
+def blend_targets(model: np.ndarray, tracker: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """(1 - w) model + w tracker per hinge; exactly one of them where w is 0 or 1 (the other may
+    be non-finite there: a window's bad actions do not reach a tracked pair)."""
+    return np.where(w >= 1.0, tracker, np.where(w <= 0.0, model, (1.0 - w) * model + w * tracker))
 
 
 def _joint_angles(rot: np.ndarray, current: np.ndarray) -> np.ndarray:

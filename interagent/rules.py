@@ -71,6 +71,9 @@ INFERENCE_PATHS = ("reference", "fast", "compiled")
 every denoising step), "fast" (torch.inference_mode, attention written out, the history's
 keys and values once per sampling) and "compiled" (fast, through torch.compile with its C++
 wrapper and frozen weights; eager where compiling fails)."""
-EXECUTIONS = ("actions", "tracked")
-"""How a sampled window drives the pair: its actions as PD targets (the paper), or its
-predicted states followed by the tracker (`plan_tracking`)."""
+EXECUTIONS = ("actions", "tracked", "blended")
+"""How a sampled window drives the pair: its actions as PD targets (the paper), its predicted
+states followed by the tracker, or its actions with the legs' targets pulled towards the
+tracker's by the follow share (`plan_tracking`)."""
+DEFAULT_FOLLOW_SHARE = 0.3
+"""The blended execution's share of the tracker in the legs' PD targets (chosen on the val texts)."""

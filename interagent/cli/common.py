@@ -9,7 +9,7 @@ from pathlib import Path
 
 from interagent.baselines import FILES as BASELINES
 from interagent.cli import flags
-from interagent.rules import EXECUTIONS
+from interagent.rules import DEFAULT_FOLLOW_SHARE, EXECUTIONS
 
 
 class CliError(Exception):
@@ -48,7 +48,9 @@ def control_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--temperature", type=flags.temperature, default=1.0,
                     help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
     sp.add_argument("--execution", choices=EXECUTIONS, default="actions",
-                    help="how a sampled window drives the pair: its actions as PD targets (the paper), or its predicted states followed by the tracker (tracker.safetensors beside the model, else the shipped one)")
+                    help="how a sampled window drives the pair: its actions as PD targets (the paper), its predicted states followed by the tracker (tracker.safetensors beside the model, else the shipped one), or its actions with the legs' targets pulled towards the tracker's by --follow-share")
+    sp.add_argument("--follow-share", type=flags.share, default=DEFAULT_FOLLOW_SHARE,
+                    help=f"the blended execution's share of the tracker in the legs' PD targets (default {DEFAULT_FOLLOW_SHARE:g})")
     sp.add_argument("--threads", type=flags.threads, default=2)
     sp.add_argument("--seed", type=flags.seed, default=0)
 
@@ -63,7 +65,7 @@ def dit_checkpoint(args: argparse.Namespace) -> str:
 def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
-            "execution": args.execution, "temperature": args.temperature}  # fmt: skip
+            "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share}  # fmt: skip
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):
