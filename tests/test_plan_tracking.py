@@ -10,7 +10,7 @@ from test_control import tiny_controller
 
 from interagent import paths
 from interagent.batched_control import BatchedController, Job
-from interagent.control import Controller, run_episode
+from interagent.control import Controller, _limits, run_episode
 from interagent.features import state_features
 from interagent.motion import generator as G
 from interagent.motion.clip import clip_qvel
@@ -134,11 +134,13 @@ def test_the_studio_offers_the_tracked_execution_where_the_tracker_is_shipped(tm
     for f in ("tracker.safetensors", "tracker.json"):
         shutil.copy(paths.checkpoint_dir() / f, tmp_path / f)
     names = store.names()
-    assert "sig3+tracked" in names and names.index("sig3+tracked") > names.index("sig3")
-    tracked, plain = store.controller("sig3+tracked"), store.controller("sig3")
+    assert "sig3+tracked" in names and names.index("sig3+tracked") > names.index("sig3") and "sig3+blended" in names
+    tracked, plain, blended = store.controller("sig3+tracked"), store.controller("sig3"), store.controller("sig3+blended")
     assert tracked.execution == "tracked" and plain.execution == "actions" and tracked.model is plain.model  # one set of weights
+    assert blended.execution == "blended" and blended.model is plain.model
     assert store.guidance("sig3+tracked") == store.guidance("sig3")
     assert store.temperature("sig3+tracked") == 0.0 and store.temperature("sig3") == 1.0  # the tracked windows' steady setting
+    assert store.temperature("sig3+blended") == 1.0
     res = run_episode(tracked, "two people wave.", 0.2)
     assert res["steps"] == 6 and not res["unstable"]
 
@@ -165,3 +167,39 @@ def test_the_samplers_temperature_scales_the_starting_noise():
     np.testing.assert_allclose(one["actions"], two["actions"], atol=1e-6)
     with pytest.raises(ValueError, match="temperature must be a number in"):
         Controller(c.model, c.norms, c.text_encoder, temperature=-1.0)
+
+
+def test_the_blended_execution_pulls_only_the_legs_targets_towards_the_trackers_by_the_share():
+    from interagent.plan_tracking import LEGS, blend_targets, execution_weights
+
+    assert LEGS.sum() == 14 and not LEGS[:14].any()  # hips, knees and ankles come last in the hinge order
+    np.testing.assert_array_equal(execution_weights("blended", 0.4), np.where(LEGS, 0.4, 0.0))
+    assert not execution_weights("actions").any() and execution_weights("tracked").all()
+    with pytest.raises(ValueError, match="follow share"):
+        execution_weights("blended", 1.5)
+    a, t = np.full(28, np.nan), np.ones(28)
+    np.testing.assert_array_equal(blend_targets(a, t, np.ones(28)), t)  # a bad window's actions never reach a tracked pair
+    first = {}
+    for execution in ("actions", "tracked", "blended"):
+        c = tiny_controller(seed=2)
+        c = Controller(c.model, c.norms, c.text_encoder, execute=2, seed=2, execution=execution, follow_share=0.4,
+                       follower=StateFollower(ActorCritic().eval(), EnvConfig()) if execution != "actions" else None)  # fmt: skip
+        run_episode(c, "two people shake hands.", 1 / C.CONTROL_HZ)
+        first[execution] = np.asarray(c.episode.actions[0])  # the same window: the same seed and state
+    want = np.where(LEGS, 0.6 * first["actions"] + 0.4 * first["tracked"], first["actions"])
+    np.testing.assert_allclose(first["blended"], np.clip(want, *_limits()), atol=1e-9)
+    assert np.abs(first["blended"] - first["actions"])[:, LEGS].max() > 1e-4
+
+
+def test_the_blended_batch_lives_the_single_controllers_episodes():
+    jobs = [Job("two people shake hands.", 1.0, 3), Job("one person kicks the other.", 1.4, 5)]
+    t = _tracked(0)
+    single = []
+    for job in jobs:
+        c = Controller(t.model, t.norms, t.text_encoder, execute=2, seed=job.seed, execution="blended", follow_share=0.3, follower=t.follower)
+        c.reset(start_gap=job.start_gap)
+        run_episode(c, job.text, 0.5)
+        single.append(np.asarray(c.episode.qpos))
+    b = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1, execution="blended", follow_share=0.3, follower=t.follower)
+    for res, want in zip(b.run(jobs, 0.5), single):
+        np.testing.assert_allclose(res["qpos"], want, atol=1e-4)

@@ -15,16 +15,29 @@ PREFIX = "inter_dit_"
 RATIOS = {"3/4": 0.75, "1/4": 0.25, "1/8": 0.125, "1": 1.0}
 """Inference-time SIG keep ratios offered for the main model: "sig3@1/4" is the sig3 checkpoint
 (trained at 1/2) keeping a quarter of the edges per query."""
-TRACKED = "+tracked"
-"""Suffix of a variant whose predicted states the shipped tracker follows (the tracked
-execution, `interagent.plan_tracking`): "sig3_dagger+tracked"."""
-TRACKED_VARIANTS = ("sig3", "sig3_dagger")
-"""The Inter-DiT variants offered with the tracked execution too (where the tracker is shipped)."""
+TRACKED, BLENDED = "+tracked", "+blended"
+"""Suffixes of a variant run with the shipped tracker (`interagent.plan_tracking`):
+"sig3_dagger+tracked" follows the predicted states; "sig3_dagger+blended" executes the actions
+with the legs' targets pulled towards the tracker's."""
+EXECUTION_SUFFIXES = {TRACKED: "tracked", BLENDED: "blended"}
+FOLLOWED_VARIANTS = ("sig3", "sig3_dagger")
+"""The Inter-DiT variants offered with the tracked and blended executions too (where the tracker is shipped)."""
+
+
+def split_variant(name: str) -> tuple[str, str, str]:
+    """A studio variant name -> (its checkpoint's variant, SIG keep ratio or "", execution):
+    "sig3@1/4" -> ("sig3", "1/4", "actions"), "sig3+blended" -> ("sig3", "", "blended")."""
+    execution = "actions"
+    for suffix, how in EXECUTION_SUFFIXES.items():
+        if name.endswith(suffix):
+            name, execution = name.removesuffix(suffix), how
+    variant, _, ratio = name.partition("@")
+    return variant, ratio, execution
 
 
 def checkpoint_variant(name: str) -> str:
     """The checkpoint a studio variant name runs: "sig3@1/4" and "sig3+tracked" run sig3's."""
-    return name.removesuffix(TRACKED).partition("@")[0]
+    return split_variant(name)[0]
 
 
 def make_hint(variant: str) -> str:
@@ -53,7 +66,7 @@ class VariantStore:
         found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
         main = [n for n in found if n == "sig3"]
         baseline = baseline_names(self.folder)
-        tracked = [n + TRACKED for n in TRACKED_VARIANTS if n in found] if (self.folder / TRACKER_FILE).is_file() else []
+        tracked = [n + s for n in FOLLOWED_VARIANTS if n in found for s in (BLENDED, TRACKED)] if (self.folder / TRACKER_FILE).is_file() else []
         return main + [n for n in found if n != "sig3"] + tracked + [f"sig3@{r}" for r in RATIOS if main] + baseline
 
     def path(self, variant: str) -> Path:
@@ -76,7 +89,7 @@ class VariantStore:
         """The sampler temperature a variant starts at in the studio: 0 (noiseless windows) for a
         tracked one, whose followed windows jitter at 1 and fell the pair in most val episodes
         (lab notes, "Executing the window"); 1 for the others."""
-        return 0.0 if variant.endswith(TRACKED) else 1.0
+        return 0.0 if split_variant(variant)[2] == "tracked" else 1.0
 
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None):
         """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
@@ -87,8 +100,7 @@ class VariantStore:
 
         if variant in BASELINES:
             return self._baseline(variant, seed, progress, REST_GAP if start_gap is None else start_gap)
-        execution = "tracked" if variant.endswith(TRACKED) else "actions"
-        variant, _, ratio = variant.removesuffix(TRACKED).partition("@")
+        variant, ratio, execution = split_variant(variant)
         if ratio and ratio not in RATIOS:
             raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
         path = self.path(variant)
