@@ -20,8 +20,11 @@ TRACKED, BLENDED = "+tracked", "+blended"
 "sig3_dagger+tracked" follows the predicted states; "sig3_dagger+blended" executes the actions
 with the legs' targets pulled towards the tracker's."""
 EXECUTION_SUFFIXES = {TRACKED: "tracked", BLENDED: "blended"}
-FOLLOWED_VARIANTS = ("sig3", "sig3_dagger")
+FOLLOWED_VARIANTS = ("sig3_act", "sig3", "sig3_dagger")
 """The Inter-DiT variants offered with the tracked and blended executions too (where the tracker is shipped)."""
+OPENING = "sig3_act" + BLENDED
+"""The variant the studio opens on where it is shipped: of every Inter-DiT variant and
+execution measured on the val texts, the one that acts out the most prompts standing."""
 
 
 def split_variant(name: str) -> tuple[str, str, str]:
@@ -61,13 +64,15 @@ class VariantStore:
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
-        """The shipped Inter-DiT variants (the main model first), its SIG ratios, and the
-        baselines whose files are shipped with the tracker (baselines.FILES)."""
+        """The shipped Inter-DiT variants (the main model first), the followed ones' tracked
+        and blended executions, the main model's SIG ratios, and the baselines whose files are
+        shipped with the tracker (baselines.FILES); OPENING, where shipped, comes before all."""
         found = sorted(p.name[len(PREFIX) : -len(".safetensors")] for p in self.folder.glob(f"{PREFIX}*.safetensors"))
         main = [n for n in found if n == "sig3"]
         baseline = baseline_names(self.folder)
         tracked = [n + s for n in FOLLOWED_VARIANTS if n in found for s in (BLENDED, TRACKED)] if (self.folder / TRACKER_FILE).is_file() else []
-        return main + [n for n in found if n != "sig3"] + tracked + [f"sig3@{r}" for r in RATIOS if main] + baseline
+        names = main + [n for n in found if n != "sig3"] + tracked + [f"sig3@{r}" for r in RATIOS if main] + baseline
+        return sorted(names, key=lambda n: n != OPENING)  # the opening variant first, the others in their order
 
     def path(self, variant: str) -> Path:
         return self.folder / f"{PREFIX}{variant}.safetensors"
