@@ -686,3 +686,25 @@ def test_the_balance_probe_shoves_both_agents_along_their_heading_and_reports_th
     assert res["directions"]["sideways"]["survived_mps"] == 0.1
     again = balance_probe(paths.checkpoint_dir() / "tracker.safetensors", speeds=(0.1, 2.5), directions=("sideways",), after_s=2.0)
     assert again == res
+
+
+def test_a_blended_driver_drives_its_turns_with_the_legs_pulled_towards_the_trackers(bank, tmp_path):
+    """The closed-loop data of the blended execution: the same labels (the tracker's clean
+    targets), other states than the actions driver's."""
+    from test_control import save_tiny_checkpoint
+
+    from interagent.tracking.collect import CollectConfig, rollout_clips
+
+    save_tiny_checkpoint(tmp_path / "driver.safetensors")  # no tracker beside it: the shipped one follows
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("wave",))]
+    cfg = CollectConfig(rollouts=1, max_tries=2, noise=(0.0,), noise_rho=0.0, hold_until_s=0.0, envs=2, driver=str(tmp_path / "driver.safetensors"),
+                        drive_s=(0.3, 0.3))  # fmt: skip
+    plain, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, cfg, seed=0)
+    blended, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, replace(cfg, driver_execution="blended", driver_follow_share=0.5), seed=0)
+    a, b = plain[0], blended[0]
+    np.testing.assert_array_equal(a["driver"], b["driver"])  # the same turns
+    first = int(np.flatnonzero(a["driver"])[0])
+    np.testing.assert_allclose(a["target"][: first + 3], b["target"][: first + 3], atol=1e-5)  # the tracker's labels, as the clip asks
+    assert np.abs(a["qpos"][first + 2 : first + 6] - b["qpos"][first + 2 : first + 6]).max() > 1e-5  # the legs' blend moved the pair otherwise
+    with pytest.raises(ValueError, match="unknown execution"):
+        rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, replace(cfg, driver_execution="both"), seed=0)

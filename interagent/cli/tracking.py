@@ -7,6 +7,7 @@ from pathlib import Path
 
 from interagent.cli import flags
 from interagent.cli.common import CliError, add_command, quiet_log, stop_after_s
+from interagent.rules import EXECUTIONS
 from interagent.tracking.balance import DIRECTIONS, SPEEDS
 
 
@@ -62,7 +63,7 @@ def cmd_collect(args: argparse.Namespace) -> dict:
     cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
                         hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed,
                         driver=args.driver or "", drive_s=tuple(args.drive_s), push_share=args.push_share, push_mps=tuple(args.push_mps),
-                        failed_prefix_s=args.failed_prefix_s)  # fmt: skip
+                        failed_prefix_s=args.failed_prefix_s, driver_execution=args.driver_execution, driver_follow_share=args.driver_follow_share)  # fmt: skip
     if args.driver and not Path(args.driver).is_file():
         raise CliError(f"no Inter-DiT checkpoint {args.driver} to drive the closed-loop data")
     out = args.out or str(paths.rollouts_dir())
@@ -139,6 +140,9 @@ def add_collect_command(sub) -> None:
     sp.add_argument("--motions", default=None, help="motion library folder")
     sp.add_argument("--splits", nargs="+", choices=("train", "val", "test"), default=["train", "val", "test"], help="the library splits to roll out")
     sp.add_argument("--driver", default=None, help="an Inter-DiT checkpoint that drives in turns with the tracker (closed-loop data, DAgger)")
+    sp.add_argument("--driver-execution", choices=EXECUTIONS, default=dc.driver_execution,
+                    help="how the driver's windows drive the pair: actions, tracked, or blended (the legs pulled towards the tracker's by --driver-follow-share)")
+    sp.add_argument("--driver-follow-share", type=flags.share, default=dc.driver_follow_share, help="with --driver-execution blended: the tracker's share of the legs' targets")
     sp.add_argument("--drive-s", type=flags.episode_span, nargs=2, default=list(dc.drive_s), metavar=("MIN", "MAX"),
                     help="seconds of each driving turn")
     sp.add_argument("--push-share", type=flags.share, default=dc.push_share, help="share of rollouts in which one agent is shoved once, 1-6 s in (perturbed data)")

@@ -52,6 +52,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from interagent.rules import DEFAULT_FOLLOW_SHARE
+
 
 @dataclass(frozen=True)
 class CollectConfig:
@@ -73,6 +75,10 @@ class CollectConfig:
     driver: str = ""
     """An Inter-DiT checkpoint that drives the pair in turns with the tracker (closed-loop data,
     DAgger: Ross et al. 2011): "" for the tracker alone."""
+    driver_execution: str = "actions"
+    """How the driver's windows drive the pair (rules.EXECUTIONS): its actions, or blended with
+    the tracker's on the legs (`driver_follow_share`), as the closed loop it stands for runs."""
+    driver_follow_share: float = DEFAULT_FOLLOW_SHARE
     drive_s: tuple[float, float] = (0.5, 2.0)
     """With a driver: each turn, Inter-DiT's or the tracker's, lasts a length drawn uniformly
     from this range of seconds; a rollout starts with either."""
@@ -136,7 +142,7 @@ class _Collection:
         self.slot, self.rec = np.full(n, -1), [None] * n
         self.levels = np.atleast_1d(np.asarray(cfg.noise, dtype=np.float64))
         self.sigma, self.state = np.zeros((n, 1, 1)), np.zeros((n, 2, 28))
-        self.planner = _driver_planner(cfg.driver, n) if cfg.driver else None
+        self.planner = _driver_planner(cfg.driver, n, cfg.driver_execution, cfg.driver_follow_share) if cfg.driver else None
         self.driving, self.turn_left = np.zeros(n, bool), np.zeros(n, np.int64)
         self.push_at, self.push_v, self.push_agent = np.full(n, -1), np.zeros((n, 3)), np.zeros(n, np.int64)
 
@@ -202,7 +208,8 @@ class _Collection:
         drive = np.flatnonzero(self.driving & running) if self.planner is not None else np.zeros(0, np.int64)
         if len(drive):  # Inter-DiT's PD targets, as the tracker's residual action units
             ref = env.bank.qpos[env.bank.frame(env.clip[drive], env.t[drive] + 1)][..., 7:]
-            noisy[drive] = (np.clip(self.planner.targets(drive, 0), env.dof_lo, env.dof_hi) - ref) / env.cfg.action_scale
+            me = env.sim_state(drive) if self.planner.weights.any() else None  # the blended driver's tracker reads the pair
+            noisy[drive] = (np.clip(self.planner.targets(drive, 0, me), env.dof_lo, env.dof_hi) - ref) / env.cfg.action_scale
         for i in np.flatnonzero(running):
             for k, v in (("qpos", qpos[i]), ("qvel", qvel[i]), ("target", target[i]), ("driver", bool(self.driving[i]))):
                 self.rec[i][k].append(v)
@@ -252,13 +259,17 @@ class _Collection:
         return out, {self.clips[c].clip_id: self.tries[c] for c in self.kept}
 
 
-def _driver_planner(path: str, rows: int):
-    """Inter-DiT's batched sampler (batched_control.Planner) for the driving turns."""
+def _driver_planner(path: str, rows: int, execution: str = "actions", follow_share: float = DEFAULT_FOLLOW_SHARE):
+    """Inter-DiT's batched sampler (batched_control.Planner) for the driving turns, executing
+    `execution` (with the tracker beside the checkpoint where it is not "actions")."""
     from interagent.batched_control import Planner
-    from interagent.control import checkpoint_parts
+    from interagent.control import checkpoint_parts, follower_beside
+    from interagent.plan_tracking import checked_execution, execution_weights
 
     model, norms, _, encoder = checkpoint_parts(path)
-    return Planner(model, norms, encoder, rows)
+    follower = follower_beside(path) if execution != "actions" else None
+    checked_execution(execution, follower)
+    return Planner(model, norms, encoder, rows, follower=follower, weights=execution_weights(execution, follow_share))
 
 
 def _shard_job(job) -> dict:
