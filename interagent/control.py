@@ -380,7 +380,7 @@ def follower_beside(path: str | Path):
     candidates = [Path(path).parent / "tracker.safetensors", paths.checkpoint_dir() / "tracker.safetensors"]
     tracker_file = next((f for f in candidates if f.is_file()), None)
     if tracker_file is None:
-        raise FileNotFoundError(f"the tracked execution needs the tracker: neither {candidates[0]} nor {candidates[1]} exists (make it with `interagent track export`)")
+        raise FileNotFoundError(f"the tracked and blended executions need the tracker: neither {candidates[0]} nor {candidates[1]} exists (make it with `interagent track export`)")
     tracker, env_cfg, _ = load_tracker(tracker_file)
     return StateFollower(tracker, env_cfg)
 

@@ -113,11 +113,13 @@ def test_the_tracked_execution_names_what_it_lacks(tmp_path, monkeypatch):
         Controller(c.model, c.norms, c.text_encoder, execution="plan")
     with pytest.raises(ValueError, match="needs the tracker"):
         BatchedController(c.model, c.norms, c.text_encoder, pairs=1, execution="tracked")
+    with pytest.raises(ValueError, match="the blended execution needs the tracker"):
+        Controller(c.model, c.norms, c.text_encoder, execution="blended")
     from interagent.control import follower_beside
 
     assert follower_beside(tmp_path / "inter_dit_sig3.safetensors").tracker is not None  # none beside it: the shipped one
     monkeypatch.setenv("INTERAGENT_CHECKPOINTS", str(tmp_path / "none"))
-    with pytest.raises(FileNotFoundError, match="needs the tracker: neither"):
+    with pytest.raises(FileNotFoundError, match="need the tracker: neither"):
         follower_beside(tmp_path / "inter_dit_sig3.safetensors")
 
 
