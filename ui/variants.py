@@ -20,9 +20,9 @@ TRACKED, BLENDED = "+tracked", "+blended"
 "sig3_dagger+tracked" follows the predicted states; "sig3_dagger+blended" executes the actions
 with the legs' targets pulled towards the tracker's."""
 EXECUTION_SUFFIXES = {TRACKED: "tracked", BLENDED: "blended"}
-FOLLOWED_VARIANTS = ("sig3_act", "sig3", "sig3_dagger")
+FOLLOWED_VARIANTS = ("sig3_act_dagger", "sig3_act", "sig3", "sig3_dagger")
 """The Inter-DiT variants offered with the tracked and blended executions too (where the tracker is shipped)."""
-OPENING = "sig3_act" + BLENDED
+OPENING = "sig3_act_dagger" + BLENDED
 """The variant the studio opens on where it is shipped: of every Inter-DiT variant and
 execution measured on the val texts, the one that acts out the most prompts standing."""
 
