@@ -73,8 +73,8 @@ class Planner:
                  follower=None, temperature: float = 1.0, weights: np.ndarray | None = None):  # fmt: skip
         cfg = model.cfg
         self.follower = follower  # plan_tracking.StateFollower: the tracked or blended execution (targets need the rows' body states)
-        # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); with a follower and none given: tracked
-        self.weights = np.asarray(weights if weights is not None else np.full(C.N_DOF, 1.0 if follower is not None else 0.0), np.float64)
+        # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); none given: the actions alone
+        self.weights = np.zeros(C.N_DOF) if weights is None else np.asarray(weights, np.float64)
         if self.weights.any() and follower is None:
             raise ValueError("the tracker's share of the targets needs the tracker (a plan_tracking.StateFollower)")
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
@@ -260,7 +260,7 @@ class BatchedController:
 
     def step(self) -> None:
         """One control step of every pair."""
-        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if self.execution != "actions" else None)  # (N, 2, 28)
+        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if self.planner.weights.any() else None)  # (N, 2, 28)
         sane = np.isfinite(target).all((1, 2))  # a non-finite sampled window is not executed: its pair is unstable
         target = np.clip(np.where(sane[:, None, None], target, self.ctrl[:, self.ctrl_idx]), self.lo, self.hi)
         self._push()

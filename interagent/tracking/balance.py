@@ -60,11 +60,10 @@ def balance_probe(tracker_file, speeds=SPEEDS, directions=tuple(DIRECTIONS), at_
     out = {"tracker": str(tracker_file), "at_s": at_s, "after_s": after_s, "directions": {}}
     for direction in directions:
         jobs = [Job("(standing)", pushes=[(step, a, v) for a, v in enumerate(shove_velocities(direction, s))]) for s in speeds]
-        rows = [{"mps": float(s), "fell": bool(r["fell"] or r["unstable"]),
-                 "fell_at_s": min([f for f in r["fell_at_step"] if f is not None], default=None)}
-                for s, r in zip(speeds, controller.run(jobs, seconds))]  # fmt: skip
-        for r in rows:
-            r["fell_at_s"] = None if r["fell_at_s"] is None else round(r["fell_at_s"] / C.CONTROL_HZ, 2)
+        rows = []
+        for s, r in zip(speeds, controller.run(jobs, seconds)):
+            first = min((f for f in r["fell_at_step"] if f is not None), default=None)
+            rows.append({"mps": float(s), "fell": bool(r["fell"] or r["unstable"]), "fell_at_s": None if first is None else round(first / C.CONTROL_HZ, 2)})
         survived = 0.0
         for r in sorted(rows, key=lambda r: r["mps"]):
             if r["fell"]:

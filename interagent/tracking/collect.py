@@ -264,11 +264,10 @@ def _driver_planner(path: str, rows: int, execution: str = "actions", follow_sha
     `execution` (with the tracker beside the checkpoint where it is not "actions")."""
     from interagent.batched_control import Planner
     from interagent.control import checkpoint_parts, follower_beside
-    from interagent.plan_tracking import checked_execution, execution_weights
+    from interagent.plan_tracking import execution_weights
 
     model, norms, _, encoder = checkpoint_parts(path)
     follower = follower_beside(path) if execution != "actions" else None
-    checked_execution(execution, follower)
     return Planner(model, norms, encoder, rows, follower=follower, weights=execution_weights(execution, follow_share))
 
 
