@@ -37,6 +37,7 @@ from interagent.control import (
     with_follower,
 )
 from interagent.diffusion import CosineSchedule, sample
+from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.plan_tracking import blend_targets
@@ -78,6 +79,7 @@ class Planner:
         if self.weights.any() and follower is None:
             raise ValueError("the tracker's share of the targets needs the tracker (a plan_tracking.StateFollower)")
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
+        self.net = fused_or_model(model)  # the fast inference path (model/fused.py)
         self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature)
         for k, v in self.settings.items():
             setattr(self, k, v)
@@ -138,9 +140,8 @@ class Planner:
         per = [{k: torch.randn((1, *sh), generator=self.generators[i]) for k, sh in shapes.items()} for i in rows]
         noise = {k: self.temperature * torch.cat([x[k] for x in per]) for k in shapes}  # each row's x_T from its own generator, in the single controller's order
         t1 = time.perf_counter()
-        self.model.explicit_attention(True)
         with torch.inference_mode():
-            x0 = sample(self.model, self.sched, self.text[rows], hist, shapes, steps=self.steps, guidance=self.guidance,
+            x0 = sample(self.net, self.sched, self.text[rows], hist, shapes, steps=self.steps, guidance=self.guidance,
                         inpaint=self._inpaint(rows, step), rescale=self.rescale, guidance_interval=self.guidance_interval, noise=noise)  # fmt: skip
         self.timing["features_s"] += t1 - t0
         self.timing["sampling_s"] += time.perf_counter() - t1

@@ -27,6 +27,7 @@ import torch
 from interagent.diffusion import CosineSchedule, sample
 from interagent.features import state_features
 from interagent.model.config import checked_interval
+from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import (
@@ -49,15 +50,19 @@ DEFAULT_EXECUTE = 2
 
 
 class CompiledModel:
-    """`model` through torch.compile for inference, and `model` itself where compiling (or a
-    compiled call) fails, with a warning. Compiled code is cached on disk by PyTorch, yet tracing
-    the model again takes 66-70 s per process on a loaded two-core machine."""
+    """`model` through torch.compile for inference, and the fast path (model/fused.py) where
+    compiling (or a compiled call) fails, with a warning. Compiled code is cached on disk by
+    PyTorch, yet tracing the model again takes 66-70 s per process on a loaded two-core machine."""
 
     def __init__(self, model):
         self.model, self.compiled, self.failed = model, None, False
+        self.eager = fused_or_model(model)
 
-    def __getattr__(self, name):  # history_cues, cfg, ...: the model's own
+    def __getattr__(self, name):  # cfg, sig_modules, ...: the model's own
         return getattr(self.model, name)
+
+    def history_cues(self, hist: dict):
+        return self.eager.history_cues(hist)  # the fast path's: it starts that path's sampling too
 
     def __call__(self, *args):
         if not self.failed:
@@ -68,7 +73,7 @@ class CompiledModel:
             except Exception as err:  # no compiler here: the same ops, one by one
                 self.failed = True
                 warnings.warn(f"torch.compile failed ({type(err).__name__}: {err}); Inter-DiT runs eagerly", RuntimeWarning)
-        return self.model(*args)
+        return self.eager(*args)
 
 
 @dataclass
@@ -141,7 +146,7 @@ class Controller:
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
         self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
-        self.net = CompiledModel(model) if path == "compiled" else model
+        self.net = CompiledModel(model) if path == "compiled" else fused_or_model(model) if path == "fast" else model
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg = cfg

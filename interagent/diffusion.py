@@ -8,6 +8,7 @@ tensors keyed "p", "e", "a" with shape (B, 2, m, dim), in normalised units.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -86,13 +87,14 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
         hist2 = hist.repeat(2)
     else:
         hist2 = {k: torch.cat([v, v]) for k, v in hist.items()}
+    text2 = torch.cat([text, torch.zeros_like(text)])  # the guided batch: with the text, then without
     for i, t in enumerate(ts):
         tt = t.repeat(b)
         level = float(t) / max(sched.timesteps - 1, 1)
         if guidance == 1.0 or not guidance_interval[0] <= level <= guidance_interval[1]:
             x0 = model(x, tt, text, hist)
         else:
-            both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), torch.cat([text, torch.zeros_like(text)]), hist2)
+            both = model({k: torch.cat([v, v]) for k, v in x.items()}, tt.repeat(2), text2, hist2)
             x0 = {k: v[b:] + guidance * (v[:b] - v[b:]) for k, v in both.items()}
             if rescale:
                 x0 = {k: guidance_rescale(x0[k], both[k][:b], rescale) for k in x0}
@@ -100,6 +102,8 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
             x0 = inpaint(x0)
         if i == len(ts) - 1:
             return x0
-        ab, ab_next = sched.ab(t), sched.ab(ts[i + 1])
-        x = {k: ab_next.sqrt() * x0[k] + (1 - ab_next).sqrt() * (x[k] - ab.sqrt() * x0[k]) / (1 - ab).sqrt() for k in x}
+        # DDIM (eta 0): x_next = sqrt(ab') x0 + sqrt(1 - ab') eps, eps = (x - sqrt(ab) x0) / sqrt(1 - ab)
+        ab, ab_next = float(sched.ab(t)), float(sched.ab(ts[i + 1]))
+        keep = math.sqrt((1 - ab_next) / (1 - ab))
+        x = {k: torch.add(x[k] * keep, x0[k], alpha=math.sqrt(ab_next) - keep * math.sqrt(ab)) for k in x}
     return x0

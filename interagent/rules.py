@@ -68,9 +68,10 @@ MAX_SAMPLE_STEPS = 1000
 INFERENCE_PATHS = ("reference", "fast", "compiled")
 """How the controller runs the model, the same numbers to float tolerance: "reference"
 (autograd off with torch.no_grad, SDPA attention, the history's keys and values recomputed in
-every denoising step), "fast" (torch.inference_mode, attention written out, the history's
-keys and values once per sampling) and "compiled" (fast, through torch.compile with its C++
-wrapper and frozen weights; eager where compiling fails)."""
+every denoising step), "fast" (model/fused.py: torch.inference_mode, the streams stacked, the
+linear maps folded together, attention written out, the history's keys and values and each
+step's condition computed once) and "compiled" (the model through torch.compile with its C++
+wrapper and frozen weights; the fast path where compiling fails)."""
 EXECUTIONS = ("actions", "tracked", "blended")
 """How a sampled window drives the pair: its actions as PD targets (the paper), its predicted
 states followed by the tracker, or its actions with the legs' targets pulled towards the

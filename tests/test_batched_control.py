@@ -134,8 +134,8 @@ def test_warming_up_compiles_both_call_shapes_and_leaves_the_episode_as_it_was(m
     c = Controller(base.model, base.norms, base.text_encoder, execute=2, seed=5, path="compiled")
     c.warm_up()
     assert set(shapes) == {1, 2} and not c.episode.qpos and c.step_count == 0  # compiled for guidance 1 and for the guided pair
-    run_episode(c, "two people shake hands.", 0.5)
-    np.testing.assert_array_equal(np.asarray(c.episode.actions), np.asarray(_episode("fast").episode.actions))
+    run_episode(c, "two people shake hands.", 0.5)  # the model compiled, against the fast path's folded weights
+    np.testing.assert_allclose(np.asarray(c.episode.actions), np.asarray(_episode("fast").episode.actions), atol=1e-5)
     fast = Controller(base.model, base.norms, base.text_encoder, path="fast")
     fast.warm_up()  # nothing to warm
     assert fast.plan == [] and not fast.episode.qpos
