@@ -29,7 +29,6 @@ from interagent.control import (
     checkpoint_parts,
     decode_actions,
     decode_states,
-    history_window,
     pin_overwrite,
     replay_window,  # fmt: skip
     sampling_settings,
@@ -37,6 +36,7 @@ from interagent.control import (
     with_follower,
 )
 from interagent.diffusion import CosineSchedule, sample
+from interagent.features import state_features
 from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
@@ -67,7 +67,11 @@ class Planner:
     BatchedController, and the closed-loop data of `tracking.collect`).
 
     The rings share one write position, so a row that starts again (`reset_rows`) fills its
-    whole ring with its first state, as the single controller's fresh buffer does."""
+    whole ring with its first state, as the single controller's fresh buffer does. Beside the
+    states the rings keep each frame's normalised features, computed when a sampling first
+    reads the frame: a frame's features are its own (the history's 16 frames are each read by
+    many samplings), so a sampling computes those of the frames remembered since the last one,
+    all rows in one call, not all 16 of every row."""
 
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
@@ -87,6 +91,8 @@ class Planner:
         self.offsets = np.array(cfg.history_offsets())
         self.hist_q = np.zeros((rows, cfg.history, 2, C.QPOS_PER_AGENT))
         self.hist_v = np.zeros((rows, cfg.history, 2, C.QVEL_PER_AGENT))
+        self.feats = {"p": np.zeros((rows, cfg.history, 2, C.PROPRIO_DIM), np.float32), "e": np.zeros((rows, cfg.history, 2, cfg.extero_dim), np.float32)}
+        self.featured = np.zeros((rows, cfg.history), bool)  # per row and slot: its features are the slot's state's
         self.slot = 0  # the rings' newest frame
         self.frames = np.zeros(rows, np.int64)  # per row, states remembered since it started: the prompt's clock in frames
         self.text = torch.zeros(rows, cfg.text_dim)
@@ -102,6 +108,10 @@ class Planner:
         ids = np.asarray(ids)
         self.hist_q[ids] = np.asarray(qpos)[:, None]
         self.hist_v[ids] = np.asarray(qvel)[:, None]
+        first = state_features(np.asarray(qpos)[None], np.asarray(qvel)[None], self.cfg.extero)  # the first state's features fill the rings too
+        for key, v in first.items():
+            self.feats[key][ids] = self.norms[key].normalize(v[0]).numpy()[:, None]
+        self.featured[ids] = True
         self.text[ids] = self.text_encoder.encode([t.strip() for t in texts]).float()
         for i, seed, pin in zip(ids, seeds, pins or [None] * len(ids)):
             self.generators[i].manual_seed(int(seed))
@@ -113,6 +123,7 @@ class Planner:
         """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""
         self.slot = (self.slot + 1) % self.cfg.history
         self.hist_q[:, self.slot], self.hist_v[:, self.slot] = qpos, qvel
+        self.featured[:, self.slot] = False
         self.frames += 1
 
     def targets(self, ids, step: int, me=None) -> np.ndarray:
@@ -134,8 +145,7 @@ class Planner:
 
     def _sample(self, rows: np.ndarray, step: int) -> None:
         t0 = time.perf_counter()
-        slots = (self.slot + self.offsets) % self.cfg.history  # offsets <= 0 from the newest frame
-        hist = history_window(self.hist_q[rows][:, slots], self.hist_v[rows][:, slots], self.cfg, self.norms, self.frames[rows] / C.CONTROL_HZ)
+        hist = self._history(rows)
         shapes = window_shapes(self.cfg)
         per = [{k: torch.randn((1, *sh), generator=self.generators[i]) for k, sh in shapes.items()} for i in rows]
         noise = {k: self.temperature * torch.cat([x[k] for x in per]) for k in shapes}  # each row's x_T from its own generator, in the single controller's order
@@ -151,6 +161,21 @@ class Planner:
         actions = decode_actions(x0["a"], self.norms, self.cfg, self.hist_q[rows, self.slot])  # (k, 2, m, 28)
         self.plan[rows] = actions[:, :, : self.execute].transpose(0, 2, 1, 3)
         self.plan_pos[rows] = 0
+
+    def _history(self, rows: np.ndarray) -> dict:
+        """The rows' history window, as `control.history_window` computes it from their states."""
+        slots = (self.slot + self.offsets) % self.cfg.history  # offsets <= 0 from the newest frame
+        r, k = np.nonzero(~self.featured[rows[:, None], slots])
+        if len(r):  # the frames no sampling has read yet, every row's in one call
+            rr, ss = rows[r], slots[k]
+            feats = state_features(self.hist_q[rr, ss][None], self.hist_v[rr, ss][None], self.cfg.extero)
+            for key, v in feats.items():
+                self.feats[key][rr, ss] = self.norms[key].normalize(v[0]).numpy()
+            self.featured[rr, ss] = True
+        hist = {key: torch.from_numpy(np.ascontiguousarray(f[rows[:, None], slots].transpose(0, 2, 1, 3))) for key, f in self.feats.items()}
+        if self.cfg.clock_s > 0:
+            hist["clock"] = torch.from_numpy((self.frames[rows] / C.CONTROL_HZ).astype(np.float32))
+        return hist
 
     def _inpaint(self, rows: np.ndarray, step: int):
         pins = [self.pins[i] for i in rows]
