@@ -251,7 +251,8 @@ class Controller:
         hist = self._history_features()
         t1 = time.perf_counter()
         reference = self.path == "reference"
-        self.model.explicit_attention(not reference)
+        if self.path != "fast":  # the fast path writes its attention out itself
+            self.model.explicit_attention(not reference)
         shapes = window_shapes(self.cfg)
         noise = {k: self.temperature * torch.randn((1, *s), generator=self.generator) for k, s in shapes.items()}  # x_T, as `sample` draws it
         with torch.no_grad() if reference else torch.inference_mode():

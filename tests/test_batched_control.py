@@ -150,3 +150,30 @@ def test_bench_control_prints_every_path_and_the_batch(capsys):
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {"reference", "fast", "fast_speedup_per_step", "batched"} <= set(res) and res["width"] == 32 and not res["trained_checkpoint"]
     assert res["fast"]["ms_per_denoise_step"] > 0 and res["batched"]["pairs"] == 2 and res["batched"]["sim_s_per_wall_s"] > 0
+
+
+def test_the_planners_feature_rings_give_the_history_window_of_the_states(monkeypatch):
+    import interagent.batched_control as bc
+    from interagent.control import history_window
+
+    computed = []  # frames whose features each call computes
+    real = bc.state_features
+    monkeypatch.setattr(bc, "state_features", lambda q, v, kind: computed.append(q.shape[1]) or real(q, v, kind))
+    b = _batched(3)
+    b.reset([Job("two people shake hands.", 1.0, s) for s in range(3)])
+    p = b.planner
+    for step in range(40):
+        if step == 17:  # a row that starts again mid-way refills its ring with its first state
+            q, v = b._state()
+            p.reset_rows([1], q[1:2], v[1:2], ["one person waves."], [9])
+        b.step()
+    rows = np.array([0, 2, 1])
+    slots = (p.slot + p.offsets) % p.cfg.history
+    want = history_window(p.hist_q[rows][:, slots], p.hist_v[rows][:, slots], p.cfg, p.norms, p.frames[rows] / 30)
+    during = list(computed)
+    got = p._history(rows)
+    assert set(got) == set(want)
+    for k in want:
+        torch.testing.assert_close(got[k], want[k].float(), atol=1e-6, rtol=1e-6)
+    # the first states, then per sampling only the frames remembered since the last (not 16 per row)
+    assert during[0] == 3 and max(during[1:]) <= 3 * b.execute and len(during) >= 15

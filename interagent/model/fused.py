@@ -53,6 +53,7 @@ class FusedInterDiT:
         if not self.supports(model.cfg):
             raise ValueError("the fused Inter-DiT folds the input layout of IG attention only (sig_layout 'input')")
         self.model, self.cfg = model, model.cfg
+        self._params = list(model.parameters())  # changed in place (an optimiser step, load_state_dict): folded again
         self._versions = None
         self._t_embed: dict[int, torch.Tensor] = {}
         self._cond: dict = {}
@@ -63,7 +64,7 @@ class FusedInterDiT:
 
     # ---- folding -----------------------------------------------------------------------
     def _params_version(self) -> tuple:
-        return tuple((p.data_ptr(), p._version) for p in self.model.parameters())
+        return tuple((p.data_ptr(), p._version) for p in self._params)
 
     @torch.no_grad()
     def fold(self) -> None:
