@@ -249,6 +249,14 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     still = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert pushed["push"] == {"mps": 0.6, "at_s": 0.1, "agent": 0} and still["push"] is None
     assert [e["extent_rad"] for e in pushed["episodes_detail"]] != [e["extent_rad"] for e in still["episodes_detail"]]
+    # several sampling seeds pooled, two worker processes: each seed's episodes are its own run's
+    assert main([*common, "--kinds", "hug", "--seconds", "0.3", "--seed", "3"]) == 0
+    three = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main([*common, "--kinds", "hug", "--seconds", "0.3", "--seeds", "0", "3", "--workers", "2"]) == 0
+    pooled = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert pooled["seeds"] == [0, 3] and pooled["episodes"] == 2 * still["episodes"] and [p["seed"] for p in pooled["per_seed"]] == [0, 3]
+    for seed, alone in ((0, still), (3, three)):
+        assert [e["extent_rad"] for e in pooled["episodes_detail"] if e["seed"] == seed] == [e["extent_rad"] for e in alone["episodes_detail"]]
 
 
 def test_a_push_of_the_evaluation_is_one_sideways_shove_of_agent_0():
@@ -269,3 +277,22 @@ def test_the_prompts_clock_counts_control_steps_and_restarts_with_a_new_prompt()
     assert c._history_features()["clock"].item() == 0.0
     c.reset()
     assert c.step_count == 0 and c._history_features()["clock"].item() == 0.0
+
+
+def test_pooled_seeds_summarise_every_episode_and_give_each_seeds_rates():
+    from interagent.evaluation.closed_loop import pooled_seeds, summarise
+
+    def episode(kind, acted, fell):
+        return {"kind": kind, "acted_out": acted, "acted_out_and_standing": acted and not fell, "fell": fell, "unstable": False, "fell_at_s": 1.0 if fell else None,
+                **dict.fromkeys(("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm"), 1.0)}  # fmt: skip
+
+    runs = [[episode("hug", True, False), episode("wave", False, True)], [episode("hug", True, True), episode("wave", True, False)]]
+    results = [{"texts": "val", "guidance": 1.0, **summarise(r), "episodes_detail": r} for r in runs]
+    pooled = pooled_seeds(results, [4, 9])
+    assert pooled["per_seed"] == [{"seed": 4, "acted_out_and_standing": 0.5, "acted_out": 0.5, "no_fall_rate": 0.5},
+                                  {"seed": 9, "acted_out_and_standing": 0.5, "acted_out": 1.0, "no_fall_rate": 0.5}]  # fmt: skip
+    assert pooled["acted_out"] == 0.75 and pooled["seed_range"]["acted_out"] == [0.5, 1.0] and pooled["episodes"] == 4
+    assert pooled["per_kind"]["hug"] == {"episodes": 2, "acted_out_and_standing": 0.5, "acted_out": 1.0, "no_fall_rate": 0.5}
+    assert pooled["texts"] == "val" and pooled["guidance"] == 1.0 and {e["seed"] for e in pooled["episodes_detail"]} == {4, 9}
+    with pytest.raises(ValueError, match="one result per seed"):
+        pooled_seeds(results, [4])

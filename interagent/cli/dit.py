@@ -47,10 +47,40 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
 
     from interagent.evaluation.closed_loop import evaluate_closed_loop
 
+    if args.seeds:
+        return {"variant": args.variant, **_eval_seeds(args)}
     torch.set_num_threads(args.threads)
     res = evaluate_closed_loop(lambda pairs: build_controller(args, pairs=pairs), args.texts, args.kinds, args.limit, args.seconds, args.start_gap,
                                args.pairs, seed=args.seed, progress=not args.json, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
     return {"variant": args.variant, **res}
+
+
+def _eval_one_seed(args: argparse.Namespace, seed: int) -> dict:
+    """`dit eval` with one sampling seed (a worker process's job)."""
+    import torch
+
+    from interagent.evaluation.closed_loop import evaluate_closed_loop
+
+    torch.set_num_threads(args.threads)
+    return evaluate_closed_loop(lambda pairs: build_controller(args, pairs=pairs), args.texts, args.kinds, args.limit, args.seconds, args.start_gap,
+                                args.pairs, seed=seed, progress=False, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
+
+
+def _eval_seeds(args: argparse.Namespace) -> dict:
+    """The same episodes with every seed of --seeds, --workers processes at a time (each with
+    --threads threads): the seeds pooled (`closed_loop.pooled_seeds`)."""
+    import multiprocessing
+    from functools import partial
+
+    from interagent.evaluation.closed_loop import pooled_seeds
+
+    seeds = list(dict.fromkeys(args.seeds))
+    if args.workers > 1 and len(seeds) > 1:
+        with multiprocessing.get_context("spawn").Pool(min(args.workers, len(seeds))) as pool:  # spawned: no torch threads forked
+            results = pool.map(partial(_eval_one_seed, args), seeds)
+    else:
+        results = [_eval_one_seed(args, s) for s in seeds]
+    return pooled_seeds(results, seeds)
 
 
 def cmd_dit_probe(args: argparse.Namespace) -> dict:
@@ -135,6 +165,9 @@ def add_dit_commands(dit) -> None:
     sp.add_argument("--push", type=flags.finite_float(0.0, 3.0, unit="m/s"), default=0.0,
                     help="shove agent 0 sideways at this speed in every episode (0.6: half the studio's push; 0: none)")
     sp.add_argument("--push-at", type=flags.episode_span, default=2.0, help="seconds into the episode of the shove")
+    sp.add_argument("--seeds", type=flags.seed, nargs="+", default=None,
+                    help="run the episodes once per sampling seed and pool them (the mean, the spread and the pooled per-kind rates; instead of --seed)")
+    sp.add_argument("--workers", type=flags.count, default=1, help="with --seeds: processes, a seed each at a time")
 
     sp = add_command(dit, "probe", cmd_dit_probe, "teacher-forced action error on recorded rollouts (offline, quick)")
     control_args(sp)

@@ -144,3 +144,18 @@ def summarise(per: list[dict]) -> dict:
                          "no_fall_rate": round(1 - float(np.mean([bool(r["fell"] or r["unstable"]) for r in v])), 3)}
                      for k, v in sorted(kinds.items())},  # fmt: skip
     }
+
+
+def pooled_seeds(results: list[dict], seeds: list[int]) -> dict:
+    """`evaluate_closed_loop` results of the same episodes with different sampling seeds as one:
+    every episode of every seed summarised together (`summarise`: the overall and per-kind
+    rates), each seed's headline rates, and their mean and range (51 val episodes move acted out
+    and standing by up to 0.15 between seeds: rank models on several)."""
+    if not results or len(results) != len(seeds):
+        raise ValueError("one result per seed is needed")
+    heads = ("acted_out_and_standing", "acted_out", "no_fall_rate")
+    per_seed = [{"seed": s, **{k: r[k] for k in heads}} for s, r in zip(seeds, results)]
+    episodes = [dict(e, seed=s) for s, r in zip(seeds, results) for e in r["episodes_detail"]]
+    settings = {k: v for k, v in results[0].items() if k not in ("episodes_detail", "per_kind", "episodes") and not k.startswith(("mean_", "acted", "no_fall", "fall"))}
+    spread = {k: [min(p[k] for p in per_seed), max(p[k] for p in per_seed)] for k in heads}
+    return {**settings, "seeds": seeds, "per_seed": per_seed, "seed_range": spread, **summarise(episodes), "episodes_detail": episodes}
