@@ -325,10 +325,12 @@ def test_a_tiny_model_overfits_a_tiny_dataset():
 
 
 def test_named_configs():
-    assert {"paper", "cpu", "sig3", "fig1", "fig2", "fig3", "rs3"} <= set(config_names())
+    assert {"paper", "cpu", "wide", "sig3", "fig1", "fig2", "fig3", "rs3"} <= set(config_names())
     paper = named_config("paper")
     assert (paper.depth, paper.width, paper.horizon, paper.history, paper.history_tokens) == (4, 768, 4, 364, 16)
     assert named_config("paper-fig2").streams == 2 and named_config("fig2").width == named_config("cpu").width
+    wide = named_config("wide-sig3")
+    assert (wide.depth, wide.width, wide.heads, wide.extero) == (2, 192, 6, "sig") and wide.width % wide.heads == 0
     with pytest.raises(KeyError, match="variants"):
         named_config("nope")
     assert paper.history_offsets()[:2] == [-363, -333] and paper.history_offsets()[-4:] == [-3, -2, -1, 0]

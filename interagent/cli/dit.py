@@ -193,7 +193,7 @@ def add_dit_commands(dit) -> None:
 
 def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--variant", default="sig3", help="sig3, fig3, fig2, fig1, rs3, ... (see model/config.py)")
-    sp.add_argument("--base", default="cpu", help="cpu or paper (GPU) size")
+    sp.add_argument("--base", default="cpu", help="cpu, wide (width 192, still real time on one core) or paper (GPU) size")
     sp.add_argument("--rollouts", nargs="+", default=None, help="rollout folders, pooled (default: data/rollouts/v2)")
     sp.add_argument("--run", default=None, help="run folder (default: runs/dit_<variant>); an existing one is resumed")
     sp.add_argument("--hold-weight", type=flags.share, default=None,

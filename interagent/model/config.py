@@ -132,6 +132,8 @@ _BASES = {
     "paper": InterDiTConfig(),
     # Sized for two CPU cores: trains to a useful model in a few hours, runs the studio live.
     "cpu": InterDiTConfig(depth=2, width=128, heads=4, sig_heads=4, mlp_ratio=2.0),
+    # The widest that the fast path still runs at real time on one core (1.1 times, width 192).
+    "wide": InterDiTConfig(depth=2, width=192, heads=6, sig_heads=4, mlp_ratio=2.0),
 }
 _VARIANTS = {
     "sig3": dict(extero="sig", streams=3),
@@ -155,7 +157,7 @@ _VARIANTS = {
 
 
 def named_config(name: str) -> InterDiTConfig:
-    """"cpu", "paper", or "<base>-<variant>" / "<variant>" (on the cpu base), e.g. "paper-fig2"."""
+    """"cpu", "wide", "paper", or "<base>-<variant>" / "<variant>" (on the cpu base), e.g. "paper-fig2"."""
     base, _, variant = name.partition("-") if "-" in name else (("cpu", "", name) if name in _VARIANTS else (name, "", ""))
     if base not in _BASES:
         raise KeyError(f"unknown Inter-DiT config {name!r}; bases: {', '.join(_BASES)}; variants: {', '.join(_VARIANTS)}")
