@@ -27,7 +27,7 @@ import torch
 from interagent.diffusion import CosineSchedule, sample
 from interagent.features import state_features
 from interagent.model.config import checked_interval
-from interagent.model.fused import fused_or_model
+from interagent.model.fused import FusedInterDiT, fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import (
@@ -251,7 +251,7 @@ class Controller:
         hist = self._history_features()
         t1 = time.perf_counter()
         reference = self.path == "reference"
-        if self.path != "fast":  # the fast path writes its attention out itself
+        if not isinstance(self.net, FusedInterDiT):  # the fused model writes its attention out itself
             self.model.explicit_attention(not reference)
         shapes = window_shapes(self.cfg)
         noise = {k: self.temperature * torch.randn((1, *s), generator=self.generator) for k, s in shapes.items()}  # x_T, as `sample` draws it
