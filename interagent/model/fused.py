@@ -56,7 +56,6 @@ class FusedInterDiT:
         self._params = list(model.parameters())  # changed in place (an optimiser step, load_state_dict): folded again
         self._versions = None
         self._t_embed: dict[int, torch.Tensor] = {}
-        self._steps_seen: dict[int, list[int]] = {}  # per batch size, the timesteps it has sampled at
         self._cond: dict = {}
         self.fold()
 
@@ -153,54 +152,35 @@ class FusedInterDiT:
         return self.model.history_cues(hist)
 
     def _condition(self, t: torch.Tensor, text: torch.Tensor, cues: HistoryCues) -> dict:
-        """Everything of one denoising step that the noisy window does not change, per sample.
-        On the first step of a sampling it is computed for every timestep this batch size has
-        sampled at before too, in one product (a sampling's timesteps are the last one's)."""
-        step, b = int(t[0]), text.shape[0]
-        key = (step, b, text.data_ptr())
+        """Everything of one denoising step that the noisy window does not change, per sample."""
+        key = (int(t[0]), text.shape[0], text.data_ptr())
         got = self._cond.get(key)
         if got is not None:
             return got
-        seen = self._steps_seen.setdefault(b, [])
-        if step not in seen:
-            seen.append(step)
-            del seen[: max(0, len(seen) - 64)]
-        steps = [step] + [s for s in seen if s != step and (s, b, text.data_ptr()) not in self._cond]
-        for s, got in zip(steps, self._conditions(steps, text, cues)):
-            self._cond[(s, b, text.data_ptr())] = got
-        return self._cond[key]
-
-    def _conditions(self, steps: list[int], text: torch.Tensor, cues: HistoryCues) -> list[dict]:
-        """`_condition` of the timesteps `steps` (T of them) for one batch of texts."""
         m, S, d = self.model, len(self.model.groups), self.cfg.width
-        new = [s for s in steps if s not in self._t_embed]
-        if new:
-            for s, e in zip(new, m.t_embed(torch.tensor(new))):
-                self._t_embed[s] = e
+        step = int(t[0])
+        if step not in self._t_embed:
+            self._t_embed[step] = m.t_embed(t[:1])
         text_key = (text.shape[0], text.data_ptr())
         if text_key not in self._cond:
             self._cond[text_key] = m.text_embed(text)
-        c = self._cond[text_key][None] + torch.stack([self._t_embed[s] for s in steps])[:, None]  # (T, B, d)
+        c = self._cond[text_key] + self._t_embed[step]  # (B, d)
         if cues.clock is not None:
             c = c + cues.clock
-        n, b = c.shape[:2]
-        mods = torch.addmm(self.mod_b, F.silu(c).view(n * b, d), self.mod_w).view(n, b, -1)  # (T, B, total)
+        b = c.shape[0]
+        mods = torch.addmm(self.mod_b, F.silu(c), self.mod_w)  # (B, total)
         per_block = S * 9 * d
-        blocks = []
+        got = {"blocks": [], "c": c}
         for i in range(len(self.blocks)):
-            # (T, 9, S, B, d): shift, 1 + scale, gate of fusion, context and feed-forward
-            blocks.append(mods[:, :, i * per_block : (i + 1) * per_block].view(n, b, S, 9, d).permute(0, 3, 2, 1, 4).contiguous())
-        final = mods[:, :, len(self.blocks) * per_block :].view(n, b, S, 2, d).permute(0, 3, 2, 1, 4).contiguous()
-        sig_q = None
+            # (9, S, B, 1, 1, d): shift, 1 + scale, gate of fusion, context and feed-forward
+            x = mods[:, i * per_block : (i + 1) * per_block].view(b, S, 9, d).permute(2, 1, 0, 3)
+            got["blocks"].append(x.contiguous().view(9, S, b, 1, 1, d))
+        x = mods[:, len(self.blocks) * per_block :].view(b, S, 2, d).permute(2, 1, 0, 3)
+        got["final"] = x.contiguous().view(2, S, b, 1, 1, d)
         if self.sig is not None:
-            sig_q = (self.sig["qk_q"][None, None] + (c @ self.sig["qk_w"])[:, :, None]).view(n, b, 1, -1, self.sig["module"].heads, 4).transpose(3, 4)
-        out = []
-        for k in range(n):
-            got = {"c": c[k], "blocks": [x[k].view(9, S, b, 1, 1, d) for x in blocks], "final": final[k].view(2, S, b, 1, 1, d)}
-            if sig_q is not None:
-                got["sig_q"] = sig_q[k]
-            out.append(got)
-        return out
+            got["sig_q"] = (self.sig["qk_q"][None] + (c @ self.sig["qk_w"])[:, None]).view(b, 1, -1, self.sig["module"].heads, 4).transpose(2, 3)
+        self._cond[key] = got
+        return got
 
     def _window_edges(self, e: torch.Tensor, cond: dict) -> torch.Tensor:
         """The window's exteroception (B, 2, m, E) -> its stream's tokens (B, 2, m, d)."""
