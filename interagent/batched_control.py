@@ -29,6 +29,7 @@ from interagent.control import (
     checkpoint_parts,
     decode_actions,
     decode_states,
+    normalised_features,
     pin_overwrite,
     replay_window,  # fmt: skip
     sampling_settings,
@@ -36,7 +37,6 @@ from interagent.control import (
     with_follower,
 )
 from interagent.diffusion import CosineSchedule, sample
-from interagent.features import state_features
 from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
@@ -108,9 +108,9 @@ class Planner:
         ids = np.asarray(ids)
         self.hist_q[ids] = np.asarray(qpos)[:, None]
         self.hist_v[ids] = np.asarray(qvel)[:, None]
-        first = state_features(np.asarray(qpos)[None], np.asarray(qvel)[None], self.cfg.extero)  # the first state's features fill the rings too
+        first = normalised_features(np.asarray(qpos), np.asarray(qvel), self.cfg, self.norms)  # the first state's features fill the rings too
         for key, v in first.items():
-            self.feats[key][ids] = self.norms[key].normalize(v[0]).numpy()[:, None]
+            self.feats[key][ids] = v.numpy()[:, None]
         self.featured[ids] = True
         self.text[ids] = self.text_encoder.encode([t.strip() for t in texts]).float()
         for i, seed, pin in zip(ids, seeds, pins or [None] * len(ids)):
@@ -168,9 +168,8 @@ class Planner:
         r, k = np.nonzero(~self.featured[rows[:, None], slots])
         if len(r):  # the frames no sampling has read yet, every row's in one call
             rr, ss = rows[r], slots[k]
-            feats = state_features(self.hist_q[rr, ss][None], self.hist_v[rr, ss][None], self.cfg.extero)
-            for key, v in feats.items():
-                self.feats[key][rr, ss] = self.norms[key].normalize(v[0]).numpy()
+            for key, v in normalised_features(self.hist_q[rr, ss], self.hist_v[rr, ss], self.cfg, self.norms).items():
+                self.feats[key][rr, ss] = v.numpy()
             self.featured[rr, ss] = True
         hist = {key: torch.from_numpy(np.ascontiguousarray(f[rows[:, None], slots].transpose(0, 2, 1, 3))) for key, f in self.feats.items()}
         if self.cfg.clock_s > 0:

@@ -416,12 +416,17 @@ def window_shapes(cfg) -> dict[str, tuple]:
     return {"p": (2, cfg.horizon, C.PROPRIO_DIM), "e": (2, cfg.horizon, cfg.extero_dim), "a": (2, cfg.horizon, C.ACTION_DIM)}
 
 
+def normalised_features(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict) -> dict[str, torch.Tensor]:
+    """Raw states (..., 2, 35) / (..., 2, 34) -> the model's normalised features {"p": (..., 2, 223),
+    "e": (..., 2, E)}: each frame's are its own."""
+    return {k: norms[k].normalize(v) for k, v in state_features(qpos, qvel, cfg.extero).items()}
+
+
 def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict, clock=0.0) -> dict:
     """History frames qpos (B, L, 2, 35) / qvel (B, L, 2, 34) -> the model's normalised
     history {"p": (B, 2, L, 223), "e": (B, 2, L, E)}, and for a model with the prompt's clock
     "clock" (B,): `clock`, the seconds since the prompt began (a number or one per row)."""
-    feats = state_features(qpos, qvel, cfg.extero)  # (B, L, 2, ·)
-    hist = {k: norms[k].normalize(v).transpose(1, 2) for k, v in feats.items()}
+    hist = {k: v.transpose(1, 2) for k, v in normalised_features(qpos, qvel, cfg, norms).items()}  # (B, L, 2, ·) -> (B, 2, L, ·)
     if cfg.clock_s > 0:
         hist["clock"] = torch.as_tensor(np.broadcast_to(np.asarray(clock, np.float32), (qpos.shape[0],)).copy())
     return hist

@@ -153,12 +153,12 @@ def test_bench_control_prints_every_path_and_the_batch(capsys):
 
 
 def test_the_planners_feature_rings_give_the_history_window_of_the_states(monkeypatch):
-    import interagent.batched_control as bc
+    import interagent.control as control
     from interagent.control import history_window
 
     computed = []  # frames whose features each call computes
-    real = bc.state_features
-    monkeypatch.setattr(bc, "state_features", lambda q, v, kind: computed.append(q.shape[1]) or real(q, v, kind))
+    real = control.state_features
+    monkeypatch.setattr(control, "state_features", lambda q, v, kind: computed.append(q.shape[0]) or real(q, v, kind))
     b = _batched(3)
     b.reset([Job("two people shake hands.", 1.0, s) for s in range(3)])
     p = b.planner
@@ -167,10 +167,10 @@ def test_the_planners_feature_rings_give_the_history_window_of_the_states(monkey
             q, v = b._state()
             p.reset_rows([1], q[1:2], v[1:2], ["one person waves."], [9])
         b.step()
+    during = list(computed)
     rows = np.array([0, 2, 1])
     slots = (p.slot + p.offsets) % p.cfg.history
     want = history_window(p.hist_q[rows][:, slots], p.hist_v[rows][:, slots], p.cfg, p.norms, p.frames[rows] / 30)
-    during = list(computed)
     got = p._history(rows)
     assert set(got) == set(want)
     for k in want:

@@ -43,27 +43,19 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     """Episodes from the standing start for each held-out (or training) text: acted out and
     standing (the kind's interaction test passes and nobody falls), overall and per kind, the
     fall rate, physical metrics and how much the pair moves against the library's clips."""
-    import torch
-
-    from interagent.evaluation.closed_loop import evaluate_closed_loop
-
-    if args.seeds:
-        return {"variant": args.variant, **_eval_seeds(args)}
-    torch.set_num_threads(args.threads)
-    res = evaluate_closed_loop(lambda pairs: build_controller(args, pairs=pairs), args.texts, args.kinds, args.limit, args.seconds, args.start_gap,
-                               args.pairs, seed=args.seed, progress=not args.json, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
+    res = _eval_seeds(args) if args.seeds else _eval_one_seed(args, args.seed, progress=not args.json)
     return {"variant": args.variant, **res}
 
 
-def _eval_one_seed(args: argparse.Namespace, seed: int) -> dict:
-    """`dit eval` with one sampling seed (a worker process's job)."""
+def _eval_one_seed(args: argparse.Namespace, seed: int, progress: bool = False) -> dict:
+    """`dit eval` with one sampling seed (also a worker process's job for --seeds)."""
     import torch
 
     from interagent.evaluation.closed_loop import evaluate_closed_loop
 
     torch.set_num_threads(args.threads)
     return evaluate_closed_loop(lambda pairs: build_controller(args, pairs=pairs), args.texts, args.kinds, args.limit, args.seconds, args.start_gap,
-                                args.pairs, seed=seed, progress=False, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
+                                args.pairs, seed=seed, progress=progress, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
 
 
 def _eval_seeds(args: argparse.Namespace) -> dict:

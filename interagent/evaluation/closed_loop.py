@@ -156,6 +156,7 @@ def pooled_seeds(results: list[dict], seeds: list[int]) -> dict:
     heads = ("acted_out_and_standing", "acted_out", "no_fall_rate")
     per_seed = [{"seed": s, **{k: r[k] for k in heads}} for s, r in zip(seeds, results)]
     episodes = [dict(e, seed=s) for s, r in zip(seeds, results) for e in r["episodes_detail"]]
-    settings = {k: v for k, v in results[0].items() if k not in ("episodes_detail", "per_kind", "episodes") and not k.startswith(("mean_", "acted", "no_fall", "fall"))}
+    pooled = summarise(episodes)
+    settings = {k: v for k, v in results[0].items() if k not in pooled and k != "episodes_detail"}  # the run's settings: what is not a rate
     spread = {k: [min(p[k] for p in per_seed), max(p[k] for p in per_seed)] for k in heads}
-    return {**settings, "seeds": seeds, "per_seed": per_seed, "seed_range": spread, **summarise(episodes), "episodes_detail": episodes}
+    return {**settings, "seeds": seeds, "per_seed": per_seed, "seed_range": spread, **pooled, "episodes_detail": episodes}

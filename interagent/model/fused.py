@@ -90,7 +90,7 @@ class FusedInterDiT:
             f["fo_b"] = torch.stack([(w @ bo + b).float() for w, b in zip(ws, bs)])[:, None]
             n_hist = len(block.hist_kinds)
             f["cues"] = []
-            for k, cue in enumerate(block.cues):
+            for cue in block.cues:
                 wq, bq = dbl(cue.q)
                 wo, bo = dbl(cue.out)
                 f["cues"].append((_t(wq * scale), (bq * scale).float(), _t(wo), bo.float()))
@@ -153,12 +153,12 @@ class FusedInterDiT:
 
     def _condition(self, t: torch.Tensor, text: torch.Tensor, cues: HistoryCues) -> dict:
         """Everything of one denoising step that the noisy window does not change, per sample."""
-        key = (int(t[0]), text.shape[0], text.data_ptr())
+        step = int(t[0])
+        key = (step, text.shape[0], text.data_ptr())
         got = self._cond.get(key)
         if got is not None:
             return got
         m, S, d = self.model, len(self.model.groups), self.cfg.width
-        step = int(t[0])
         if step not in self._t_embed:
             self._t_embed[step] = m.t_embed(t[:1])
         text_key = (text.shape[0], text.data_ptr())
