@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--motions", metavar="PATH", help="a motion library folder, or clip .npz file(s)")
     parser.add_argument("--checkpoints", metavar="DIR", help="folder of inter_dit_<variant>.safetensors (default: checkpoints/)")
     parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads for sampling (default 1: the model's many small operations gain little from a second thread, "
+                        help="torch threads for sampling, in each live run's process (default 1: the model's many small operations gain little from a second thread, "
                         "which then fights the page server and any other process for the cores)")  # fmt: skip
     parser.add_argument("--inference", choices=INFERENCE_PATHS, default="fast",
                         help="how Inter-DiT runs: fast (the default: eager), compiled (about 1.35x faster once compiled, but each variant "
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     import torch
 
     torch.set_num_threads(args.threads)
-    variants = VariantStore(args.checkpoints, inference=args.inference)
+    variants = VariantStore(args.checkpoints, threads=args.threads, inference=args.inference)
     print(f"[studio] variants: {', '.join(variants.names()) or 'none (clip playback only)'}")
     app = create_studio(open_clips(args.motions), host=args.host, port=args.port, variants=variants, examples=example_prompts())
     print(f"[studio] open http://{args.host}:{args.port} (Ctrl-C to stop)")

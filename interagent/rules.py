@@ -76,5 +76,19 @@ EXECUTIONS = ("actions", "tracked", "blended")
 """How a sampled window drives the pair: its actions as PD targets (the paper), its predicted
 states followed by the tracker, or its actions with the legs' targets pulled towards the
 tracker's by the follow share (`plan_tracking`)."""
+EXECUTION_SUFFIXES = {"+tracked": "tracked", "+blended": "blended"}
+"""A variant named with one of these suffixes runs that execution: "sig3_act_dagger+blended" is
+the checkpoint sig3_act_dagger with the blended execution (the studio, the evaluation tables)."""
+
+
+def split_execution(name: str) -> tuple[str, str]:
+    """A variant name -> (the name without its execution suffix, the execution):
+    "sig3+blended" -> ("sig3", "blended"), "sig3" -> ("sig3", "actions")."""
+    for suffix, how in EXECUTION_SUFFIXES.items():
+        if name.endswith(suffix):
+            return name.removesuffix(suffix), how
+    return name, "actions"
+
+
 DEFAULT_FOLLOW_SHARE = 0.3
 """The blended execution's share of the tracker in the legs' PD targets (chosen on the val texts)."""

@@ -1,9 +1,11 @@
 """Live sessions: one or more simulated pairs driven by Inter-DiT, stepped in a worker thread a
 few frames ahead of a display cursor (what the studio shows; usable without a browser).
 
-Every run has its own world and controller; side by side, all runs get the same prompt, pin
-and seed and are stepped frame by frame together, so frame k of every run is simulated
-before any run gets frame k + 1 (in sync). The worker simulates while the newest frame of the
+Every run has its own world and controller, in this process (`LiveRun`) or, as the studio
+runs them, in a process of its own (`interagent.session_process.ProcessRun`); side by side, all
+runs get the same prompt, pin and seed and are stepped frame by frame together, so frame k of
+every run is simulated before any run gets frame k + 1 (in sync; runs in processes step at the
+same time). The worker simulates while the newest frame of the
 slowest run is less than `lead` frames ahead of the cursor, so the display plays in real time
 whenever the model keeps up and waits at the newest frame when it does not; the page keeps
 drawing meanwhile. Scrubbing the cursor back replays recorded frames; playing on from the
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from interagent.control import Controller
+from interagent.control import Controller, Episode
 from interagent.metrics import PhysicalMetrics
 from interagent.motion.clip import MotionClip
 from interagent.rules import check_prompt, checked_gap
@@ -44,7 +46,10 @@ def english_only_notice(text: str) -> str | None:
 
 @dataclass
 class LiveRun:
-    """One pair and its controller; `figures()` are its live numbers."""
+    """One pair and its controller, stepped in this process; `figures()` are its live numbers.
+    The session reads a run only through `frames`, `frame`, `recent_attention`, `begin_step` /
+    `end_step`, `reset`, `episode` and its controller's commands (interagent/session_process.py:
+    `ProcessRun`, the same run in a process of its own)."""
 
     name: str
     controller: Controller
@@ -59,22 +64,58 @@ class LiveRun:
         ep = self.controller.episode
         return min(len(ep.qpos), len(ep.attention))
 
-    def step(self) -> bool:
-        """One control step; True when it came out unstable (then nothing more is measured)."""
+    def frame(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """qpos (2, 35) and attention (layers, 2, heads, 15, 15) of frame k (clipped to the
+        recorded ones; a fresh episode's start state and zero attention before its first)."""
+        c = self.controller
+        ep = c.episode
+        n = min(len(ep.qpos), len(ep.attention))  # the worker may be half-way through appending a step
+        if n == 0:
+            return c.world.get_qpos(), np.zeros((2, 2, c.cfg.sig_heads, C.N_BODIES, C.N_BODIES), np.float16)
+        k = int(np.clip(k, 0, n - 1))
+        return ep.qpos[k], ep.attention[k]
+
+    def recent_attention(self, frames: int) -> tuple[int, list]:
+        """The attention of the last `frames` recorded frames, and the index of the first."""
+        ep = self.controller.episode
+        n = len(ep.attention)  # read once: the worker may append meanwhile
+        first = max(n - frames, 0)
+        return first, ep.attention[first:n]
+
+    def episode(self) -> Episode:
+        """The episode so far (to save it, or to pin an agent to it)."""
+        return self.controller.episode
+
+    def begin_step(self) -> None:
+        """Start one control step (a ProcessRun's runs beside the others'); `end_step` ends it."""
         t0 = time.perf_counter()
         info = self.controller.step()
-        self.compute_s += time.perf_counter() - t0
-        for k, v in info.timings.items():
+        c = self.controller
+        xpos = None if info.unstable else np.stack([c.world.data.xpos[a.body_ids] for a in c.world.agents])
+        self._done = (info, xpos, time.perf_counter() - t0)
+
+    def end_step(self) -> bool:
+        """The step begun: True when it came out unstable (then nothing more is measured)."""
+        info, xpos, seconds = self._done
+        return self._record(info.fell, info.unstable, info.timings, xpos, seconds)
+
+    def step(self) -> bool:
+        """One control step; True when it came out unstable."""
+        self.begin_step()
+        return self.end_step()
+
+    def _record(self, fell, unstable: bool, timings: dict, xpos: np.ndarray | None, seconds: float) -> bool:
+        self.compute_s += seconds
+        for k, v in timings.items():
             self.timings[k] = self.timings.get(k, 0.0) + v
         k = max(self.frames - 1, 0)
         for a in (0, 1):
-            if info.fell[a] and self.fell_at[a] is None:
+            if fell[a] and self.fell_at[a] is None:
                 self.fell_at[a] = k
-        if info.unstable:
+        if unstable:
             self.unstable_at = k if self.unstable_at is None else self.unstable_at
             return True
-        d = self.controller.world.data
-        self.metrics.add(np.stack([d.xpos[a.body_ids] for a in self.controller.world.agents]))
+        self.metrics.add(xpos)
         return False
 
     def reset(self) -> None:
@@ -82,6 +123,9 @@ class LiveRun:
         self.metrics.reset()
         self.fell_at, self.unstable_at, self.compute_s = [None, None], None, 0.0
         self.timings = {"physics_s": 0.0, "features_s": 0.0, "sampling_s": 0.0}
+
+    def close(self) -> None:
+        """Nothing to end here (a ProcessRun ends its process)."""
 
     def figures(self) -> dict:
         sim_s = self.frames / C.CONTROL_HZ
@@ -126,6 +170,11 @@ class LiveSession:
         return any(r.unstable_at is not None for r in self.runs) or self.head >= self.max_frames
 
     @property
+    def alive(self) -> bool:
+        """False once a run's process has died (a ProcessRun); the studio then loads afresh."""
+        return all(getattr(r, "alive", True) for r in self.runs)
+
+    @property
     def names(self) -> list[str]:
         return [r.name for r in self.runs]
 
@@ -136,20 +185,11 @@ class LiveSession:
 
     def frame(self, run: int, k: int) -> tuple[np.ndarray, np.ndarray]:
         """qpos (2, 35) and attention (layers, 2, heads, 15, 15) of frame k of run `run`."""
-        c = self.runs[run].controller
-        ep = c.episode
-        n = min(len(ep.qpos), len(ep.attention))  # the worker may be half-way through appending a step
-        if n == 0:  # a fresh episode: the world's start state
-            return c.world.get_qpos(), np.zeros((2, 2, c.cfg.sig_heads, C.N_BODIES, C.N_BODIES), np.float16)
-        k = int(np.clip(k, 0, n - 1))
-        return ep.qpos[k], ep.attention[k]
+        return self.runs[run].frame(k)
 
     def recent_attention(self, frames: int, run: int = 0) -> tuple[int, list]:
         """The attention of run `run`'s last `frames` recorded frames, and the index of the first."""
-        ep = self.runs[run].controller.episode
-        n = len(ep.attention)  # read once: the worker may append meanwhile
-        first = max(n - frames, 0)
-        return first, ep.attention[first:n]
+        return self.runs[run].recent_attention(frames)
 
     def figures(self) -> list[dict]:
         """Every run's live numbers (LiveRun.figures)."""
@@ -247,7 +287,7 @@ class LiveSession:
     def episode_clip(self, clip_id: str = "last episode", run: int = 0) -> MotionClip | None:
         """Run `run`'s episode so far as a clip (to pin an agent to it); None before its first frame."""
         with self.lock:
-            ep = self.runs[run].controller.episode
+            ep = self.runs[run].episode()
             return ep.to_clip(clip_id) if ep.qpos else None
 
     def save(self, folder: str | Path, stem: str, **meta) -> list[Path]:
@@ -258,7 +298,7 @@ class LiveSession:
         out = []
         with self.lock:
             for r in self.runs:
-                ep = r.controller.episode
+                ep = r.episode()
                 ep.meta.update(variant=r.name, figures=r.figures(), **meta)
                 path = folder / f"{stem}-{r.name}.npz"
                 ep.save(path)
@@ -266,9 +306,12 @@ class LiveSession:
         return out
 
     def close(self) -> None:
+        """Stop the worker, then end every run (a ProcessRun's process with it)."""
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=5.0)
+        for r in self.runs:
+            r.close()
 
     # ---- the worker ----------------------------------------------------------------------
     def _say(self, text: str) -> None:
@@ -278,7 +321,9 @@ class LiveSession:
     def _step_runs(self) -> None:
         """One step of every run (in sync). An unstable one resets the episode, pauses the
         session and says so; a full episode stops it."""
-        unstable = [r.step() for r in self.runs]
+        for r in self.runs:  # runs in processes of their own step side by side
+            r.begin_step()
+        unstable = [r.end_step() for r in self.runs]
         if any(unstable):
             reason = self._stop_reason()
             self.reset()

@@ -173,6 +173,11 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     base = {(r["method"], r["texts"]): r for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
     assert {("retrieval", "train"), ("retrieval", "held-out")} <= set(base) and base[("retrieval", "train")]["multimodality"]["mean"] == 0.0
     assert "retrieval: the train clip whose text is nearest" in (tmp_path / "results" / "main.md").read_text()
+    # an Inter-DiT with the blended execution (the shipped tracker on its legs): a row of its own, its episodes cached apart
+    assert main(["eval", "--table", "main", *common[:4], "--variants", f"{tmp_path / 'tiny.safetensors'}+blended", *common[6:]]) == 0
+    blended = {(r["method"], r["texts"]) for r in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"]}
+    assert {("tiny+blended", "train"), ("tiny+blended", "held-out")} <= blended
+    assert len(list(next((tmp_path / "data" / "generations").glob("tiny+blended-*")).glob("*.npz"))) == len(cached)
     # the ablation and sparsity tables: their variants from one folder, the missing ones named
     for name in ("fig3", "sig3_1of4", "sig3_joint_1of2"):
         save_tiny_checkpoint(tmp_path / "table" / f"inter_dit_{name}.safetensors", name=name)

@@ -129,6 +129,23 @@ def nan_plans_after(controller, steps: int) -> None:
     controller.plan_actions = planned
 
 
+def nan_once_controller(inner, steps: int, progress=lambda fraction, what: None):
+    """`inner(progress=...)`'s controller whose first plan sampled from control step `steps` on
+    is NaN, and none after (a live run's factory, built in the run's process)."""
+    controller = inner(progress=progress)
+    plan, spoilt = controller.plan_actions, []
+
+    def planned():
+        out = plan()
+        if controller.step_count >= steps and not spoilt:
+            spoilt.append(True)
+            controller.plan = [np.full_like(p, np.nan) for p in controller.plan]
+        return out
+
+    controller.plan_actions = planned
+    return controller
+
+
 def next_message(s, timeout=20.0):
     """The session's next message (take_message hands each one out once), or None."""
     deadline = time.monotonic() + timeout
@@ -191,3 +208,70 @@ def test_the_studio_calls_reach_every_run(session, tmp_path):
 
     meta = Episode.load(paths[1]).meta
     assert meta["variant"] == "r1" and meta["seed"] == 5 and meta["figures"]["frames"] >= 3
+
+
+# -- runs in processes of their own (interagent/session_process.py) ------------------------------
+def tiny_factory(seed: int = 5, progress=lambda fraction, what: None):
+    """A live run's recipe: the tiny controller, built in the run's process."""
+    progress(0.5, "building the tiny controller")
+    return tiny_controller(seed=seed)
+
+
+def missing_checkpoint(progress=lambda fraction, what: None):
+    raise FileNotFoundError("no checkpoint for variant 'nope' (checkpoints/inter_dit_nope.safetensors)")
+
+
+def test_a_run_in_its_own_process_lives_the_episode_of_one_in_this_process():
+    import functools
+
+    from interagent.session_process import ProcessRun
+
+    said = []
+    remote = ProcessRun("remote", functools.partial(tiny_factory, 5)).wait_ready(lambda fraction, what: said.append(what))
+    local = LiveRun("local", tiny_controller(seed=5))
+    s = LiveSession([remote, local], lead=3)
+    try:
+        assert said == ["building the tiny controller"] and remote.controller.can_react
+        np.testing.assert_array_equal(s.frame(0, 0)[0], s.frame(1, 0)[0])  # the same start state before a step
+        s.set_prompt("two people hug.")
+        assert wait_for(lambda: s.head >= 4)
+        s.set_running(False)
+        n = s.head
+        for k in range(n):
+            np.testing.assert_array_equal(s.frame(0, k)[0], s.frame(1, k)[0])
+            np.testing.assert_array_equal(s.frame(0, k)[1], s.frame(1, k)[1])
+        assert remote.figures()["fell"] == local.figures()["fell"] and remote.figures()["jerk"] == local.figures()["jerk"]
+        s.set_sampler("guidance", 2.5)
+        assert remote.controller.guidance == 2.5 == local.controller.guidance
+        s.push(0)
+        episode = remote.episode()  # the child's whole episode, copied over
+        assert episode.events == local.episode().events and episode.prompts == [(0, "two people hug.")]
+        with pytest.raises(ValueError, match="agent 0 or 1"):  # the child's error, raised here as itself
+            remote.controller.pin(3, None)
+        s.reset()
+        assert remote.frames == 0 and s.head == 0
+        np.testing.assert_array_equal(s.frame(0, 0)[0], s.frame(1, 0)[0])
+    finally:
+        s.close()
+    assert not remote.alive
+
+
+def test_a_run_whose_process_fails_or_dies_says_so():
+    import functools
+
+    from interagent.session_process import ProcessRun
+
+    with pytest.raises(FileNotFoundError, match="inter_dit_nope"):  # loading fails: the child's error
+        ProcessRun("nope", missing_checkpoint).wait_ready()
+    run = ProcessRun("doomed", functools.partial(tiny_factory, 5)).wait_ready()
+    s = LiveSession([run], lead=2)
+    try:
+        s.set_prompt("two people bow.")
+        assert wait_for(lambda: s.head >= 2)
+        run._process.kill()
+        run._process.join()
+        s.advance_cursor(10)  # the worker steps again, and finds the process gone
+        assert wait_for(lambda: not s.running)
+        assert "doomed: its process ended unexpectedly" in s.message and not s.alive
+    finally:
+        s.close()

@@ -383,20 +383,22 @@ def test_picking_a_variant_shows_its_own_guidance_and_side_by_side_keeps_each_on
 
 
 def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
-    from test_session import nan_plans_after
+    import functools
 
-    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants).start()
+    from test_session import nan_once_controller
+
+    class Diverging(type(tiny_variants)):  # its live runs' first plan sampled from step 6 on is NaN
+        def live_factory(self, variant, seed, start_gap):
+            return functools.partial(nan_once_controller, super().live_factory(variant, seed, start_gap), 6)
+
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Diverging(tiny_variants.folder)).start()
     try:
         assert app.run_prompt("two people shake hands.")
-        assert wait_for(lambda: app.mode == "live" and app.session.head > 3, timeout=60.0)
-        controller = app.session.runs[0].controller
-        nan_plans_after(controller, 0)  # the next sampled plan is NaN
-        assert wait_for(lambda: "unstable" in app.gui.status.content, timeout=30.0)
+        assert wait_for(lambda: "unstable" in app.gui.status.content, timeout=60.0)
         assert "started again" in app.gui.status.content
         assert wait_for(lambda: not app.playing and app.gui.play.label == "Play", timeout=5.0)  # the button offers Play
         assert app.session.head == 0 and app.frame == 0 and app.session.prompt == "two people shake hands."
-        del controller.plan_actions  # the model's own plans again
-        app.toggle_play()
+        app.toggle_play()  # the model's own plans again
         assert app.gui.status.content == "" and wait_for(lambda: app.session.head > 3 and app.frame > 0, timeout=30.0)
     finally:
         app.close()

@@ -13,7 +13,7 @@ import numpy as np
 
 from interagent.motion.clip import MotionClip
 from interagent.rules import check_prompt
-from interagent.session import LiveRun, LiveSession
+from interagent.session import LiveSession
 from interagent.sig_edges import select_attention
 from interagent.sim import constants as C
 from ui.gui import BODY_PARTS, StudioGui, edge_choice, no_checkpoint_message
@@ -131,7 +131,7 @@ class LivePlayer:
             self.say("Still loading the model; one moment.", error=True)
             return False
         key = self.wanted_variants()
-        if self.session is None or self._key != key:
+        if self.session is None or self._key != key or not self.session.alive:
             self.loading = True
             threading.Thread(target=self._load_and_run, args=(key, text, on_ready), name="studio-load", daemon=True).start()
             return True
@@ -141,14 +141,17 @@ class LivePlayer:
     def _load_and_run(self, key: tuple, text: str, on_ready: Callable[[str], None]) -> None:
         bar = self.gui.loading
         bar.visible, bar.value = True, 5.0
+        runs = []
         try:
-            runs = []
-            for i, name in enumerate(key):
+            gap = self.gui.start_gap.value
+            for name in key:  # every run loads at once, each in a process of its own
+                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap))
+            for i, run in enumerate(runs):
                 def progress(fraction, what, i=i):
                     bar.value = 100.0 * (i + fraction) / len(key)
                     self.say(f"Loading: {what}…")
-                runs.append(LiveRun(name, self.variants.controller(name, seed=self.seed, progress=progress, start_gap=self.gui.start_gap.value)))
-            old, self.session = self.session, LiveSession(runs)
+                run.wait_ready(progress)
+            old, self.session, runs = self.session, LiveSession(runs), []  # the session's now: it ends them
             if old is not None:
                 old.close()
             self._key = key
@@ -157,6 +160,8 @@ class LivePlayer:
             self.say("")
             on_ready(text)
         except Exception as err:  # noqa: BLE001  a missing or corrupt checkpoint: say so, keep the studio usable
+            for run in runs:
+                run.close()
             self.say(f"**Cannot load the model:** {err}", error=True)
         finally:
             bar.visible = False

@@ -2,24 +2,25 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 from interagent import paths
 from interagent.baselines import FILES as BASELINES
 from interagent.baselines import TRACKER_FILE, baseline_names
-from interagent.rules import INFERENCE_PATHS
+from interagent.rules import EXECUTION_SUFFIXES, INFERENCE_PATHS, split_execution
 
 PREFIX = "inter_dit_"
 RATIOS = {"3/4": 0.75, "1/4": 0.25, "1/8": 0.125, "1": 1.0}
 """Inference-time SIG keep ratios offered for the main model: "sig3@1/4" is the sig3 checkpoint
 (trained at 1/2) keeping a quarter of the edges per query."""
-TRACKED, BLENDED = "+tracked", "+blended"
+TRACKED, BLENDED = EXECUTION_SUFFIXES
 """Suffixes of a variant run with the shipped tracker (`interagent.plan_tracking`):
 "sig3_dagger+tracked" follows the predicted states; "sig3_dagger+blended" executes the actions
 with the legs' targets pulled towards the tracker's."""
-EXECUTION_SUFFIXES = {TRACKED: "tracked", BLENDED: "blended"}
 FOLLOWED_VARIANTS = ("sig3_act_dagger", "sig3_act", "sig3", "sig3_dagger")
 """The Inter-DiT variants offered with the tracked and blended executions too (where the tracker is shipped)."""
 OPENING = "sig3_act_dagger" + BLENDED
@@ -30,10 +31,7 @@ execution measured on the val texts, the one that acts out the most prompts stan
 def split_variant(name: str) -> tuple[str, str, str]:
     """A studio variant name -> (its checkpoint's variant, SIG keep ratio or "", execution):
     "sig3@1/4" -> ("sig3", "1/4", "actions"), "sig3+blended" -> ("sig3", "", "blended")."""
-    execution = "actions"
-    for suffix, how in EXECUTION_SUFFIXES.items():
-        if name.endswith(suffix):
-            name, execution = name.removesuffix(suffix), how
+    name, execution = split_execution(name)
     variant, _, ratio = name.partition("@")
     return variant, ratio, execution
 
@@ -105,12 +103,9 @@ class VariantStore:
 
         if variant in BASELINES:
             return self._baseline(variant, seed, progress, REST_GAP if start_gap is None else start_gap)
+        self.check(variant)
         variant, ratio, execution = split_variant(variant)
-        if ratio and ratio not in RATIOS:
-            raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
         path = self.path(variant)
-        if not path.is_file():
-            raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({path}); {make_hint(variant)}")
         loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
         controller = Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
                                                 execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap,
@@ -119,6 +114,34 @@ class VariantStore:
             progress(0.95, "compiling the model (the first time on this machine: about a minute)")
             controller.warm_up()
         return controller
+
+    def check(self, variant: str) -> None:
+        """The errors `controller` would raise at once for `variant` (an unknown SIG ratio, a
+        missing checkpoint), without loading anything."""
+        if variant in BASELINES:
+            return
+        variant, ratio, _ = split_variant(variant)
+        if ratio and ratio not in RATIOS:
+            raise ValueError(f"unknown SIG keep ratio {ratio!r}; choose one of {', '.join(RATIOS)}")
+        if not self.path(variant).is_file():
+            raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({self.path(variant)}); {make_hint(variant)}")
+
+    def live_factory(self, variant: str, seed: int, start_gap: float) -> Callable:
+        """A picklable recipe for `variant`'s controller, built in a live run's own process."""
+        return functools.partial(build_controller, str(self.folder), self.inference, variant, seed, start_gap)
+
+    def live_run(self, variant: str, seed: int = 0, start_gap: float | None = None):
+        """`variant` live in a process of its own (interagent/session_process.py), loading as
+        this returns; the child samples on this store's threads (the caller's torch threads
+        by default)."""
+        import torch
+
+        from interagent.rules import REST_GAP
+        from interagent.session_process import ProcessRun
+
+        self.check(variant)
+        factory = self.live_factory(variant, seed, REST_GAP if start_gap is None else float(start_gap))
+        return ProcessRun(variant, factory, threads=self.threads or torch.get_num_threads())
 
     def _baseline(self, name: str, seed: int, progress, start_gap: float):
         """A baseline + the tracker; the tracker and the clip source (the library's text
@@ -135,3 +158,8 @@ class VariantStore:
             parts = self._models[name]
         progress(1.0, "ready")
         return tracked_controller(name, self.folder, parts=parts, seed=seed, start_gap=start_gap)
+
+
+def build_controller(folder: str, inference: str, variant: str, seed: int, start_gap: float, progress=lambda fraction, text: None):
+    """`variant`'s controller from the checkpoints in `folder` (what a live run's process builds)."""
+    return VariantStore(folder, inference=inference).controller(variant, seed=seed, progress=progress, start_gap=start_gap)

@@ -30,13 +30,15 @@ def _method(checkpoint: str, baseline: str | None) -> str | None:
     return {KIND: RETRIEVAL, INTERGEN_KIND: INTERGEN, INTERMASK_KIND: INTERMASK}.get(read_kind(checkpoint))
 
 
-def _folder(checkpoint: str, baseline: str | None) -> Path:
-    return paths.data_dir() / "generations" / f"{baseline or Path(checkpoint).stem}-{checkpoint_hash(checkpoint, 12)}"
+def _folder(checkpoint: str, baseline: str | None, execution: str = "actions") -> Path:
+    suffix = "" if execution == "actions" else f"+{execution}"
+    return paths.data_dir() / "generations" / f"{baseline or Path(checkpoint).stem}{suffix}-{checkpoint_hash(checkpoint, 12)}"
 
 
 @lru_cache(maxsize=2)
-def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
-    """The batched closed loop of an Inter-DiT checkpoint; for a baseline (`_method`) that
+def _controller(checkpoint: str, pairs: int, baseline: str | None = None, execution: str = "actions"):
+    """The batched closed loop of an Inter-DiT checkpoint with `execution` (rules.EXECUTIONS:
+    the tracker beside the checkpoint, else the shipped one); for a baseline (`_method`) that
     baseline with the tracker beside its file (one pair at a time: the tracker runs several
     times faster than real time); the physics uses as many threads as torch was given."""
     import torch
@@ -47,7 +49,7 @@ def _controller(checkpoint: str, pairs: int, baseline: str | None = None):
     baseline = _method(checkpoint, baseline)
     if baseline is not None:
         return tracked_controller(baseline, Path(checkpoint).parent, lib=_library())
-    return BatchedController.from_checkpoint(checkpoint, pairs=pairs, threads=torch.get_num_threads())
+    return BatchedController.from_checkpoint(checkpoint, pairs=pairs, threads=torch.get_num_threads(), execution=execution)
 
 
 @lru_cache(maxsize=1)
@@ -70,15 +72,16 @@ def _write_cached(path: Path, qpos: np.ndarray, info: dict) -> None:
 
 
 def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, progress: bool = True, name: str = "",
-             baseline: str | None = None) -> list[dict]:  # fmt: skip
+             baseline: str | None = None, execution: str = "actions") -> list[dict]:  # fmt: skip
     """Episodes of `seconds` for (text, start gap, seed[, pin]) prompts, from the cache where
     present, the missing ones `pairs` at a time in one batched closed loop
     (batched_control.py); pin: (agent, clip id) replayed by that agent. `baseline` names the
-    method of a baseline's file (CLoSD and InterGen++ share one)."""
+    method of a baseline's file (CLoSD and InterGen++ share one); `execution` how an Inter-DiT's
+    windows drive the pair (cached apart from the others)."""
     from interagent.batched_control import Job, run_jobs
 
     ckpt = str(checkpoint)
-    folder = _folder(ckpt, baseline)
+    folder = _folder(ckpt, baseline, execution)
     jobs, files = [], []
     for text, gap, seed, *pin in prompts:
         pin = tuple(pin[0]) if pin and pin[0] is not None else None
@@ -96,7 +99,7 @@ def generate(checkpoint, prompts: list[tuple], seconds: float, pairs: int = 32, 
                     "pin": list(pin) if pin else None}  # fmt: skip
             _write_cached(files[todo[k]], res["qpos"], info)
 
-        run_jobs(_controller(ckpt, min(pairs, len(todo)), baseline), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
+        run_jobs(_controller(ckpt, min(pairs, len(todo)), baseline, execution), batch, seconds, on_done=save, progress=progress, desc=f"{name} episodes ({len(todo)} to run)")
     return [_read_cached(f) for f in files]
 
 
@@ -111,7 +114,7 @@ def _cached_figure(cache: Path, key: list, compute):
     return known[key]
 
 
-def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, baseline: str | None = None) -> float:
+def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, baseline: str | None = None, execution: str = "actions") -> float:
     """One pair's real-time factor: simulated seconds per wall second of one episode of
     `seconds` from `text` (the prompt included: a generating baseline plans its motion there),
     run alone by the method's single controller (Inter-DiT's default eager path), after one
@@ -127,7 +130,7 @@ def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, bas
 
     def measure() -> float:
         method = _method(ckpt, baseline)
-        c = Controller.from_checkpoint(ckpt) if method is None else tracked_controller(method, Path(ckpt).parent, lib=_library())
+        c = Controller.from_checkpoint(ckpt, execution=execution) if method is None else tracked_controller(method, Path(ckpt).parent, lib=_library())
         c.set_prompt(text)  # loads what loads on first use (the text encoder), outside the timing
         c.reset(start_gap=gap)
         start = time.perf_counter()
@@ -137,7 +140,7 @@ def single_pair_rtf(checkpoint, text: str, gap: float, seconds: float = 4.0, bas
                 break
         return round(len(c.episode.qpos) / C.CONTROL_HZ / (time.perf_counter() - start), 3)
 
-    return _cached_figure(_folder(ckpt, baseline) / "rtf.json", [text, round(gap, 3), seconds], measure)
+    return _cached_figure(_folder(ckpt, baseline, execution) / "rtf.json", [text, round(gap, 3), seconds], measure)
 
 
 def teacher_forced_share(checkpoint, rollouts: str, count: int = 24, every: int = 10) -> float:

@@ -36,6 +36,7 @@ import numpy as np
 from interagent import paths
 from interagent.baselines import CLOSD, INTERGEN, INTERMASK, RETRIEVAL
 from interagent.baselines import FILES as BASELINES
+from interagent.rules import split_execution
 from interagent.sim import constants as C
 
 TABLES = ("main", "ablation", "sparsity", "physics", "evaluator", "interactions", "reactive")
@@ -105,17 +106,18 @@ def variant_rows(lib, checkpoint, name: str, opts: TableOptions, held_out: bool 
     clips = [lib.get(c) for c in ids]
     gaps = [pelvis_gap(c.qpos()[0]) for c in clips]
     baseline = name if name in BASELINES else None
+    execution = split_execution(name)[1]
     para = lib.paraphrases["test_clips"]
     rows = {}
     sets = [("train texts", [c.texts[0] for c in clips])] + [("held-out texts", [para[c.clip_id] for c in clips])] * held_out
-    rtf = [single_pair_rtf(checkpoint, sets[0][1][0], gaps[0], min(4.0, opts.seconds), baseline)] if rtf else []  # one pair alone, whatever the batch ran
+    rtf = [single_pair_rtf(checkpoint, sets[0][1][0], gaps[0], min(4.0, opts.seconds), baseline, execution)] if rtf else []  # one pair alone, whatever the batch ran
     for label, texts in sets:
-        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.seconds, opts.pairs, opts.progress, f"{name}, {label}", baseline)
+        eps = generate(checkpoint, [(t, g, 0) for t, g in zip(texts, gaps)], opts.seconds, opts.pairs, opts.progress, f"{name}, {label}", baseline, execution)
         rows[label] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], texts, [c.kind for c in clips], [e["fell"] for e in eps], rtf)
     if mm and opts.mm_repeats >= 2 and opts.mm_texts > 0:
         picks = _one_per_kind(clips)[: opts.mm_texts]
         prompts = [(clips[i].texts[0], gaps[i], s) for i in picks for s in range(opts.mm_repeats)]
-        eps = generate(checkpoint, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, multimodality", baseline)
+        eps = generate(checkpoint, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, multimodality", baseline, execution)
         rows["mm"] = Motions(name, [e["qpos"].astype(np.float64) for e in eps], [p[0] for p in prompts], [clips[i].kind for i in picks for _ in range(opts.mm_repeats)],
                              [e["fell"] for e in eps], [e["rtf"] for e in eps])  # fmt: skip
     return rows
@@ -238,20 +240,23 @@ def shipped_variants() -> list[Path]:
 
 
 def _variant_paths(opts: TableOptions) -> list[tuple[str, Path]]:
-    """(name, checkpoint) of each variant of the table: shipped Inter-DiTs by name or file, and
+    """(name, checkpoint) of each variant of the table: shipped Inter-DiTs by name or file, with
+    an execution suffix where named ("sig3_act_dagger+blended": rules.split_execution), and
     'retrieval' (retrieval + tracker: the shipped tracker's checkpoint)."""
     if not opts.variants:
         return [(p.stem.removeprefix("inter_dit_"), p) for p in shipped_variants()]
     out = []
     for v in opts.variants:
+        base, execution = split_execution(v)
         if v in BASELINES:
             p = paths.checkpoint_dir() / BASELINES[v]
         else:
-            p = Path(v) if v.endswith(".safetensors") else paths.checkpoint_dir() / f"inter_dit_{v}.safetensors"
+            p = Path(base) if base.endswith(".safetensors") else paths.checkpoint_dir() / f"inter_dit_{base}.safetensors"
         if not p.is_file():
             known = ", ".join([q.stem.removeprefix("inter_dit_") for q in shipped_variants()] + list(BASELINES))
-            raise FileNotFoundError(f"no checkpoint {p} for variant {v!r}; variants: {known}")
-        out.append((v if v in BASELINES else p.stem.removeprefix("inter_dit_"), p))
+            raise FileNotFoundError(f"no checkpoint {p} for variant {v!r}; variants: {known} (each Inter-DiT also with +blended or +tracked)")
+        suffix = "" if execution == "actions" else f"+{execution}"
+        out.append((v if v in BASELINES else p.stem.removeprefix("inter_dit_") + suffix, p))
     return out
 
 
@@ -580,7 +585,7 @@ def reactive_table(lib, opts: TableOptions) -> dict:
         if name in BASELINES:
             continue  # they cannot react to a pinned agent (the tracker follows both agents of one clip)
         prompts = [(c.texts[0], 1.0, 0, (int(c.params.get("actor", 0)), c.clip_id)) for c in clips]
-        eps = generate(p, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, reactive")
+        eps = generate(p, prompts, opts.seconds, opts.pairs, opts.progress, f"{name}, reactive", execution=split_execution(name)[1])
         rows.append((name, Motions(name, [e["qpos"].astype(np.float64) for e in eps], [c.texts[0] for c in clips], [c.kind for c in clips],
                                    [e["fell"] for e in eps], [e["rtf"] for e in eps])))  # fmt: skip
     embedder, _ = load_evaluator(opts.evaluator)
