@@ -44,12 +44,25 @@ def english_only_notice(text: str) -> str | None:
     return ENGLISH_ONLY if 2 * ascii_letters <= len(letters) else None
 
 
+def body_positions(controller) -> np.ndarray:
+    """Both agents' body positions (2, 15, 3) in the controller's world now (the live metrics' input)."""
+    return np.stack([controller.world.data.xpos[a.body_ids] for a in controller.world.agents])
+
+
+def no_attention(controller) -> np.ndarray:
+    """The attention shown before a fresh episode's first step: zeros (layers, 2, heads, 15, 15)."""
+    heads = getattr(getattr(controller, "cfg", None), "sig_heads", 1)
+    return np.zeros((2, 2, heads, C.N_BODIES, C.N_BODIES), np.float16)
+
+
 @dataclass
 class LiveRun:
     """One pair and its controller, stepped in this process; `figures()` are its live numbers.
     The session reads a run only through `frames`, `frame`, `recent_attention`, `begin_step` /
     `end_step`, `reset`, `episode` and its controller's commands (interagent/session_process.py:
     `ProcessRun`, the same run in a process of its own)."""
+
+    alive = True  # a ProcessRun's is False once its process has died
 
     name: str
     controller: Controller
@@ -71,7 +84,7 @@ class LiveRun:
         ep = c.episode
         n = min(len(ep.qpos), len(ep.attention))  # the worker may be half-way through appending a step
         if n == 0:
-            return c.world.get_qpos(), np.zeros((2, 2, c.cfg.sig_heads, C.N_BODIES, C.N_BODIES), np.float16)
+            return c.world.get_qpos(), no_attention(c)
         k = int(np.clip(k, 0, n - 1))
         return ep.qpos[k], ep.attention[k]
 
@@ -90,8 +103,7 @@ class LiveRun:
         """Start one control step (a ProcessRun's runs beside the others'); `end_step` ends it."""
         t0 = time.perf_counter()
         info = self.controller.step()
-        c = self.controller
-        xpos = None if info.unstable else np.stack([c.world.data.xpos[a.body_ids] for a in c.world.agents])
+        xpos = None if info.unstable else body_positions(self.controller)
         self._done = (info, xpos, time.perf_counter() - t0)
 
     def end_step(self) -> bool:
@@ -172,7 +184,7 @@ class LiveSession:
     @property
     def alive(self) -> bool:
         """False once a run's process has died (a ProcessRun); the studio then loads afresh."""
-        return all(getattr(r, "alive", True) for r in self.runs)
+        return all(r.alive for r in self.runs)
 
     @property
     def names(self) -> list[str]:

@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from interagent.session import LiveRun
+from interagent.session import LiveRun, body_positions, no_attention
 
 READY_TIMEOUT_S = 600.0
 """Loading a variant in the child (imports, weights, the text encoder; compiling, with the
@@ -41,8 +41,7 @@ def _portable(err: BaseException) -> BaseException:
 
 def _describe(c) -> dict:
     """What the parent mirrors of a fresh controller."""
-    heads = getattr(getattr(c, "cfg", None), "sig_heads", 1)
-    return {"qpos": c.world.get_qpos(), "zero_attention": np.zeros((2, 2, heads, 15, 15), np.float16), "can_react": bool(c.can_react),
+    return {"qpos": c.world.get_qpos(), "zero_attention": no_attention(c), "can_react": bool(c.can_react),
             "guidance": getattr(c, "guidance", None), "temperature": getattr(c, "temperature", None), "start_gap": float(c.start_gap)}  # fmt: skip
 
 
@@ -52,7 +51,7 @@ def _step(c) -> dict:
     t0 = time.perf_counter()
     info = c.step()
     seconds = time.perf_counter() - t0
-    xpos = None if info.unstable else np.stack([c.world.data.xpos[a.body_ids] for a in c.world.agents])
+    xpos = None if info.unstable else body_positions(c)
     return {"qpos": ep.qpos[nq:], "attention": ep.attention[na:], "fell": tuple(info.fell), "unstable": bool(info.unstable),
             "timings": dict(info.timings), "xpos": xpos, "seconds": seconds}  # fmt: skip
 
