@@ -75,7 +75,7 @@ class Planner:
 
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 follower=None, temperature: float = 1.0, weights: np.ndarray | None = None):  # fmt: skip
+                 follower=None, temperature: float = 1.0, weights: np.ndarray | None = None, last_level: float | None = None):  # fmt: skip
         cfg = model.cfg
         self.follower = follower  # plan_tracking.StateFollower: the tracked or blended execution (targets need the rows' body states)
         # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); none given: the actions alone
@@ -84,7 +84,7 @@ class Planner:
             raise ValueError("the tracker's share of the targets needs the tracker (a plan_tracking.StateFollower)")
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
         self.net = fused_or_model(model)  # the fast inference path (model/fused.py)
-        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature)
+        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level)
         for k, v in self.settings.items():
             setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
@@ -152,7 +152,8 @@ class Planner:
         t1 = time.perf_counter()
         with torch.inference_mode():
             x0 = sample(self.net, self.sched, self.text[rows], hist, shapes, steps=self.steps, guidance=self.guidance,
-                        inpaint=self._inpaint(rows, step), rescale=self.rescale, guidance_interval=self.guidance_interval, noise=noise)  # fmt: skip
+                        inpaint=self._inpaint(rows, step), rescale=self.rescale, guidance_interval=self.guidance_interval, noise=noise,
+                        last_level=self.last_level)  # fmt: skip
         self.timing["features_s"] += t1 - t0
         self.timing["sampling_s"] += time.perf_counter() - t1
         if self.weights.any():  # the window's states become the tracker's reference
@@ -193,7 +194,7 @@ class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float = DEFAULT_FOLLOW_SHARE):  # fmt: skip
+                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
@@ -201,7 +202,7 @@ class BatchedController:
         self.execution = checked_execution(execution, follower)
         self.follow_share = float(follow_share)
         self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval,
-                               follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share))  # fmt: skip
+                               follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)

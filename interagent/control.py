@@ -26,7 +26,7 @@ import torch
 
 from interagent.diffusion import CosineSchedule, sample
 from interagent.features import state_features
-from interagent.model.config import checked_interval
+from interagent.model.config import checked_interval, checked_last_level
 from interagent.model.fused import FusedInterDiT, fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
@@ -137,7 +137,7 @@ class Controller:
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float = DEFAULT_FOLLOW_SHARE):  # fmt: skip
+                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         self.execution, self.follower = checked_execution(execution, follower), follower
@@ -150,7 +150,7 @@ class Controller:
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg = cfg
-        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature).items():
+        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level).items():
             setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.seed = seed
@@ -257,7 +257,8 @@ class Controller:
         noise = {k: self.temperature * torch.randn((1, *s), generator=self.generator) for k, s in shapes.items()}  # x_T, as `sample` draws it
         with torch.no_grad() if reference else torch.inference_mode():
             x0 = sample(self.net, self.sched, self.text, hist, shapes, steps=self.steps, guidance=self.guidance, inpaint=self._inpaint(),
-                        rescale=self.rescale, guidance_interval=self.guidance_interval, cache_history=not reference, noise=noise)  # fmt: skip
+                        rescale=self.rescale, guidance_interval=self.guidance_interval, cache_history=not reference, noise=noise,
+                        last_level=self.last_level)  # fmt: skip
         t2 = time.perf_counter()
         if self.weights.any():  # the window's states become the tracker's reference
             qpos, qvel = self.history[-1]
@@ -392,9 +393,10 @@ def follower_beside(path: str | Path):
 
 
 def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None,
-                      temperature: float = 1.0) -> dict:  # fmt: skip
+                      temperature: float = 1.0, last_level=None) -> dict:  # fmt: skip
     """The sampler's settings, the model config's own where not given: DDIM steps, guidance
-    scale, guidance rescale (refused outside [0, 1]), guidance interval, the predicted
+    scale, guidance rescale (refused outside [0, 1]), guidance interval, the noise level of
+    the last DDIM step (refused outside [0, 1); `diffusion.sampling_timesteps`), the predicted
     actions executed per sampling (1..m), and the temperature: the scale of the starting noise
     x_T (1: the model's distribution; 0: one deterministic window per history, whatever the seed)."""
     if not (np.isfinite(temperature) and 0.0 <= temperature <= MAX_TEMPERATURE):
@@ -408,6 +410,7 @@ def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXE
         raise ValueError(f"the sampler's steps must be a whole number in [1, {MAX_SAMPLE_STEPS}], got {steps}")
     return {"steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
             "guidance_interval": cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval),
+            "last_level": cfg.sample_last_level if last_level is None else checked_last_level(last_level),
             "execute": max(1, min(execute, cfg.horizon)), "temperature": float(temperature)}  # fmt: skip
 
 

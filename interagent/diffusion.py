@@ -61,11 +61,17 @@ def guidance_rescale(guided: torch.Tensor, cond: torch.Tensor, phi: float) -> to
     return phi * guided * ratio + (1 - phi) * guided
 
 
+def sampling_timesteps(timesteps: int, steps: int, last_level: float = 0.0) -> torch.Tensor:
+    """The timesteps of `steps` DDIM steps: evenly spaced from T - 1 down to last_level (T - 1),
+    rounded (last level 0: the usual grid ending at t = 0)."""
+    return torch.linspace(timesteps - 1, last_level * (timesteps - 1), steps).round().long()
+
+
 @torch.no_grad()
 def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes: dict[str, tuple], steps: int = 5,
            guidance: float = 3.5, inpaint: Callable[[dict], dict] | None = None, generator: torch.Generator | None = None,
            rescale: float = 0.0, guidance_interval: tuple[float, float] = (0.0, 1.0), noise: dict | None = None,
-           cache_history: bool = True) -> dict:
+           cache_history: bool = True, last_level: float = 0.0) -> dict:
     """DDIM (eta = 0) from pure noise in `steps` steps.
 
     Classifier-free guidance: x0 = x0(empty text) + guidance * (x0(text) - x0(empty text));
@@ -78,10 +84,11 @@ def sample(model, sched: CosineSchedule, text: torch.Tensor, hist: dict, shapes:
     alone, in one forward pass of half the batch. `noise` is the starting noise x_T (a dict
     like `shapes`, batch first); without it x_T is drawn from `generator`. With
     `cache_history` the history's keys and values are computed once for all steps (the same
-    numbers; False recomputes them in every step, the reference path of `bench control`)."""
+    numbers; False recomputes them in every step, the reference path of `bench control`).
+    `last_level` is the noise level t/T the last step predicts from (`sampling_timesteps`)."""
     b = text.shape[0]
     x = noise if noise is not None else {k: torch.randn((b, *s), generator=generator) for k, s in shapes.items()}
-    ts = torch.linspace(sched.timesteps - 1, 0, steps).round().long()
+    ts = sampling_timesteps(sched.timesteps, steps, last_level)
     if cache_history and hasattr(model, "history_cues"):  # the same history for every step: encode it once
         hist = model.history_cues(hist)
         hist2 = hist.repeat(2)

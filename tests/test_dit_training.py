@@ -171,6 +171,19 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(bare), "--steps", "10", "--json"]) == 0
     assert (tmp_path / "bare.safetensors").is_file() and (tmp_path / "bare.json").is_file() and not bare.exists()
     assert load_inter_dit(tmp_path / "bare.safetensors")[0].cfg.sample_steps == 10
+    assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--steps", "2", "--last-level", "0.1", "--json"]) == 0
+    shipped = load_inter_dit(out)[0].cfg
+    assert (shipped.sample_steps, shipped.sample_last_level) == (2, 0.1)
+    # A shipped checkpoint exported again keeps its weights and where they came from.
+    again = tmp_path / "again.safetensors"
+    assert main(["dit", "export", "--run", str(out), "--out", str(again), "--last-level", "0.05", "--json"]) == 0
+    capsys.readouterr()
+    model_a, _, meta_a = load_inter_dit(again)
+    model_o, _, meta_o = load_inter_dit(out)
+    assert (meta_a["source_run"], meta_a["weights"], meta_a["step"]) == (meta_o["source_run"], meta_o["weights"], meta_o["step"])
+    assert model_a.cfg.sample_last_level == 0.05 and model_a.cfg.sample_steps == 2
+    for (name, a), b in zip(model_a.state_dict().items(), model_o.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name)
 
 
 def test_the_weights_moving_average_follows_the_weights_and_resumes(tmp_path):

@@ -267,6 +267,30 @@ def test_a_guidance_interval_guides_only_the_steps_of_its_noise_levels():
     assert InterDiTConfig(**json.loads(json.dumps(asdict(cfg)))) == cfg  # as a checkpoint's metadata stores it
 
 
+def test_the_last_steps_noise_level_moves_the_ddim_grids_end():
+    """The steps run evenly from T - 1 down to the last level (0: the usual grid); the last
+    model call sees that timestep, the windows then differ, and a config refuses a level
+    outside [0, 1) and keeps its own through a checkpoint's metadata."""
+    from interagent.diffusion import sampling_timesteps
+
+    assert sampling_timesteps(1000, 3).tolist() == torch.linspace(999, 0, 3).round().long().tolist() == [999, 500, 0]
+    assert sampling_timesteps(1000, 2, 0.1).tolist() == [999, 100]
+    assert sampling_timesteps(1000, 1, 0.1).tolist() == [999]
+    _, model, hist, text, shapes = _sampling_case()
+    seen = []
+    model.register_forward_pre_hook(lambda m, args: seen.append(int(args[1][0])))
+    run = lambda level: sample(model, CosineSchedule(), text, hist, shapes, steps=2, guidance=1.0,  # noqa: E731
+                               generator=torch.Generator().manual_seed(0), last_level=level)
+    usual, late = run(0.0), run(0.1)
+    assert seen == [999, 0, 999, 100]
+    assert (usual["a"] - late["a"]).abs().max() > 1e-4
+    for bad in (1.0, -0.1):
+        with pytest.raises(ValueError, match="last step's noise level"):
+            _cfg(sample_last_level=bad)
+    cfg = _cfg(sample_last_level=0.1)
+    assert InterDiTConfig(**json.loads(json.dumps(asdict(cfg)))) == cfg
+
+
 def test_guidance_rescale_restores_the_conditional_spread():
     """Eq. 15-16 of the guidance rescale: phi = 1 gives each sample's guided window the
     conditional window's standard deviation, phi = 0 is plain guidance, and between them the

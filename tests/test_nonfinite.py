@@ -29,6 +29,14 @@ def test_sampler_steps_must_be_a_whole_positive_number(steps):
         Controller(c.model, c.norms, c.text_encoder, steps=steps)
 
 
+@pytest.mark.parametrize("level", [1.0, -0.5, math.nan])
+def test_a_last_noise_level_outside_zero_to_one_is_refused(level):
+    c = tiny_controller()
+    with pytest.raises(ValueError, match="last step's noise level"):
+        Controller(c.model, c.norms, c.text_encoder, last_level=level)
+    assert Controller(c.model, c.norms, c.text_encoder, last_level=0.1).last_level == 0.1
+
+
 def test_non_finite_sampled_actions_are_reported_unstable_and_not_executed():
     c = tiny_controller()
     c.set_prompt("two people shake hands.")

@@ -44,6 +44,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--rescale", type=flags.share, default=None, help="guidance rescale phi in [0, 1] (default: the model's own, else 0)")
     sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
                     help="guide only the sampling steps of noise level t/T in [LO, HI] (default: the model's own, else 0 1: every step)")
+    sp.add_argument("--last-level", type=flags.last_level, default=None,
+                    help="noise level t/T in [0, 1) the last DDIM step predicts from (default: the model's own, else 0)")
     sp.add_argument("--execute", type=flags.count, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
     sp.add_argument("--temperature", type=flags.temperature, default=1.0,
                     help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
@@ -65,7 +67,7 @@ def dit_checkpoint(args: argparse.Namespace) -> str:
 def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
-            "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share}  # fmt: skip
+            "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level}  # fmt: skip
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):

@@ -36,7 +36,7 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     from interagent.model.checkpoint import export_inter_dit
 
     return export_inter_dit(args.run, args.out, half=args.half, weights=args.weights, quality=args.quality, guidance=args.guidance,
-                            rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps)  # fmt: skip
+                            rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps, last_level=args.last_level)  # fmt: skip
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
@@ -178,6 +178,7 @@ def add_dit_commands(dit) -> None:
     sp.add_argument("--quality", default=None, help="a JSON file of measured figures to store")
     sp.add_argument("--guidance", type=flags.guidance, default=None, help="the guidance scale the shipped model samples with by default (else the run's)")
     sp.add_argument("--steps", type=flags.sample_steps, default=None, help="the DDIM steps it samples with by default (else the run's)")
+    sp.add_argument("--last-level", type=flags.last_level, default=None, help="the noise level t/T its last DDIM step predicts from by default (else the run's, 0)")
     sp.add_argument("--rescale", type=flags.share, default=None, help="the guidance rescale phi it samples with by default (else the run's, 0)")
     sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
                     help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")

@@ -67,6 +67,7 @@ non_negative = finite_float(0.0)
 guidance = finite_float(0.0, MAX_GUIDANCE)
 temperature = finite_float(0.0, MAX_TEMPERATURE)
 sample_steps = whole(1, MAX_SAMPLE_STEPS)
+last_level = finite_float(0.0, 0.99, note="the noise level t/T of the last DDIM step; 1 is pure noise")
 count = whole(1)
 """How many of something (at least one)."""
 seed = whole(0, MAX_SEED)

@@ -116,6 +116,7 @@ def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None
     res = run_episodes(controller, texts, seconds, start_gap, lib, seed=seed, progress=progress, pushes=push_of(push_mps, push_at_s))
     return {"step": controller.checkpoint_meta.get("step"), "texts": which, "seconds": seconds, "guidance": controller.guidance,
             "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap,
+            "steps": getattr(controller, "steps", None), "last_level": getattr(controller, "last_level", None),
             "execution": getattr(controller, "execution", None), "temperature": getattr(controller, "temperature", None),
             "follow_share": getattr(controller, "follow_share", None) if getattr(controller, "execution", None) == "blended" else None,
             "push": {"mps": push_mps, "at_s": push_at_s, "agent": 0} if push_mps > 0 else None, **res}  # fmt: skip

@@ -30,7 +30,7 @@ MODALITIES = ("p", "e", "a")
 """The normalised streams: proprioception, exteroception, actions."""
 OPTIONAL_NORMS = ("dp",)
 """Normalisers only some configs have: "dp", the window's residual states (config `state`)."""
-SAMPLING = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps")
+SAMPLING = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps", "sample_last_level")
 """The model config's sampling defaults: a warm start may differ in these, not in the model."""
 
 
@@ -123,17 +123,21 @@ def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, de
 
 
 def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weights: str = "ema", quality: str | Path | None = None,
-                     guidance: float | None = None, rescale: float | None = None, guidance_interval=None, steps: int | None = None) -> dict:  # fmt: skip
+                     guidance: float | None = None, rescale: float | None = None, guidance_interval=None, steps: int | None = None,
+                     last_level: float | None = None) -> dict:  # fmt: skip
     """Ship a run: the model's weights (`weights` "ema": their moving average, "raw": the last
     ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
     measured figures of the JSON file `quality` if given, and the sampling defaults the model
-    ships with (guidance scale, rescale, interval, DDIM steps; else the run's). `run` is a run
-    folder (its last state) or one of its checkpoint files."""
+    ships with (guidance scale, rescale, interval, DDIM steps and the last one's noise level;
+    else the run's). `run` is a run
+    folder (its last state), one of its checkpoint files, or a shipped checkpoint (exported
+    again with other sampling defaults or figures: the same weights, its source run kept)."""
     from interagent.model.data import collection_info
 
     source = Path(run) if Path(run).is_file() else Path(run) / "last.safetensors"
     tensors, meta = load(source)
-    prefix = EMA if weights == "ema" else MODEL
+    shipped = "source_run" in meta  # a shipped checkpoint exported again: its weights, and where they came from, stay
+    prefix = MODEL if shipped else EMA if weights == "ema" else MODEL
     if not any(k.startswith(prefix) for k in tensors):
         raise checkpoint.CheckpointError(f"{source} holds no {weights} weights (a run trained with ema 0); use --weights raw")
     shipped_weights = checkpoint.prefixed(MODEL, checkpoint.unprefixed(prefix, tensors))  # the average ships as the weights
@@ -143,9 +147,11 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
     data = meta.get("data") or {}
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
-    sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval, "sample_steps": steps}
+    sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval, "sample_steps": steps,
+                "sample_last_level": last_level}
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
-    checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, source_run=str(run), weights=weights))
+    provenance = {k: meta[k] for k in ("source_run", "weights")} if shipped else {"source_run": str(run), "weights": weights}
+    checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, **provenance))
     return {"out": out, "bytes": Path(out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if half else torch.float32)}
 
 

@@ -9,6 +9,15 @@ from interagent.features import RS_DIM
 from interagent.sim import constants as C
 
 
+def checked_last_level(level) -> float:
+    """The noise level t/T of the last DDIM step (`InterDiTConfig.sample_last_level`), a float,
+    refused outside [0, 1)."""
+    level = float(level)
+    if not 0.0 <= level < 1.0:
+        raise ValueError(f"the last step's noise level must be in [0, 1), got {level}")
+    return level
+
+
 def checked_interval(interval) -> tuple[float, float]:
     """A guidance interval (lo, hi) of noise levels as floats (a list, as read back from JSON,
     is fine); refused unless 0 <= lo <= hi <= 1."""
@@ -93,6 +102,11 @@ class InterDiTConfig:
     train_timesteps: int = 1000
     sample_steps: int = 5
     """DDIM steps at sampling."""
+    sample_last_level: float = 0.0
+    """Beyond the paper: the noise level t/T from which the last DDIM step predicts the clean
+    window; the steps' timesteps run evenly from T - 1 down to it (0: down to t = 0, the
+    usual DDIM grid). With two steps and 0.1 the second prediction starts from the first one
+    noised back to t = 100 (diffusion.sampling_timesteps)."""
 
     def __post_init__(self):
         if self.extero not in ("rs", "fig", "sig"):
@@ -110,6 +124,7 @@ class InterDiTConfig:
         if self.state not in ("residual", "absolute"):
             raise ValueError(f"state must be residual or absolute, not {self.state!r}")
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
+        object.__setattr__(self, "sample_last_level", checked_last_level(self.sample_last_level))
 
     @property
     def extero_dim(self) -> int:
