@@ -41,7 +41,7 @@ from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.plan_tracking import blend_targets
-from interagent.rules import DEFAULT_FOLLOW_SHARE, REST_GAP, checked_gap, fell_from_heights
+from interagent.rules import DEFAULT_FOLLOW_SHARE, HOLD_AFTER_CLOCK, REST_GAP, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState
 from interagent.sim.scene import WorldConfig, build_world
@@ -99,6 +99,9 @@ class Planner:
         self.generators = [torch.Generator() for _ in range(rows)]
         self.plan = np.zeros((rows, self.execute, 2, C.N_DOF))
         self.plan_pos = np.full(rows, self.execute)  # execute: empty
+        # Past the prompt's clock the tracker holds a row standing (rules.HOLD_AFTER_CLOCK); None: never.
+        self.hold_from = int(round(cfg.clock_s * C.CONTROL_HZ)) if HOLD_AFTER_CLOCK and cfg.clock_s > 0 and follower is not None else None
+        self.holding = np.zeros(rows, bool)
         self.pins: list = [None] * rows
         self.timing = {"features_s": 0.0, "sampling_s": 0.0}
 
@@ -118,6 +121,7 @@ class Planner:
             self.pins[i] = pin
         self.plan_pos[ids] = self.execute
         self.frames[ids] = 0
+        self.holding[ids] = False
 
     def remember(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""
@@ -132,15 +136,23 @@ class Planner:
         agent's replay is read from it); `me`, the rows' simulated body states (k, 2, 15, ·),
         is what the tracked execution's tracker reads."""
         ids = np.asarray(ids)
-        need = ids[self.plan_pos[ids] >= self.execute]
+        if self.hold_from is not None:  # rows whose prompt's clock ran out: the tracker holds them standing
+            late = ids[(self.frames[ids] >= self.hold_from) & ~self.holding[ids]]
+            if len(late):
+                self.follower.hold(late, self.hist_q[late, self.slot], self.n)
+                self.holding[late] = True
+        held = self.holding[ids]
+        need = ids[(self.plan_pos[ids] >= self.execute) & ~held]
         if len(need):
             self._sample(need, step)
-        out = self.plan[ids, self.plan_pos[ids]]
+        k = np.where(held, 0, self.plan_pos[ids])
+        out = self.plan[ids, k]
         if self.weights.any():
             if me is None:
                 raise ValueError("the tracked and blended executions need the rows' simulated body states")
-            out = blend_targets(out, self.follower.targets(me, ids, self.plan_pos[ids]), self.weights)
-        self.plan_pos[ids] += 1
+            tracker = self.follower.targets(me, ids, k)
+            out = np.where(held[:, None, None], tracker, blend_targets(out, tracker, self.weights))
+        self.plan_pos[ids] = np.where(held, self.plan_pos[ids], self.plan_pos[ids] + 1)
         return out
 
     def _sample(self, rows: np.ndarray, step: int) -> None:

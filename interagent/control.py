@@ -32,6 +32,7 @@ from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import (
     DEFAULT_FOLLOW_SHARE,
+    HOLD_AFTER_CLOCK,
     MAX_GUIDANCE,
     MAX_SAMPLE_STEPS,
     MAX_TEMPERATURE,
@@ -157,6 +158,9 @@ class Controller:
         self.generator = torch.Generator().manual_seed(seed)
         self.world = build_world(world_config)
         self.offsets = np.array(cfg.history_offsets())
+        # Past the prompt's clock the tracker holds the pair standing (rules.HOLD_AFTER_CLOCK); None: never.
+        self.hold_from = int(round(cfg.clock_s * C.CONTROL_HZ)) if HOLD_AFTER_CLOCK and cfg.clock_s > 0 and self.weights.any() else None
+        self.holding = False
         for sig in model.sig_modules():
             sig.record = True
         self.text = torch.zeros(1, cfg.text_dim)
@@ -195,6 +199,7 @@ class Controller:
         self.episode = Episode(meta={"config": self.cfg.__dict__.copy()})
         self.step_count = 0
         self.prompt_step = 0  # the control step the prompt began at (the prompt's clock)
+        self.holding = False
         if self.pinned is not None:
             self._apply_pin(0)
         self._remember()
@@ -204,6 +209,7 @@ class Controller:
         self.text = self.text_encoder.encode([text])[:1].float()
         self.plan = []  # the new prompt takes over at the next control step, its clock from 0
         self.prompt_step = self.step_count
+        self.holding = False
         self.episode.prompts.append((self.step_count, text))
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
@@ -306,12 +312,20 @@ class Controller:
 
     def step(self) -> StepInfo:
         timings, sampled = {}, False
-        if not self.plan:
-            timings = self.plan_actions()
-            sampled = True
-        frame = self.execute - len(self.plan)  # the planned frame this step executes
-        target = self.plan.pop(0)
-        if self.weights.any():
+        if self.hold_from is not None and not self.holding and self.step_count - self.prompt_step >= self.hold_from:
+            self.follower.hold(np.array([0]), self.history[-1][0][None], 1)  # the prompt's clock ran out: the tracker holds the pair
+            self.holding, self.plan = True, []
+        if self.holding:
+            from interagent.plan_tracking import world_body_states
+
+            target = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([0]))[0]
+        else:
+            if not self.plan:
+                timings = self.plan_actions()
+                sampled = True
+            frame = self.execute - len(self.plan)  # the planned frame this step executes
+            target = self.plan.pop(0)
+        if self.weights.any() and not self.holding:
             from interagent.plan_tracking import blend_targets, world_body_states
 
             tracker = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([frame]))[0]

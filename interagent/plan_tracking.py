@@ -161,6 +161,22 @@ def reference_states(ref_qpos: np.ndarray) -> tuple[BodyState, np.ndarray]:
     return BodyState(*(x.float() for x in (bs.pos, bs.rot, bs.linvel, bs.angvel))), v.numpy()
 
 
+def standing_reference(qpos_now: np.ndarray) -> np.ndarray:
+    """States qpos_now (N, 2, 35) -> a one-frame reference (N, 1, 2, 35): the rest pose every
+    clip starts from (its joint angles, pelvis height and upright pelvis), each agent where it
+    stands and facing where it faces."""
+    from interagent.motion.rest_pose import rest_qpos
+
+    q = np.asarray(qpos_now, np.float64)
+    rest = rest_qpos()
+    rot_now, rot_rest = (R.quat_to_matrix(torch.from_numpy(x[..., 3:7])) for x in (q, rest))
+    turn = R.yaw_matrix(R.heading(rot_now) - R.heading(rot_rest))  # (N, 2, 3, 3): the rest heading onto the current one
+    out = np.broadcast_to(rest, q.shape).copy()
+    out[..., :2] = q[..., :2]
+    out[..., 3:7] = R.matrix_to_quat(turn @ rot_rest).numpy()
+    return out[:, None]
+
+
 class StateFollower:
     """The tracker following planned reference frames: `plan(proprio, qpos, qvel)` turns N
     sampled windows into references, `targets(me, rows, k)` gives rows' PD targets for their
@@ -175,7 +191,16 @@ class StateFollower:
 
     def plan(self, rows: np.ndarray, proprio: np.ndarray, qpos_now: np.ndarray, qvel_now: np.ndarray, total: int) -> None:
         """New references for `rows` (of `total`) from their windows' raw proprioception."""
-        q = plan_qpos(proprio, qpos_now, qvel_now)
+        self._store(rows, plan_qpos(proprio, qpos_now, qvel_now), total)
+
+    def hold(self, rows: np.ndarray, qpos_now: np.ndarray, total: int) -> None:
+        """Rows' references become the rest pose held still where each agent stands
+        (`standing_reference`), every planned frame alike: what the tracker follows once the
+        prompt's clock has run out (`rules.HOLD_AFTER_CLOCK`)."""
+        m = 1 if self.qpos is None else self.qpos.shape[1]
+        self._store(rows, np.repeat(standing_reference(qpos_now), m, axis=1), total)
+
+    def _store(self, rows: np.ndarray, q: np.ndarray, total: int) -> None:
         body, _ = reference_states(q)
         if self.qpos is None or self.qpos.shape[0] != total or self.qpos.shape[1] != q.shape[1]:
             self.qpos = np.zeros((total,) + q.shape[1:])

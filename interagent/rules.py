@@ -92,3 +92,9 @@ def split_execution(name: str) -> tuple[str, str]:
 
 DEFAULT_FOLLOW_SHARE = 0.3
 """The blended execution's share of the tracker in the legs' PD targets (chosen on the val texts)."""
+
+HOLD_AFTER_CLOCK = True
+"""Once the prompt's clock has run out (the model config's `clock_s`: the data's ten seconds), the
+tracked and blended executions hand the pair to the tracker, which holds the rest pose where each
+agent stands until the next prompt (`plan_tracking.standing_reference`): past the data's horizon
+the model's pair drifts and falls (lab notes, "Executing the window")."""

@@ -210,3 +210,59 @@ def test_the_blended_batch_lives_the_single_controllers_episodes():
     b = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1, execution="blended", follow_share=0.3, follower=t.follower)
     for res, want in zip(b.run(jobs, 0.5), single):
         np.testing.assert_allclose(res["qpos"], want, atol=1e-4)
+
+
+def test_the_standing_reference_is_the_rest_pose_where_each_agent_stands_facing_where_it_faces():
+    from interagent import rotations as R
+    from interagent.motion.rest_pose import rest_qpos
+    from interagent.plan_tracking import standing_reference
+
+    rest = rest_qpos()
+    q = rest.copy()
+    q[:, :3] += [[0.3, -0.2, -0.1], [-0.4, 0.5, 0.05]]
+    q[:, 7:] += 0.2 * np.random.default_rng(0).standard_normal((2, C.N_DOF))
+    turn = R.yaw_matrix(torch.tensor([0.5, -1.1], dtype=torch.float64))
+    lean = R.axis_angle_to_matrix(torch.tensor([[1.0, 0.0, 0.0]] * 2, dtype=torch.float64), torch.tensor([0.2, -0.3], dtype=torch.float64))
+    q[:, 3:7] = R.matrix_to_quat(turn @ lean @ R.quat_to_matrix(torch.from_numpy(rest[:, 3:7]))).numpy()
+    ref = standing_reference(q[None])
+    assert ref.shape == (1, 1, 2, C.QPOS_PER_AGENT)
+    ref = ref[0, 0]
+    np.testing.assert_allclose(ref[:, 7:], rest[:, 7:])  # the rest pose's joint angles
+    np.testing.assert_allclose(ref[:, :2], q[:, :2])  # where each agent stands
+    np.testing.assert_allclose(ref[:, 2], rest[:, 2])  # the rest pose's pelvis height
+    heading = lambda x: R.heading(R.quat_to_matrix(torch.from_numpy(x[:, 3:7]))).numpy()  # noqa: E731
+    np.testing.assert_allclose(heading(ref), heading(q), atol=1e-9)  # facing where it faces, upright again
+    tilt = lambda x: R.quat_to_matrix(torch.from_numpy(x[:, 3:7])).numpy()[:, 2, 2]  # noqa: E731
+    np.testing.assert_allclose(tilt(ref), tilt(rest), atol=1e-9)
+
+
+def test_once_the_prompts_clock_runs_out_the_tracker_holds_the_pair_until_the_next_prompt():
+    """Past `clock_s` (the data's horizon) the blended loop samples no more: the tracker follows
+    the standing reference taken where the pair stood; a new prompt hands it back to the model;
+    the batch does the same; the actions execution (no tracker) never holds."""
+    import copy
+    from dataclasses import replace
+
+    from interagent.plan_tracking import standing_reference
+
+    t = _tracked(0)
+    model = copy.deepcopy(t.model)
+    model.cfg = replace(model.cfg, clock_s=0.2)  # six control steps
+    c = Controller(model, t.norms, t.text_encoder, execute=2, seed=0, execution="blended", follower=t.follower)
+    c.reset(start_gap=1.0)
+    c.set_prompt("two people shake hands.")
+    infos = [c.step() for _ in range(6)]
+    assert [i.sampled for i in infos] == [True, False] * 3 and not c.holding
+    at_hold = c.history[-1][0].copy()
+    infos = [c.step() for _ in range(6)]
+    assert c.holding and not any(i.sampled for i in infos)
+    np.testing.assert_allclose(t.follower.qpos[0, 0], standing_reference(at_hold[None])[0, 0])
+    single = np.asarray(c.episode.qpos)
+    c.set_prompt("one person waves.")
+    assert c.step().sampled and not c.holding
+    b = BatchedController(model, t.norms, t.text_encoder, pairs=1, execute=2, threads=1, execution="blended", follower=t.follower)
+    res = b.run([Job("two people shake hands.", 1.0, 0)], 0.4)[0]
+    np.testing.assert_allclose(res["qpos"], single, atol=1e-4)
+    assert b.planner.holding[0]
+    plain = Controller(model, t.norms, t.text_encoder, execute=2, seed=0)
+    assert plain.hold_from is None
