@@ -351,7 +351,8 @@ class Controller:
         ep.qpos.append(qpos)
         ep.qvel.append(qvel)
         ep.actions.append(target)
-        ep.attention.append(self.attention().astype(np.float16))
+        att = self.attention()  # held by the tracker, the model attends to nothing: no edges to draw
+        ep.attention.append((np.zeros_like(att) if self.holding else att).astype(np.float16))
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
 
     def _blown_up(self, timings: dict, sampled: bool) -> StepInfo:

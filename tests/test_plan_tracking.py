@@ -256,6 +256,7 @@ def test_once_the_prompts_clock_runs_out_the_tracker_holds_the_pair_until_the_ne
     at_hold = c.history[-1][0].copy()
     infos = [c.step() for _ in range(6)]
     assert c.holding and not any(i.sampled for i in infos)
+    assert not np.any(c.episode.attention[-1]) and np.any(c.episode.attention[5])  # no edges drawn while held
     np.testing.assert_allclose(t.follower.qpos[0, 0], standing_reference(at_hold[None])[0, 0])
     single = np.asarray(c.episode.qpos)
     c.set_prompt("one person waves.")
