@@ -53,6 +53,7 @@ def save(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> None
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    os.chmod(tmp, 0o644)  # safetensors writes its file readable by its owner only; a checkpoint is for everyone who runs the studio
     os.replace(tmp, path)
     meta_path = path.with_suffix(".json")
     tmp = meta_path.with_name(meta_path.name + ".tmp")

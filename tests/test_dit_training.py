@@ -174,6 +174,7 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     assert main(["dit", "export", "--run", str(tmp_path / "run"), "--out", str(out), "--steps", "2", "--last-level", "0.1", "--json"]) == 0
     shipped = load_inter_dit(out)[0].cfg
     assert (shipped.sample_steps, shipped.sample_last_level) == (2, 0.1)
+    assert out.stat().st_mode & 0o044 == 0o044  # readable by everyone who runs the studio, as its metadata
     # A shipped checkpoint exported again keeps its weights and where they came from.
     again = tmp_path / "again.safetensors"
     assert main(["dit", "export", "--run", str(out), "--out", str(again), "--last-level", "0.05", "--json"]) == 0
