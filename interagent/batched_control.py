@@ -40,8 +40,8 @@ from interagent.diffusion import CosineSchedule, sample
 from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
-from interagent.plan_tracking import blend_targets
-from interagent.rules import DEFAULT_FOLLOW_SHARE, HOLD_AFTER_CLOCK, REST_GAP, checked_gap, fell_from_heights
+from interagent.plan_tracking import blend_targets, hold_step
+from interagent.rules import DEFAULT_FOLLOW_SHARE, REST_GAP, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState
 from interagent.sim.scene import WorldConfig, build_world
@@ -100,7 +100,7 @@ class Planner:
         self.plan = np.zeros((rows, self.execute, 2, C.N_DOF))
         self.plan_pos = np.full(rows, self.execute)  # execute: empty
         # Past the prompt's clock the tracker holds a row standing (rules.HOLD_AFTER_CLOCK); None: never.
-        self.hold_from = int(round(cfg.clock_s * C.CONTROL_HZ)) if HOLD_AFTER_CLOCK and cfg.clock_s > 0 and follower is not None else None
+        self.hold_from = hold_step(cfg, follower is not None)
         self.holding = np.zeros(rows, bool)
         self.pins: list = [None] * rows
         self.timing = {"features_s": 0.0, "sampling_s": 0.0}

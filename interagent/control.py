@@ -32,7 +32,6 @@ from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import (
     DEFAULT_FOLLOW_SHARE,
-    HOLD_AFTER_CLOCK,
     MAX_GUIDANCE,
     MAX_SAMPLE_STEPS,
     MAX_TEMPERATURE,
@@ -139,7 +138,7 @@ class Controller:
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
                  follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None):  # fmt: skip
-        from interagent.plan_tracking import checked_execution, execution_weights
+        from interagent.plan_tracking import checked_execution, execution_weights, hold_step
 
         self.execution, self.follower = checked_execution(execution, follower), follower
         self.follow_share = float(follow_share)
@@ -159,7 +158,7 @@ class Controller:
         self.world = build_world(world_config)
         self.offsets = np.array(cfg.history_offsets())
         # Past the prompt's clock the tracker holds the pair standing (rules.HOLD_AFTER_CLOCK); None: never.
-        self.hold_from = int(round(cfg.clock_s * C.CONTROL_HZ)) if HOLD_AFTER_CLOCK and cfg.clock_s > 0 and self.weights.any() else None
+        self.hold_from = hold_step(cfg, self.weights.any())
         self.holding = False
         for sig in model.sig_modules():
             sig.record = True
@@ -325,11 +324,11 @@ class Controller:
                 sampled = True
             frame = self.execute - len(self.plan)  # the planned frame this step executes
             target = self.plan.pop(0)
-        if self.weights.any() and not self.holding:
-            from interagent.plan_tracking import blend_targets, world_body_states
+            if self.weights.any():
+                from interagent.plan_tracking import blend_targets, world_body_states
 
-            tracker = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([frame]))[0]
-            target = blend_targets(target, tracker, self.weights)
+                tracker = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([frame]))[0]
+                target = blend_targets(target, tracker, self.weights)
         if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
             return self._blown_up(timings, sampled)
         target = np.clip(target, *_limits())

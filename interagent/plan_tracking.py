@@ -35,7 +35,7 @@ import torch
 from interagent import rotations as R
 from interagent.features import PROPRIO_SLICES
 from interagent.motion.rig import yxz_branches
-from interagent.rules import DEFAULT_FOLLOW_SHARE, EXECUTIONS
+from interagent.rules import DEFAULT_FOLLOW_SHARE, EXECUTIONS, HOLD_AFTER_CLOCK
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState, forward, skeleton
 from interagent.tracking.env import observation
@@ -159,6 +159,13 @@ def reference_states(ref_qpos: np.ndarray) -> tuple[BodyState, np.ndarray]:
         v = torch.cat([v, v[:, -1:]], 1)
     bs = forward(q, v)
     return BodyState(*(x.float() for x in (bs.pos, bs.rot, bs.linvel, bs.angvel))), v.numpy()
+
+
+def hold_step(cfg, follows: bool) -> int | None:
+    """The control steps into a prompt after which the tracker holds the pair standing
+    (`rules.HOLD_AFTER_CLOCK`): the model config's prompt clock, `clock_s`, in steps; None (it
+    never does) for a model without a clock or an execution without the tracker (`follows`)."""
+    return int(round(cfg.clock_s * C.CONTROL_HZ)) if HOLD_AFTER_CLOCK and cfg.clock_s > 0 and follows else None
 
 
 def standing_reference(qpos_now: np.ndarray) -> np.ndarray:

@@ -129,15 +129,15 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
     ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
     measured figures of the JSON file `quality` if given, and the sampling defaults the model
     ships with (guidance scale, rescale, interval, DDIM steps and the last one's noise level;
-    else the run's). `run` is a run
-    folder (its last state), one of its checkpoint files, or a shipped checkpoint (exported
-    again with other sampling defaults or figures: the same weights, its source run kept)."""
+    else the run's). `run` is a run folder (its last state), one of its checkpoint files, or a
+    shipped checkpoint (exported again with other sampling defaults or figures: the same
+    weights, its source run kept)."""
     from interagent.model.data import collection_info
 
     source = Path(run) if Path(run).is_file() else Path(run) / "last.safetensors"
     tensors, meta = load(source)
     shipped = "source_run" in meta  # a shipped checkpoint exported again: its weights, and where they came from, stay
-    prefix = MODEL if shipped else EMA if weights == "ema" else MODEL
+    prefix = EMA if weights == "ema" and not shipped else MODEL
     if not any(k.startswith(prefix) for k in tensors):
         raise checkpoint.CheckpointError(f"{source} holds no {weights} weights (a run trained with ema 0); use --weights raw")
     shipped_weights = checkpoint.prefixed(MODEL, checkpoint.unprefixed(prefix, tensors))  # the average ships as the weights
