@@ -1,7 +1,7 @@
 """Inter-DiT: sparse IG attention, streams, weight sharing and symmetry, diffusion sampling."""
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -77,6 +77,28 @@ def test_sig_in_training_keeps_k_edges_of_gumbel_perturbed_scores():
         kept.append(attn.last_attention > 0)
     assert torch.all(kept[0].flatten(2).sum(-1) == 4 * attn.keep_count(225))
     assert torch.equal(kept[0], kept[1]) and not torch.equal(kept[0], kept[2])
+
+
+def test_sig_training_noise_scale_decides_how_far_the_kept_set_strays_from_the_logits():
+    """sig_noise 0 keeps in training exactly what sampling keeps; a small scale keeps more of
+    it than the standard Gumbel does; the config carries the scale into the model."""
+    f, edges = torch.randn(2, 4, 32), torch.randn(2, 4, 15, 15, 3)
+    ref = SparseIGAttention(32, heads=4, ratio=0.5).eval()
+    ref.record = True
+    ref(f, edges)
+    noiseless = ref.last_attention > 0
+    overlap = {}
+    for scale in (0.0, 0.05, 1.0):
+        attn = SparseIGAttention(32, heads=4, ratio=0.5, noise=scale)
+        attn.load_state_dict(ref.state_dict())
+        attn.train().record = True
+        torch.manual_seed(0)
+        attn(f, edges)
+        overlap[scale] = float((attn.last_attention > 0)[noiseless].float().mean())
+    assert overlap[0.0] == 1.0 and overlap[1.0] < overlap[0.05] <= 1.0
+    assert named_config("sig3_quiet").sig_noise == 0.25 and named_config("sig3").sig_noise == 1.0
+    with pytest.raises(ValueError, match="sig_noise"):
+        replace(named_config("sig3"), sig_noise=-1)
 
 
 def test_gumbel_noise_has_the_gumbel_moments():
@@ -487,6 +509,11 @@ def test_selectivity_tells_a_selective_attention_from_a_uniform_one():
         sel(torch.linspace(-50, 50, 100).repeat(2, 4, 3, 1))  # logits far beyond the noise: the same edges, noise or not
     sharp = sel.figures()
     assert sharp["overlap"] > 0.95 and sharp["kept_mass"] > 0.99 and sharp["logit_spread"] > 25
+    ramp = torch.linspace(-1, 1, 100).repeat(2, 4, 3, 1)  # logits about the standard noise's size
+    with Selectivity([sig], 0.5) as loud, Selectivity([sig], 0.5, noise=0.1) as quiet:
+        loud(ramp), quiet(ramp)
+    assert quiet.figures()["overlap"] > loud.figures()["overlap"] + 0.2
+    assert quiet.figures()["gumbel_std"] == pytest.approx(0.1 * GUMBEL_STD, abs=1e-4)
     x, hist, text = _batch(_cfg("sig3"))
     model = InterDiT(_cfg("sig3")).eval()
     ig = model.sig_modules()

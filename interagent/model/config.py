@@ -48,6 +48,11 @@ class InterDiTConfig:
     sig_topk: str = "masked"
     """With sig_layout "block": "masked" keeps M o A (the paper's Eq. sparse attn) or
     "straight_through" renormalises the kept weights and lets the gradient reach every edge."""
+    sig_noise: float = 1.0
+    """Scale of the Gumbel noise SIG adds to its logits in training (1: standard Gumbel, std
+    1.28, the paper's Gumbel-Softmax). Beyond the paper: the trained logits spread by about 0.3
+    per row, so at 1 the kept set in training is close to a random half of the edges; a
+    smaller scale lets the logits decide what is kept."""
     graph_heads: int = 30
     """With sig_layout "block": heads of the edge attention, each owning an even share of the edges."""
     depth: int = 4
@@ -117,6 +122,8 @@ class InterDiTConfig:
             raise ValueError(f"sig_layout must be input or block, not {self.sig_layout!r}")
         if self.text_embed not in ("mlp", "linear"):
             raise ValueError(f"text_embed must be mlp or linear, not {self.text_embed!r}")
+        if not 0 <= self.sig_noise <= 10:
+            raise ValueError(f"sig_noise must be in [0, 10], not {self.sig_noise}")
         if self.clock_s < 0:
             raise ValueError(f"clock_s must be >= 0, not {self.clock_s}")
         if self.action not in ("residual", "absolute"):
@@ -164,6 +171,8 @@ _VARIANTS = {
     # The window's states as their change from the current frame (for the tracked execution).
     "sig3_residual_state": dict(extero="sig", streams=3, state="residual"),
     # The released code's layout: sparse edge attention inside every block, straight-through top-k.
+    # SIG whose training noise is a quarter of the standard Gumbel's (std 0.32, about the logits' spread).
+    "sig3_quiet": dict(extero="sig", streams=3, sig_noise=0.25),
     "sig3_block": dict(extero="sig", streams=3, sig_layout="block", sig_topk="straight_through"),
     **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},
     **{f"sig3_joint_{name}": dict(extero="sig", streams=3, sparsity=r, sig_mode="joint")

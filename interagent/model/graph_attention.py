@@ -44,7 +44,7 @@ class EdgeEmbedding(nn.Module):
 
 
 class GraphAttention(nn.Module):
-    def __init__(self, width: int, frames: int, joints: int = 15, heads: int = 30, ratio: float = 0.5, topk: str = "straight_through"):
+    def __init__(self, width: int, frames: int, joints: int = 15, heads: int = 30, ratio: float = 0.5, topk: str = "straight_through", noise: float = 1.0):
         super().__init__()
         slots = frames * joints * joints
         if slots % heads:
@@ -52,7 +52,7 @@ class GraphAttention(nn.Module):
         checked_ratio(ratio)
         if topk not in ("straight_through", "masked"):
             raise ValueError(f"top-k must be 'straight_through' or 'masked', got {topk!r}")
-        self.frames, self.joints, self.heads, self.ratio, self.topk = frames, joints, heads, ratio, topk
+        self.frames, self.joints, self.heads, self.ratio, self.topk, self.noise = frames, joints, heads, ratio, topk, noise
         self.per = slots // heads
         self.keep = max(1, int(round(ratio * self.per)))
         self.embed = EdgeEmbedding(slots)
@@ -78,8 +78,8 @@ class GraphAttention(nn.Module):
         logits = q @ k.transpose(-1, -2) / math.sqrt(EDGE_DIM)  # (B, H, Lq, per)
         if self.captured is not None:
             self.captured(logits)
-        if self.training and self.ratio < 1:
-            logits = logits + gumbel_like(logits)
+        if self.training and self.ratio < 1 and self.noise > 0:
+            logits = logits + gumbel_like(logits, self.noise)
         soft = logits.softmax(-1)
         if self.ratio >= 1:
             weights = kept = soft

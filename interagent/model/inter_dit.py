@@ -86,7 +86,7 @@ class ExteroEmbedder(nn.Module):
         d = cfg.width
         graph = cfg.extero in ("fig", "sig") and cfg.sig_layout == "input"
         ratio = cfg.sparsity if cfg.extero == "sig" else 1.0
-        self.sig = SparseIGAttention(d, cfg.sig_heads, ratio, cfg.sig_mode) if graph else None
+        self.sig = SparseIGAttention(d, cfg.sig_heads, ratio, cfg.sig_mode, noise=cfg.sig_noise) if graph else None
         self.proj = None if graph else nn.Linear(cfg.extero_dim, d)  # RS, and the window's edges in the block layout
         self.queries = nn.Parameter(torch.randn(length, d) * 0.02) if graph else None
 
@@ -152,7 +152,7 @@ class MultiStreamBlock(nn.Module):
         if cfg.sig_layout == "block" and cfg.extero in ("fig", "sig"):
             # history cues: recent proprioception, far proprioception, recent edges, far edges
             ratio = cfg.sparsity if cfg.extero == "sig" else 1.0
-            graph = lambda frames: GraphAttention(d, frames, C.N_BODIES, cfg.graph_heads, ratio, cfg.sig_topk)  # noqa: E731
+            graph = lambda frames: GraphAttention(d, frames, C.N_BODIES, cfg.graph_heads, ratio, cfg.sig_topk, cfg.sig_noise)  # noqa: E731
             self.hist_kinds = ("recent", "far", "recent_edges", "far_edges")
             hist_cues = [Attention(d, cfg.heads), Attention(d, cfg.heads), graph(cfg.history_keep), graph(cfg.history_samples)]
         else:  # history proprioception, history exteroception tokens

@@ -5,7 +5,7 @@ edge vectors of an FIG sequence, l_e * J * J edges, flattened in (frame, own joi
 joint i) order and split evenly, in that order, among the heads: head h attends over edges
 [h E/H, (h + 1) E/H) only (with l_e = heads every head sees one frame's graph). Per head:
 
-    A = Gumbel-Softmax(Q K^T / sqrt(d_h))       over the head's edges (noise while training;
+    A = Gumbel-Softmax(Q K^T / sqrt(d_h))       over the head's edges (noise of scale `noise` while training;
                                                  with ratio 1, dense FIG attention, a plain softmax)
     M = 1 on the top-k entries of each row of A  (k = ratio * edges per head), else 0
     f' = (M o A) V
@@ -26,14 +26,14 @@ from torch import nn
 
 
 class SparseIGAttention(nn.Module):
-    def __init__(self, dim: int, heads: int = 4, ratio: float = 0.5, mode: str = "edge", tau: float = 1.0):
+    def __init__(self, dim: int, heads: int = 4, ratio: float = 0.5, mode: str = "edge", tau: float = 1.0, noise: float = 1.0):
         super().__init__()
         if dim % heads:
             raise ValueError(f"SIG width {dim} is not divisible by {heads} heads")
         checked_ratio(ratio)
         if mode not in ("edge", "joint"):
             raise ValueError(f"SIG mode must be 'edge' or 'joint', got {mode!r}")
-        self.dim, self.heads, self.ratio, self.mode, self.tau = dim, heads, ratio, mode, tau
+        self.dim, self.heads, self.ratio, self.mode, self.tau, self.noise = dim, heads, ratio, mode, tau, noise
         self.q = nn.Linear(dim, dim)
         self.k = nn.Linear(3, dim)
         self.v = nn.Linear(3, dim)
@@ -62,8 +62,8 @@ class SparseIGAttention(nn.Module):
         logits = (q @ wk) @ x1.transpose(-1, -2)  # (B, H, Lq, per)
         if self.captured is not None:
             self.captured(logits)
-        if self.training and self.ratio < 1:  # dense IG attention is a plain softmax
-            logits = logits.add_(gumbel_like(logits))  # in place: the products' backward needs only their inputs
+        if self.training and self.ratio < 1 and self.noise > 0:  # dense IG attention is a plain softmax
+            logits = logits.add_(gumbel_like(logits, self.noise))  # in place: the products' backward needs only their inputs
             if self.tau != 1:
                 logits = logits / self.tau
         attn = logits.softmax(-1)
@@ -126,8 +126,8 @@ def checked_ratio(ratio: float) -> float:
 _GUMBEL_LEVELS = (-np.log(-np.log((np.arange(2**16) + 0.5) / 2**16))).astype(np.float32)
 
 
-def gumbel_like(x: torch.Tensor) -> torch.Tensor:
-    """Standard Gumbel noise shaped like x, with u quantised to 16 bits: random 16-bit codes
+def gumbel_like(x: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+    """Gumbel noise of the given scale (1: standard) shaped like x, with u quantised to 16 bits: random 16-bit codes
     from PCG64's raw output (seeded from torch's generator, so torch.manual_seed fixes it too)
     looked up in a table. On the history's millions of logits in training this takes half the
     time of torch.rand and two logarithms. The noise lies in [-2.47, 11.1]; a true Gumbel goes
@@ -135,7 +135,8 @@ def gumbel_like(x: torch.Tensor) -> torch.Tensor:
     n = x.numel()
     seed = int(torch.randint(0, 2**62, (1,)).item())
     codes = np.random.PCG64(seed).random_raw((n + 3) // 4).view(np.uint16)[:n]
-    return torch.from_numpy(_GUMBEL_LEVELS[codes]).view(x.shape).to(device=x.device, dtype=x.dtype)
+    noise = torch.from_numpy(_GUMBEL_LEVELS[codes]).view(x.shape).to(device=x.device, dtype=x.dtype)
+    return noise if scale == 1 else noise.mul_(scale)
 
 
 def torch_top_k_mask(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -167,14 +168,14 @@ GUMBEL_STD = math.pi / math.sqrt(6)
 class Selectivity:
     """How much the IG attention selects (the act-out issue's diagnosis), gathered over every
     call of the IG attention `modules` (SparseIGAttention or GraphAttention) inside `with`:
-    per query row, the spread (std) of its noiseless logits against the Gumbel noise's 1.28
-    that training adds; the share of the edges that training's noisy top-k keeps that are in
+    per query row, the spread (std) of its noiseless logits against the std of the Gumbel noise
+    training adds (`gumbel_std`: 1.28 times the model's `sig_noise`); the share of the edges that training's noisy top-k keeps that are in
     the noiseless top-k (`overlap`; a random choice gives `chance` = ratio); and the share of
     the noiseless softmax's weight on its top-k (`kept_mass`; a uniform softmax gives the
     ratio). `ratio` is the keep share judged (a dense FIG's: what keeping that share would do)."""
 
-    def __init__(self, modules, ratio: float, seed: int = 0):
-        self.modules, self.ratio = list(modules), checked_ratio(ratio)
+    def __init__(self, modules, ratio: float, seed: int = 0, noise: float = 1.0):
+        self.modules, self.ratio, self.noise = list(modules), checked_ratio(ratio), noise
         self.gen = torch.Generator().manual_seed(seed)
         self.sums, self.rows = np.zeros(3), 0
 
@@ -192,12 +193,12 @@ class Selectivity:
         k = max(1, int(round(self.ratio * x.shape[-1])))
         u = torch.rand(x.shape, generator=self.gen).clamp_(1e-6, 1 - 1e-6)
         top = lambda v: torch.zeros_like(v, dtype=torch.bool).scatter_(-1, v.topk(k, -1).indices, True)  # noqa: E731
-        clean, noisy = top(x), top(x - torch.log(-torch.log(u)))
+        clean, noisy = top(x), top(x - self.noise * torch.log(-torch.log(u)))
         per_row = (x.std(-1), (clean & noisy).sum(-1).float() / k, (x.softmax(-1) * clean).sum(-1))
         self.sums += [float(v.sum()) for v in per_row]
         self.rows += x.shape[0]
 
     def figures(self) -> dict:
         mean = self.sums / max(self.rows, 1)
-        return {"logit_spread": round(float(mean[0]), 4), "gumbel_std": round(GUMBEL_STD, 4), "overlap": round(float(mean[1]), 4),
+        return {"logit_spread": round(float(mean[0]), 4), "gumbel_std": round(GUMBEL_STD * self.noise, 4), "overlap": round(float(mean[1]), 4),
                 "chance": round(self.ratio, 4), "kept_mass": round(float(mean[2]), 4), "rows": self.rows}  # fmt: skip
