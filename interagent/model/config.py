@@ -51,8 +51,9 @@ class InterDiTConfig:
     sig_noise: float = 1.0
     """Scale of the Gumbel noise SIG adds to its logits in training (1: standard Gumbel, std
     1.28, the paper's Gumbel-Softmax). Beyond the paper: the trained logits spread by about 0.3
-    per row, so at 1 the kept set in training is close to a random half of the edges; a
-    smaller scale lets the logits decide what is kept."""
+    per row, so at 1 the kept set in training is close to a random half of the edges. At 0.25
+    (`sig3_quiet`) the trained logits shrink with the noise, to about a quarter of its std again,
+    and the attention selects no more (lab notes, "Exteroception and streams")."""
     graph_heads: int = 30
     """With sig_layout "block": heads of the edge attention, each owning an even share of the edges."""
     depth: int = 4
