@@ -171,9 +171,9 @@ _VARIANTS = {
     "pdp": dict(extero="rs", streams=1, mutual=False),
     # The window's states as their change from the current frame (for the tracked execution).
     "sig3_residual_state": dict(extero="sig", streams=3, state="residual"),
-    # The released code's layout: sparse edge attention inside every block, straight-through top-k.
     # SIG whose training noise is a quarter of the standard Gumbel's (std 0.32, about the logits' spread).
     "sig3_quiet": dict(extero="sig", streams=3, sig_noise=0.25),
+    # The released code's layout: sparse edge attention inside every block, straight-through top-k.
     "sig3_block": dict(extero="sig", streams=3, sig_layout="block", sig_topk="straight_through"),
     **{f"sig3_{name}": dict(extero="sig", streams=3, sparsity=r) for name, r in (("3of4", 0.75), ("1of4", 0.25), ("1of8", 0.125))},
     **{f"sig3_joint_{name}": dict(extero="sig", streams=3, sparsity=r, sig_mode="joint")
