@@ -97,6 +97,7 @@ def test_sig_training_noise_scale_decides_how_far_the_kept_set_strays_from_the_l
         overlap[scale] = float((attn.last_attention > 0)[noiseless].float().mean())
     assert overlap[0.0] == 1.0 and overlap[1.0] < overlap[0.05] <= 1.0
     assert named_config("sig3_quiet").sig_noise == 0.25 and named_config("sig3").sig_noise == 1.0
+    assert {m.noise for m in InterDiT(_cfg("sig3_quiet")).sig_modules()} == {0.25}
     with pytest.raises(ValueError, match="sig_noise"):
         replace(named_config("sig3"), sig_noise=-1)
 
@@ -510,7 +511,7 @@ def test_selectivity_tells_a_selective_attention_from_a_uniform_one():
     sharp = sel.figures()
     assert sharp["overlap"] > 0.95 and sharp["kept_mass"] > 0.99 and sharp["logit_spread"] > 25
     ramp = torch.linspace(-1, 1, 100).repeat(2, 4, 3, 1)  # logits about the standard noise's size
-    with Selectivity([sig], 0.5) as loud, Selectivity([sig], 0.5, noise=0.1) as quiet:
+    with Selectivity([sig], 0.5) as loud, Selectivity([SparseIGAttention(32, heads=4, ratio=0.5, noise=0.1)], 0.5) as quiet:
         loud(ramp), quiet(ramp)
     assert quiet.figures()["overlap"] > loud.figures()["overlap"] + 0.2
     assert quiet.figures()["gumbel_std"] == pytest.approx(0.1 * GUMBEL_STD, abs=1e-4)

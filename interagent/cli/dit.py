@@ -96,7 +96,7 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
     share = controller.model.text_share(controller.text_encoder.encode(list(kinds.values())))
     cfg = controller.cfg
     ig = [m for m in controller.model.modules() if isinstance(m, (SparseIGAttention, GraphAttention))]
-    with Selectivity(ig, cfg.sparsity if cfg.extero == "sig" else 0.5, noise=cfg.sig_noise) as sel:
+    with Selectivity(ig, cfg.sparsity if cfg.extero == "sig" else 0.5) as sel:
         tf = teacher_forced_error(controller, data, picks, every=args.every, texts=args.texts)
     return {"variant": args.variant, "checkpoint": dit_checkpoint(args), "step": controller.checkpoint_meta.get("step"), "split": args.split,
             "rollouts": len(picks), "text_share": round(share, 4), **tf, "ig_selectivity": sel.figures() if ig else None}  # fmt: skip

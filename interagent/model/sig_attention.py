@@ -127,8 +127,8 @@ _GUMBEL_LEVELS = (-np.log(-np.log((np.arange(2**16) + 0.5) / 2**16))).astype(np.
 
 
 def gumbel_like(x: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
-    """Gumbel noise of the given scale (1: standard) shaped like x, with u quantised to 16 bits: random 16-bit codes
-    from PCG64's raw output (seeded from torch's generator, so torch.manual_seed fixes it too)
+    """Gumbel noise of the given scale (1: standard) shaped like x, with u quantised to 16 bits:
+    random 16-bit codes from PCG64's raw output (seeded from torch's generator, so torch.manual_seed fixes it too)
     looked up in a table. On the history's millions of logits in training this takes half the
     time of torch.rand and two logarithms. The noise lies in [-2.47, 11.1]; a true Gumbel goes
     beyond 11.1 with probability 1.5e-5."""
@@ -169,13 +169,17 @@ class Selectivity:
     """How much the IG attention selects (the act-out issue's diagnosis), gathered over every
     call of the IG attention `modules` (SparseIGAttention or GraphAttention) inside `with`:
     per query row, the spread (std) of its noiseless logits against the std of the Gumbel noise
-    training adds (`gumbel_std`: 1.28 times the model's `sig_noise`); the share of the edges that training's noisy top-k keeps that are in
-    the noiseless top-k (`overlap`; a random choice gives `chance` = ratio); and the share of
+    training adds (`gumbel_std`: 1.28 times the modules' `noise` scale); the share of the edges
+    that training's noisy top-k keeps that are in the noiseless top-k (`overlap`; a random choice gives `chance` = ratio); and the share of
     the noiseless softmax's weight on its top-k (`kept_mass`; a uniform softmax gives the
     ratio). `ratio` is the keep share judged (a dense FIG's: what keeping that share would do)."""
 
-    def __init__(self, modules, ratio: float, seed: int = 0, noise: float = 1.0):
-        self.modules, self.ratio, self.noise = list(modules), checked_ratio(ratio), noise
+    def __init__(self, modules, ratio: float, seed: int = 0):
+        self.modules, self.ratio = list(modules), checked_ratio(ratio)
+        noises = {m.noise for m in self.modules}
+        if len(noises) > 1:
+            raise ValueError(f"the IG attention modules train with different noise scales {sorted(noises)}")
+        self.noise = noises.pop() if noises else 1.0
         self.gen = torch.Generator().manual_seed(seed)
         self.sums, self.rows = np.zeros(3), 0
 
