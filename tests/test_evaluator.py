@@ -196,6 +196,13 @@ def test_the_tables_end_to_end_on_a_tiny_library_and_models(tmp_path, monkeypatc
     ab = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [r["method"] for r in ab["rows"]] == ["GT", "Phys-GT", "fig3"] and set(ab["missing"]) == {"rs3", "fig1", "fig2", "sig3"}
     assert "| fig3 | FIG | 3 |" in (tmp_path / "results" / "ablation.md").read_text()
+    # the folder's variants executed blended: rows of their own, named so, the execution said in the notes
+    assert main(["eval", "--table", "ablation", *table, "--execution", "blended"]) == 0
+    ab = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["method"] for r in ab["rows"]] == ["GT", "Phys-GT", "fig3+blended"]
+    assert next((tmp_path / "data" / "generations").glob("inter_dit_fig3+blended-*")).is_dir()
+    md = (tmp_path / "results" / "ablation.md").read_text()
+    assert "| fig3+blended | FIG | 3 |" in md and "executes its windows blended" in md
     assert main(["eval", "--table", "ablation", *table[:-1], str(tmp_path / "none")]) != 0
     assert "none of the variants" in capsys.readouterr().err
 

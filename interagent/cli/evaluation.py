@@ -7,6 +7,7 @@ import argparse
 
 from interagent.cli import flags
 from interagent.cli.common import add_command, quiet_log
+from interagent.rules import EXECUTIONS
 
 
 def cmd_evaluator_train(args: argparse.Namespace) -> dict:
@@ -32,7 +33,7 @@ def cmd_eval(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     opts = TableOptions(evaluator=args.evaluator, rollouts=args.rollouts, variants=tuple(args.variants or ()), limit=args.limit,
                         pairs=args.pairs, mm_texts=args.mm_texts, mm_repeats=args.mm_repeats, batch=args.batch, seconds=args.seconds,
-                        out=args.out, progress=not args.json, table_variants=args.table_variants)  # fmt: skip
+                        out=args.out, progress=not args.json, table_variants=args.table_variants, execution=args.execution)  # fmt: skip
     res = run_table(args.table, opts)
     return dict(res, _text=res.pop("markdown"))
 
@@ -55,6 +56,8 @@ def add_eval_command(sub) -> None:
     sp.add_argument("--seconds", type=flags.episode_seconds, default=10.0, help="length of a generated episode")
     sp.add_argument("--out", default="results")
     sp.add_argument("--table-variants", default=None, help="folder of the ablation and sparsity tables' variants (default: checkpoints/table)")
+    sp.add_argument("--execution", choices=EXECUTIONS, default="actions",
+                    help="how the ablation and sparsity tables' variants from --table-variants execute their windows (the paper's: actions)")
     sp.add_argument("--threads", type=flags.threads, default=2)
 
 

@@ -233,6 +233,9 @@ class TableOptions:
     table_variants: str | None = None
     """Folder of the ablation and sparsity tables' variants, trained on one recipe at the table
     budget (default: checkpoints/table)."""
+    execution: str = "actions"
+    """How the ablation and sparsity tables' folder variants execute their windows
+    (rules.EXECUTIONS; the paper's: "actions"); a name in `variants` carries its own suffix."""
 
 
 def shipped_variants() -> list[Path]:
@@ -329,7 +332,8 @@ def _table_variants(opts: TableOptions, names: tuple[str, ...]) -> tuple[list[tu
         return _variant_paths(opts), []
     folder = table_variant_dir(opts)
     have = {n: folder / f"inter_dit_{n}.safetensors" for n in names}
-    return [(n, p) for n, p in have.items() if p.is_file()], [n for n, p in have.items() if not p.is_file()]
+    suffix = "" if opts.execution == "actions" else f"+{opts.execution}"
+    return [(n + suffix, p) for n, p in have.items() if p.is_file()], [n for n, p in have.items() if not p.is_file()]
 
 
 def _variant_table(lib, opts: TableOptions, names: tuple[str, ...]) -> tuple[list[dict], list[str]]:
@@ -365,7 +369,9 @@ def _ablation_notes(data: list[dict], missing: list[str], opts: TableOptions) ->
              f"Phys-GT: the tracker's rollouts of the test clips ({data[1]['missing']} it failed count as fallen); evaluator: {opts.evaluator}.",
              f"TF error / hold: the first predicted action, teacher-forced on 24 of the tracker's val rollouts in {opts.rollouts} (every 10th frame of the "
              "interaction, each with its own text), over the error of holding the pose: 1 is no better than standing still, lower is better; "
-             "it ranks what a variant learnt where the closed loop cannot (at this budget every episode falls)."]  # fmt: skip
+             "it ranks what a variant learnt where the closed loop cannot (where every episode falls)."]  # fmt: skip
+    if opts.execution != "actions":
+        notes.append(f"Every variant of {table_variant_dir(opts)} executes its windows {opts.execution} (the paper's execution: actions).")
     if missing:
         notes.append(f"Not in the table, no checkpoint in {table_variant_dir(opts)}: {', '.join(missing)} (`interagent dit train --variant NAME`, then `dit export`).")
     return notes
