@@ -31,6 +31,7 @@ from interagent.control import (
     decode_states,
     normalised_features,
     pin_overwrite,
+    reading,
     replay_window,  # fmt: skip
     sampling_settings,
     window_shapes,
@@ -206,14 +207,15 @@ class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None):  # fmt: skip
+                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
         self.execution = checked_execution(execution, follower)
         self.follow_share = float(follow_share)
-        self.planner = Planner(model, norms, text_encoder, pairs, steps, guidance, execute, rescale, guidance_interval,
+        self.text_snap = bool(text_snap)
+        self.planner = Planner(model, norms, reading(text_encoder, text_snap), pairs, steps, guidance, execute, rescale, guidance_interval,
                                follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench

@@ -137,7 +137,7 @@ class Controller:
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None):  # fmt: skip
+                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights, hold_step
 
         self.execution, self.follower = checked_execution(execution, follower), follower
@@ -145,7 +145,9 @@ class Controller:
         self.weights = execution_weights(execution, follow_share)  # per hinge, the tracker's share of the executed target
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
-        self.model, self.norms, self.text_encoder, self.path = model, norms, text_encoder, path
+        self.model, self.norms, self.text_encoder, self.path = model, norms, reading(text_encoder, text_snap), path
+        self.text_snap = bool(text_snap)
+        self.read_as: tuple[str, float] | None = None  # with text_snap: the training phrasing the prompt was read as, and its cosine
         self.net = CompiledModel(model) if path == "compiled" else fused_or_model(model) if path == "fast" else model
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
@@ -206,6 +208,7 @@ class Controller:
     def set_prompt(self, text: str) -> None:
         text = check_prompt(text)
         self.text = self.text_encoder.encode([text])[:1].float()
+        self.read_as = self.text_encoder.nearest([text])[0] if self.text_snap else None
         self.plan = []  # the new prompt takes over at the next control step, its clock from 0
         self.prompt_step = self.step_count
         self.holding = False
@@ -363,6 +366,14 @@ class Controller:
 
 
 # ---- the pieces every closed loop shares (this controller and batched_control) -----------------
+
+
+def reading(encoder, text_snap: bool):
+    """The text encoder a controller reads its prompts with: `encoder`, or with `text_snap` the
+    same reading each prompt as the nearest training phrasing (`model.text.NearestTextEncoder`)."""
+    from interagent.model.text import NearestTextEncoder
+
+    return NearestTextEncoder(encoder) if text_snap and not isinstance(encoder, NearestTextEncoder) else encoder
 
 
 def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=None, progress=None) -> tuple:

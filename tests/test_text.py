@@ -174,3 +174,45 @@ def test_clip_default_dim_is_768(empty_hf_cache, tmp_path):
     stub = tmp_path / "stub.pt"
     stub.write_bytes(b"")  # found and checked, never loaded here
     assert ClipEncoder(weights=stub).dim == 768
+
+
+class _Axes:
+    """Each text's unit row from the words it holds: one axis per word of a small vocabulary."""
+
+    dim = 8
+    WORDS = ("hands", "shake", "wave", "hello", "arms", "hug", "fists", "bump")
+
+    def encode(self, texts):
+        rows = torch.tensor([[float(w in t.split()) for w in self.WORDS] for t in texts]) + 1e-3
+        return torch.nn.functional.normalize(rows, dim=-1)
+
+
+def test_a_prompt_is_read_as_a_phrasing_of_the_group_nearest_it():
+    from interagent.model.text import NearestTextEncoder
+
+    groups = {"handshake": ["hands shake", "fists bump", "wave hello"], "hug": ["hands arms hug", "arms hug"]}
+    enc = NearestTextEncoder(_Axes(), groups)
+    # "hands shake arms" is nearest "hands shake" text by text (cosine 0.82), but the hug group's
+    # mean is nearer than the handshake group's (0.56 against 0.47): the group decides, then its
+    # nearest phrasing
+    ((text, cos),) = enc.nearest(["hands shake arms"])
+    assert text == "hands arms hug" and abs(cos - 2 / 3) < 1e-3
+    assert enc.nearest(["wave hello there"])[0][0] == "wave hello"
+    out = enc.encode(["wave hello there", "shake hands now"])
+    torch.testing.assert_close(out, _Axes().encode(["wave hello", "hands shake"]))  # the phrasings' own embeddings, in order
+    assert enc.dim == 8 and enc.encode([]).shape == (0, 8)
+    with pytest.raises(TypeError, match="must be str"):
+        enc.encode([3])
+    with pytest.raises(ValueError, match="at least one vocabulary text"):
+        NearestTextEncoder(_Axes(), {})
+
+
+def test_the_default_vocabulary_is_every_training_phrasing_and_the_val_paraphrases_are_new():
+    from interagent.model.text import NearestTextEncoder
+    from interagent.motion.texts import HELD_OUT, TRAIN, VAL_PARAPHRASES, filled, training_texts
+
+    enc = NearestTextEncoder(_Axes())
+    assert enc.vocabulary == training_texts() and len(set(enc.vocabulary)) == len(enc.vocabulary)
+    assert sorted(VAL_PARAPHRASES) == sorted(TRAIN) == sorted(HELD_OUT)
+    val = {t for _, t in filled(VAL_PARAPHRASES)}
+    assert not val & set(training_texts()) and not val & {t for _, t in filled(HELD_OUT)}

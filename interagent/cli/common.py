@@ -53,6 +53,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
                     help="how a sampled window drives the pair: its actions as PD targets (the paper), its predicted states followed by the tracker (tracker.safetensors beside the model, else the shipped one), or its actions with the legs' targets pulled towards the tracker's by --follow-share")
     sp.add_argument("--follow-share", type=flags.share, default=DEFAULT_FOLLOW_SHARE,
                     help=f"the blended execution's share of the tracker in the legs' PD targets (default {DEFAULT_FOLLOW_SHARE:g})")
+    sp.add_argument("--text-snap", action="store_true",
+                    help="read each prompt as the nearest training phrasing (cosine of the text embeddings) before the model sees it")
     sp.add_argument("--threads", type=flags.threads, default=2)
     sp.add_argument("--seed", type=flags.seed, default=0)
 
@@ -67,7 +69,8 @@ def dit_checkpoint(args: argparse.Namespace) -> str:
 def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
-            "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level}  # fmt: skip
+            "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level,
+            "text_snap": args.text_snap}  # fmt: skip
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):

@@ -148,8 +148,9 @@ def add_dit_commands(dit) -> None:
     sp.add_argument("--start-gap", type=flags.gap_or_data, default=REST_GAP,
                     help="metres between the pelvises at the start of every episode (1.0: the shipped figures), "
                     "or 'data': each kind where its training clips start (median)")
-    sp.add_argument("--texts", choices=("held_out", "train", "val"), default="held_out",
-                    help="held-out paraphrases, training phrasings, or the first text of each val clip (choose models on these)")
+    sp.add_argument("--texts", choices=("held_out", "train", "val", "val_paraphrase"), default="held_out",
+                    help="held-out paraphrases, training phrasings, the first text of each val clip (choose models on these), "
+                    "or the val paraphrases (choose how new wording is read on these)")
     sp.add_argument("--kinds", nargs="+", default=None, help="the texts of some interaction kinds only, e.g. approach kick")
     sp.add_argument("--limit", type=flags.count, default=None, help="N texts, spread over the kinds (quick)")
     sp.add_argument("--seconds", type=flags.episode_seconds, default=10.0)

@@ -19,23 +19,23 @@ from interagent.sim import constants as C
 
 
 def eval_texts(which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None, lib=None) -> list[tuple[str, str]]:
-    """(kind, text) of the held-out paraphrases or the training phrasings (`{hand}` texts once
-    per hand), or "val": the first text of every val clip of the motion library `lib` (what
-    model choices are made on; the texts are training phrasings, the clips unseen). `kinds`
+    """(kind, text) of the held-out paraphrases, the val paraphrases (where the handling of new
+    wording is chosen) or the training phrasings (`{hand}` texts once per hand), or "val": the
+    first text of every val clip of the motion library `lib` (what model choices are made on;
+    the texts are training phrasings, the clips unseen). `kinds`
     keeps some kinds (an unknown one is refused by name), `limit` spreads N texts over the kinds."""
-    from interagent.motion.texts import HELD_OUT, TRAIN, fill
+    from interagent.motion.texts import HELD_OUT, TRAIN, VAL_PARAPHRASES, filled
 
-    if which not in ("held_out", "train", "val"):
-        raise ValueError(f"texts must be 'held_out', 'train' or 'val', got {which!r}")
+    tables = {"held_out": HELD_OUT, "train": TRAIN, "val_paraphrase": VAL_PARAPHRASES}
+    if which not in (*tables, "val"):
+        raise ValueError(f"texts must be one of {', '.join((*tables, 'val'))}, got {which!r}")
     if which == "val":
         if lib is None:
             raise ValueError("the val texts need the motion library")
         clips = [lib.get(c) for c in lib.clip_ids("val")]
         texts, known = [(c.kind, c.texts[0]) for c in clips], sorted({c.kind for c in clips})
     else:
-        table = HELD_OUT if which == "held_out" else TRAIN
-        texts = [(kind, fill(t, hand)) for kind, ts in table.items() for t in ts for hand in (("right", "left") if "{hand}" in t else ("right",))]
-        known = list(table)
+        texts, known = filled(tables[which]), list(tables[which])
     if kinds:
         unknown = sorted(set(kinds) - set(known))
         if unknown:
@@ -119,6 +119,7 @@ def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None
             "steps": getattr(controller, "steps", None), "last_level": getattr(controller, "last_level", None),
             "execution": getattr(controller, "execution", None), "temperature": getattr(controller, "temperature", None),
             "follow_share": getattr(controller, "follow_share", None) if getattr(controller, "execution", None) == "blended" else None,
+            "text_snap": getattr(controller, "text_snap", False),
             "push": {"mps": push_mps, "at_s": push_at_s, "agent": 0} if push_mps > 0 else None, **res}  # fmt: skip
 
 

@@ -1,6 +1,7 @@
 """Descriptions of each interaction kind, written the way InterHuman's annotators write
 ("one person ..., the other ..."). `TRAIN` texts are used for training; `HELD_OUT` texts are
-paraphrases that no training text uses, for evaluating generalisation to new wording.
+paraphrases that no training text uses, for evaluating generalisation to new wording;
+`VAL_PARAPHRASES` a second such set, for choosing how new wording is handled.
 `{hand}` is replaced by "right" or "left".
 """
 
@@ -163,6 +164,40 @@ HELD_OUT = {
     "celebrate": ["the pair cheer with hands thrown upwards.", "two people rejoice with their arms lifted."],
 }
 
+VAL_PARAPHRASES = {
+    "handshake": ["the two grip each other's hand and shake it up and down.", "two people seal a deal with a handshake."],
+    "hug": ["the two throw their arms around each other.", "two friends hold each other tight in their arms."],
+    "high_five": ["the two jump to slap hands up high.", "two people hit their open hands together above their heads."],
+    "wave": ["the two lift a hand and swing it side to side at each other.", "two people greet each other from afar by waving."],
+    "bow": ["the two lower their heads and torsos to each other.", "two people show respect with a deep bow."],
+    "push": ["someone thrusts both hands into the other and drives them back.", "the two stand close and one shoves the other away."],
+    "punch": ["someone throws a fist into the other's belly.", "the first hits the second in the stomach with a fist."],
+    "kick": ["someone lashes out with a foot at the other.", "the first lifts a leg and strikes at the second with a kick."],
+    "dance": ["the two join hands and spin around each other.", "two people dance together hand in hand."],
+    "approach": ["the two stroll towards each other and stop when they meet.", "two people close the distance and stand in front of each other."],
+    "clap": ["the two tap their palms against each other's in a clapping game.", "two people clap their hands against each other's."],
+    "point": ["someone aims a finger at the other person.", "the first stretches out an arm and points at the second."],
+    "circle": ["the two fighters sidestep around each other, fists up.", "two people walk around one another with their guard raised."],
+    "pat_shoulder": ["someone rests a hand on the other's shoulder and pats it.", "the first pats the second's shoulder kindly."],
+    "hand_over": ["someone hands the other person an object, who takes it.", "the first passes something to the second."],
+    "fist_bump": ["the two press their fists together.", "two people greet each other by touching fists."],
+    "celebrate": ["the two throw their arms up in celebration.", "two people cheer, raising both hands high."],
+}
+"""Paraphrases of a second, independent wording, neither training texts nor `HELD_OUT`: the set on
+which the handling of new wording is chosen (`--texts val_paraphrase`), so that `HELD_OUT` is
+measured once, after choosing."""
+
 
 def fill(template: str, hand: str) -> str:
     return template.replace("{hand}", hand)
+
+
+def filled(table: dict[str, list[str]]) -> list[tuple[str, str]]:
+    """(kind, text) of every template of a table, once, or once per hand where it names one."""
+    return [(kind, fill(t, hand)) for kind, ts in table.items() for t in ts for hand in (("right", "left") if "{hand}" in t else ("right",))]
+
+
+def training_texts() -> list[str]:
+    """Every training phrasing the library's clips carry."""
+    return [t for _, t in filled(TRAIN)]
+

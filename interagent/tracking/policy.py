@@ -74,8 +74,9 @@ class ActorCritic(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        d = self.dist(obs)
-        return d.mean if deterministic else d.sample()
+        if deterministic:  # the mean alone: building the distribution costs more than the MLP on a few rows
+            return self.actor(self.norm(obs))
+        return self.dist(obs).sample()
 
 
 POLICY_TENSORS = tuple(checkpoint.MODEL + k for k in ("actor.", "norm.", "log_std"))
