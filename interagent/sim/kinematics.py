@@ -67,71 +67,38 @@ def skeleton() -> Skeleton:
     return Skeleton(tuple(parent), np.array(offset), np.array(local_rot), tuple(hinges), dof_range, hinge_axes)
 
 
-@lru_cache(maxsize=1)
-def _tree() -> tuple[np.ndarray, ...]:
-    """The skeleton as arrays for `forward`: `body_of` each hinge's body and `order` its place
-    among that body's hinges (0: next to the parent); `chain` (15, 15): 1 where column k is row
-    b or one of its ancestors (a sum along each body's path from the pelvis); `parent` with the
-    pelvis its own; `owner` (15, 28): 1 where the hinge is the body's."""
-    sk = skeleton()
-    body_of = np.zeros(C.N_DOF, int)
-    order = np.zeros(C.N_DOF, int)
-    for b, dofs in enumerate(sk.hinges):
-        for k, d in enumerate(dofs):
-            body_of[d], order[d] = b, k
-    chain = np.zeros((C.N_BODIES, C.N_BODIES))
-    for b in range(C.N_BODIES):
-        k = b
-        while k >= 0:
-            chain[b, k] = 1.0
-            k = sk.parent[k]
-    parent = np.array([max(p, 0) for p in sk.parent])
-    owner = np.zeros((C.N_BODIES, C.N_DOF))
-    owner[body_of, np.arange(C.N_DOF)] = 1.0
-    return body_of, order, chain, parent, owner
-
-
 def forward(qpos, qvel=None) -> BodyState:
-    """(..., 35) qpos and optional (..., 34) qvel of one agent -> BodyState (float64 in, float64
-    out), as MuJoCo's xpos, xmat and body-origin velocities.
-
-    Bodies and hinges on the leading axis, vectorised wherever the tree allows (only the
-    rotations and positions are chained body by body, two products each): a body's rotation is
-    its parent's times its local rotation and its hinges' (Rodrigues, all 28 in one call); its
-    angular velocity the pelvis's plus, along its path from the pelvis, each hinge's world axis
-    times its rate; its linear velocity the pelvis's plus, along its path, w_parent x (p_body -
-    p_parent). A third of the operations of chaining every quantity body by body: on the few
-    frames of a closed-loop step the operations' overhead is the cost."""
+    """(..., 35) qpos and optional (..., 34) qvel of one agent -> BodyState (float64 in, float64 out)."""
     sk = skeleton()
-    body_of, _, chain, parent, owner = (torch.as_tensor(a) for a in _tree())
     qpos = R.as_torch(qpos)
-    dtype, lead = qpos.dtype, qpos.shape[:-1]
-    qpos = qpos.reshape(-1, qpos.shape[-1]).T  # (35, N)
-    qvel = torch.zeros((C.QVEL_PER_AGENT, qpos.shape[1]), dtype=dtype) if qvel is None else R.as_torch(qvel).reshape(-1, C.QVEL_PER_AGENT).T
-    axes = torch.as_tensor(sk.hinge_axes, dtype=dtype)
-    hinge_rot = R.axis_angle_to_matrix(axes[:, None].expand(-1, qpos.shape[1], 3), qpos[7:])  # (28, N, 3, 3)
-    local_rot = torch.as_tensor(sk.local_rot, dtype=dtype)
-    # per hinge: its body's local rotation @ the body's earlier hinges; per body: @ all of them
-    before, own = [None] * C.N_DOF, []
-    for b, dofs in enumerate(sk.hinges):
-        m = local_rot[b]
-        for d in dofs:
-            before[d] = m.expand(hinge_rot.shape[1:])
-            m = m @ hinge_rot[d]
-        own.append(m)
-    rot, pos = [R.quat_to_matrix(qpos[3:7].T)], [qpos[:3].T]
+    qvel = torch.zeros(qpos.shape[:-1] + (C.QVEL_PER_AGENT,), dtype=qpos.dtype) if qvel is None else R.as_torch(qvel)
+    dtype = qpos.dtype
     offset = torch.as_tensor(sk.offset, dtype=dtype)
-    for b in range(1, C.N_BODIES):
-        p = sk.parent[b]
-        rot.append(rot[p] @ own[b])
-        pos.append(pos[p] + rot[p] @ offset[b])
-    rot, pos = torch.stack(rot), torch.stack(pos)  # (15, N, 3, 3), (15, N, 3)
-    axis_world = (rot[parent[body_of]] @ (torch.stack(before) @ axes[:, None, :, None]))[..., 0]  # (28, N, 3): each hinge's axis in the world
-    spin = torch.tensordot(owner.to(dtype), axis_world * qvel[6:, :, None], 1)  # (15, N, 3): each body's hinges' spin
-    ang = (rot[0] @ qvel[3:6].T[..., None])[..., 0] + torch.tensordot(chain.to(dtype), spin, 1)
-    lever = torch.linalg.cross(ang[parent], pos - pos[parent], dim=-1)  # the pelvis's own: 0
-    lin = qvel[:3].T + torch.tensordot(chain.to(dtype), lever, 1)
-    return BodyState(*(a.movedim(0, 1).reshape(lead + a.shape[:1] + a.shape[2:]) for a in (pos, rot, lin, ang)))
+    local_rot = torch.as_tensor(sk.local_rot, dtype=dtype)
+    dof, dof_vel = qpos[..., 7:], qvel[..., 6:]
+    # Every hinge's rotation in one Rodrigues call (..., 28, 3, 3): a call per hinge was most
+    # of this function's time on small batches.
+    axes = torch.as_tensor(sk.hinge_axes, dtype=dtype)
+    hinge_rot = R.axis_angle_to_matrix(axes.expand(dof.shape + (3,)), dof)
+    pos, rot, lin, ang = [], [], [], []
+    for b, p in enumerate(sk.parent):
+        if p < 0:
+            rb = R.quat_to_matrix(qpos[..., 3:7])
+            pb, vb = qpos[..., :3], qvel[..., :3]
+            wb = (rb @ qvel[..., 3:6, None])[..., 0]
+        else:
+            pb = pos[p] + (rot[p] @ offset[b][:, None])[..., 0]
+            vb = lin[p] + torch.linalg.cross(ang[p], pb - pos[p], dim=-1)
+            rb = rot[p] @ local_rot[b]
+            wb = ang[p]
+            for d in sk.hinges[b]:
+                wb = wb + (rb @ axes[d]) * dof_vel[..., d, None]
+                rb = rb @ hinge_rot[..., d, :, :]
+        pos.append(pb)
+        rot.append(rb)
+        lin.append(vb)
+        ang.append(wb)
+    return BodyState(torch.stack(pos, -2), torch.stack(rot, -3), torch.stack(lin, -2), torch.stack(ang, -2))
 
 
 def body_state_from_mujoco(model: mujoco.MjModel, data: mujoco.MjData, body_ids) -> BodyState:
