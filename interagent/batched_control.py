@@ -29,6 +29,7 @@ from interagent.control import (
     checkpoint_parts,
     decode_actions,
     decode_states,
+    is_snapping,
     normalised_features,
     pin_overwrite,
     reading,
@@ -214,7 +215,6 @@ class BatchedController:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
         self.execution = checked_execution(execution, follower)
         self.follow_share = float(follow_share)
-        self.text_snap = bool(text_snap)
         self.planner = Planner(model, norms, reading(text_encoder, text_snap), pairs, steps, guidance, execute, rescale, guidance_interval,
                                follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
@@ -236,6 +236,11 @@ class BatchedController:
         self.lo, self.hi = _limits()
         self._dt = C.SUBSTEPS * m.opt.timestep
         self.checkpoint_meta: dict = {}  # the metadata of the checkpoint it was built from
+
+    @property
+    def text_snap(self) -> bool:
+        """Whether prompts are read as the nearest training phrasing (its planner's encoder says so)."""
+        return is_snapping(self.planner.text_encoder)
 
     @classmethod
     def from_checkpoint(cls, path, /, *, pairs: int, cache=None, **settings) -> BatchedController:

@@ -146,7 +146,6 @@ class Controller:
         if path not in PATHS:
             raise ValueError(f"unknown inference path {path!r}; paths: {', '.join(PATHS)}")
         self.model, self.norms, self.text_encoder, self.path = model, norms, reading(text_encoder, text_snap), path
-        self.text_snap = bool(text_snap)
         self.read_as: tuple[str, float] | None = None  # with text_snap: the training phrasing the prompt was read as, and its cosine
         self.net = CompiledModel(model) if path == "compiled" else fused_or_model(model) if path == "fast" else model
         self.start_gap = checked_gap(start_gap)
@@ -204,6 +203,11 @@ class Controller:
         if self.pinned is not None:
             self._apply_pin(0)
         self._remember()
+
+    @property
+    def text_snap(self) -> bool:
+        """Whether prompts are read as the nearest training phrasing (its encoder says so)."""
+        return is_snapping(self.text_encoder)
 
     def set_prompt(self, text: str) -> None:
         text = check_prompt(text)
@@ -368,12 +372,19 @@ class Controller:
 # ---- the pieces every closed loop shares (this controller and batched_control) -----------------
 
 
+def is_snapping(encoder) -> bool:
+    """Whether a text encoder reads each prompt as the nearest training phrasing."""
+    from interagent.model.text import NearestTextEncoder
+
+    return isinstance(encoder, NearestTextEncoder)
+
+
 def reading(encoder, text_snap: bool):
     """The text encoder a controller reads its prompts with: `encoder`, or with `text_snap` the
     same reading each prompt as the nearest training phrasing (`model.text.NearestTextEncoder`)."""
     from interagent.model.text import NearestTextEncoder
 
-    return NearestTextEncoder(encoder) if text_snap and not isinstance(encoder, NearestTextEncoder) else encoder
+    return NearestTextEncoder(encoder) if text_snap and not is_snapping(encoder) else encoder
 
 
 def checkpoint_parts(path: str | Path, sig_ratio: float | None = None, cache=None, progress=None) -> tuple:

@@ -303,9 +303,8 @@ def test_a_controller_reading_prompts_as_training_phrasings_conditions_on_the_ph
 
     snapped = tiny_controller()
     snapped.text_encoder = NearestTextEncoder(_Text(), {"handshake": ["two people shake hands."], "wave": ["two people wave."]})
-    snapped.text_snap = True
     snapped.set_prompt("two people wave.")
-    assert snapped.read_as[0] == "two people wave." and abs(snapped.read_as[1] - 1.0) < 1e-5
+    assert snapped.text_snap and snapped.read_as[0] == "two people wave." and abs(snapped.read_as[1] - 1.0) < 1e-5
     torch.testing.assert_close(snapped.text, _Text().encode(["two people wave."]))
     plain = Controller(snapped.model, snapped.norms, _Text(), text_snap=True)  # the constructor wraps the encoder itself
     assert isinstance(plain.text_encoder, NearestTextEncoder) and plain.text_snap
