@@ -90,6 +90,12 @@ def split_execution(name: str) -> tuple[str, str]:
     return name, "actions"
 
 
+def execution_suffix(execution: str) -> str:
+    """The suffix a variant name carries for an execution, `split_execution`'s inverse: "" for
+    the paper's "actions", "+blended" for "blended"."""
+    return "" if execution == "actions" else f"+{execution}"
+
+
 DEFAULT_FOLLOW_SHARE = 0.3
 """The blended execution's share of the tracker in the legs' PD targets (chosen on the val texts)."""
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from interagent import paths
 from interagent.checkpoint import checkpoint_hash
+from interagent.rules import execution_suffix
 
 
 def _method(checkpoint: str, baseline: str | None) -> str | None:
@@ -31,8 +32,7 @@ def _method(checkpoint: str, baseline: str | None) -> str | None:
 
 
 def _folder(checkpoint: str, baseline: str | None, execution: str = "actions") -> Path:
-    suffix = "" if execution == "actions" else f"+{execution}"
-    return paths.data_dir() / "generations" / f"{baseline or Path(checkpoint).stem}{suffix}-{checkpoint_hash(checkpoint, 12)}"
+    return paths.data_dir() / "generations" / f"{baseline or Path(checkpoint).stem}{execution_suffix(execution)}-{checkpoint_hash(checkpoint, 12)}"
 
 
 @lru_cache(maxsize=2)

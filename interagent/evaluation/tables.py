@@ -36,7 +36,7 @@ import numpy as np
 from interagent import paths
 from interagent.baselines import CLOSD, INTERGEN, INTERMASK, RETRIEVAL
 from interagent.baselines import FILES as BASELINES
-from interagent.rules import split_execution
+from interagent.rules import execution_suffix, split_execution
 from interagent.sim import constants as C
 
 TABLES = ("main", "ablation", "sparsity", "physics", "evaluator", "interactions", "reactive")
@@ -258,8 +258,7 @@ def _variant_paths(opts: TableOptions) -> list[tuple[str, Path]]:
         if not p.is_file():
             known = ", ".join([q.stem.removeprefix("inter_dit_") for q in shipped_variants()] + list(BASELINES))
             raise FileNotFoundError(f"no checkpoint {p} for variant {v!r}; variants: {known} (each Inter-DiT also with +blended or +tracked)")
-        suffix = "" if execution == "actions" else f"+{execution}"
-        out.append((v if v in BASELINES else p.stem.removeprefix("inter_dit_") + suffix, p))
+        out.append((v if v in BASELINES else p.stem.removeprefix("inter_dit_") + execution_suffix(execution), p))
     return out
 
 
@@ -332,7 +331,7 @@ def _table_variants(opts: TableOptions, names: tuple[str, ...]) -> tuple[list[tu
         return _variant_paths(opts), []
     folder = table_variant_dir(opts)
     have = {n: folder / f"inter_dit_{n}.safetensors" for n in names}
-    suffix = "" if opts.execution == "actions" else f"+{opts.execution}"
+    suffix = execution_suffix(opts.execution)
     return [(n + suffix, p) for n, p in have.items() if p.is_file()], [n for n, p in have.items() if not p.is_file()]
 
 
