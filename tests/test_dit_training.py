@@ -283,11 +283,16 @@ def test_dit_train_warm_starts_from_a_checkpoint_and_resumes_with_its_own_settin
     common = ["dit", "train", "--variant", "fig3", "--rollouts", folder, "--batch", "2", "--threads", "1", "--json"]
     assert main([*common, "--run", str(tmp_path / "a"), "--iterations", "1", "--warmup", "1"]) == 0
     first = str(tmp_path / "a" / "last.safetensors")
-    assert main([*common, "--run", str(tmp_path / "b"), "--iterations", "2", "--until", "1", "--init", first, "--lr", "3e-5", "--warmup", "7"]) == 0
-    assert main([*common, "--run", str(tmp_path / "b"), "--iterations", "2"]) == 0  # resumed without the flags
+    # Warm-started without naming the variant (the command line's default is sig3): the run is
+    # the fig3 it starts from, in its model and in its recorded name.
+    plain = [c for c in common if c not in ("--variant", "fig3")]
+    assert main([*plain, "--run", str(tmp_path / "b"), "--iterations", "2", "--until", "1", "--init", first, "--lr", "3e-5", "--warmup", "7"]) == 0
+    assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1])["variant"] == "fig3"
+    assert main([*plain, "--run", str(tmp_path / "b"), "--iterations", "2"]) == 0  # resumed without the flags
     capsys.readouterr()
     meta = _json.loads((tmp_path / "b" / "last.json").read_text())
     assert meta["step"] == 2 and meta["train_config"]["lr"] == 3e-5 and meta["train_config"]["warmup"] == 7
+    assert meta["train_config"]["model"] == "fig3" and meta["model_config"]["extero"] == "fig" and meta["model_config"]["streams"] == 3
     assert meta["train_config"]["init"] == first
     assert main([*common, "--run", str(tmp_path / "c"), "--init", str(tmp_path / "missing.safetensors")]) != 0
     assert "checkpoint not found" in capsys.readouterr().err and not (tmp_path / "c").exists()

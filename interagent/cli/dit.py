@@ -28,7 +28,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
                            hold_weight=args.hold_weight, batch=args.batch, iterations=args.iterations, seed=args.seed,
                            history_noise=args.history_noise, snapshot_every=args.snapshot_every, action_weight=args.action_weight)  # fmt: skip
     last = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), until=args.until, progress=not args.json)
-    return {"variant": args.variant, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
+    return {"variant": trainer.cfg.model, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
 
 
 def cmd_dit_export(args: argparse.Namespace) -> dict:

@@ -107,15 +107,19 @@ def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, de
     """The model config and training settings of a run: a run folder that holds a state is
     resumed with its own model config, and each setting of `given` left None takes the run's
     own value; a new run warm-started from `given["init"]` takes that checkpoint's model
-    config. Other settings left None take `defaults` (the TrainConfig's)."""
+    config and its variant's name (`model`: a fig1 fine-tune is a fig1 run, whatever the
+    command line's variant). Other settings left None take `defaults` (the TrainConfig's)."""
     last = Path(run_dir) / "last.safetensors"
     resuming = last.is_file()
     source = last if resuming else given.get("init")
-    saved = {}
+    saved, given = {}, dict(given)
     if source:
         meta = load(source)[1]
         model_cfg = saved_config(meta)
-        saved = meta.get("train_config", {}) if resuming else {}
+        train = meta.get("train_config", {})
+        saved = train if resuming else {}
+        if train.get("model"):
+            given["model"] = train["model"]
     return model_cfg, {k: v if v is not None else saved.get(k, defaults[k]) for k, v in given.items()}
 
 

@@ -235,13 +235,13 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     if action:
         model_cfg = replace(model_cfg, action=action)
     run_dir = Path(run or f"runs/dit_{variant}")
-    given = {"lr": lr, "warmup": warmup, "init": init, "hold_weight": hold_weight}
+    given = {"model": variant, "lr": lr, "warmup": warmup, "init": init, "hold_weight": hold_weight}
     model_cfg, own = run_settings(run_dir, model_cfg, given, asdict(TrainConfig()))
     encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
     table = dict(zip(data.texts, encoder.encode(data.texts)))
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
     sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"])
-    cfg = TrainConfig(model=variant, **settings, **dict(own, init=str(own["init"])))
+    cfg = TrainConfig(**settings, **dict(own, init=str(own["init"])))
     shown = [paths.shown(f) for f in folders]
     data_info = {"rollouts": shown[0] if len(shown) == 1 else shown, "rollouts_count": len(data.meta), "hold_share": round(sampler.hold_share(), 3),
                  "collection": collection_info(folders[0]) if len(folders) == 1 else [collection_info(f) for f in folders]}  # fmt: skip
