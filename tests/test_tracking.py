@@ -152,6 +152,25 @@ def test_a_shove_moves_one_agents_pelvis_sideways_at_the_asked_speed(bank):
         np.testing.assert_array_equal(np.delete(after[e], env.qvel_idx[:, :3].ravel()), np.delete(before[e], env.qvel_idx[:, :3].ravel()))
 
 
+def test_after_a_shove_the_drift_limit_is_the_shoves_for_its_grace_then_the_usual_one(bank):
+    env = TrackingEnv(bank, EnvConfig(num_envs=2, threads=1, random_start=False, push_mps=(0.3, 0.3), push_drift=1.2, push_grace_s=0.2), seed=0)
+    np.testing.assert_array_equal(env.drift_limit(), [0.5, 0.5])
+    env.shove(np.array([True, False]))
+    np.testing.assert_array_equal(env.drift_limit(), [1.2, 0.5])
+    grace = round(0.2 / env._control_dt)
+    for _ in range(grace):
+        env.step(np.zeros((2, 2, 28)))
+    np.testing.assert_array_equal(env.drift_limit(), [1.2, 0.5])  # still within its grace
+    env.step(np.zeros((2, 2, 28)))
+    np.testing.assert_array_equal(env.drift_limit(), [0.5, 0.5])
+    env.shove(np.array([True, True]))
+    env.reset_envs(np.array([0]))  # a new episode starts unshoved
+    np.testing.assert_array_equal(env.drift_limit(), [0.5, 1.2])
+    assert (TrackingEnv(bank, EnvConfig(num_envs=1, threads=1, max_drift=0.7), seed=0).drift_limit() == 0.7).all()  # default: max_drift
+    with pytest.raises(ValueError, match="drift limit must be > 0"):
+        EnvConfig(push_drift=0.0)
+
+
 def test_shoves_come_at_their_rate_in_training_and_never_in_evaluation(bank, monkeypatch):
     shoved = []
     orig = TrackingEnv.shove
@@ -445,9 +464,9 @@ def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_s
     assert main([*args, "--steps", "256", "--curriculum-floor", "0.05"]) == 0
     _, meta = checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)
     assert meta["config"]["env"]["curriculum_floor"] == 0.05 and meta["env_steps"] == 256
-    assert main([*args, "--steps", "384", "--push-rate", "0.5", "--push-mps", "0.2", "0.6"]) == 0  # shoves from here on
+    assert main([*args, "--steps", "384", "--push-rate", "0.5", "--push-mps", "0.2", "0.6", "--push-drift", "1.0"]) == 0  # shoves from here on
     env = checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)[1]["config"]["env"]
-    assert env["push_rate"] == 0.5 and env["push_mps"] == [0.2, 0.6] and env["curriculum_floor"] == 0.05
+    assert env["push_rate"] == 0.5 and env["push_mps"] == [0.2, 0.6] and env["push_drift"] == 1.0 and env["curriculum_floor"] == 0.05
     capsys.readouterr()
     with pytest.raises(ValueError, match="curriculum floor must be > 0"):
         EnvConfig(curriculum_floor=0.0)

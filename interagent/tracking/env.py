@@ -15,7 +15,10 @@ driven by one shared policy, so the policy sees 2 * num_envs samples per step.
 * Shoves (`push_rate`, off by default): during training an env's pair is shoved at random,
   on average `push_rate` times per simulated second, one agent's pelvis given a horizontal
   velocity of `push_mps` in a random direction, as PHC and PDP perturb their trackers; the
-  reference goes on, so the policy learns to recover and catch up. Evaluation never shoves.
+  reference goes on, so the policy learns to recover and catch up. For `push_grace_s` after a
+  shove the pair may drift up to `push_drift` from the reference before the episode ends (a
+  shoved pelvis moves 0.3-0.5 m before it can stop, past `max_drift`: without the grace the
+  shove ends the episode and the policy never sees itself recover). Evaluation never shoves.
 * Termination: a fall (`rules.fell_from_heights`: the pelvis or the head too low), or a mean body position
   error above `max_drift` (lost track), or a blow-up (a non-finite state, or one MuJoCo
   reset as unstable); reaching the clip's last frame truncates the episode. Both agents end
@@ -69,6 +72,10 @@ class EnvConfig:
     """Shoves per simulated second per pair (training only); 0: none."""
     push_mps: tuple[float, float] = (0.3, 0.9)
     """m/s: the range of a shove's horizontal speed."""
+    push_drift: float | None = None
+    """m: the drift limit for `push_grace_s` after a shove (None: `max_drift`)."""
+    push_grace_s: float = 2.0
+    """s: how long after a shove `push_drift` replaces `max_drift`."""
     reward: RewardConfig = RewardConfig()
     compile: bool = True
     """Fuse the state reading, observation and reward with torch.compile (same results)."""
@@ -78,6 +85,8 @@ class EnvConfig:
             raise ValueError(f"the curriculum floor must be > 0 (every clip keeps some chance of being drawn), got {self.curriculum_floor}")
         if not self.push_rate >= 0 or not 0 <= self.push_mps[0] <= self.push_mps[1]:
             raise ValueError(f"shoves need a rate >= 0 and a speed range 0 <= lo <= hi, got rate {self.push_rate}, speeds {self.push_mps}")
+        if not (self.push_drift is None or self.push_drift > 0) or not self.push_grace_s >= 0:
+            raise ValueError(f"a shove's drift limit must be > 0 m and its grace >= 0 s, got {self.push_drift} m, {self.push_grace_s} s")
 
 
 class _Fused:
@@ -193,6 +202,7 @@ class TrackingEnv:
         self.clip = np.zeros(n, dtype=np.int64)
         self.t = np.zeros(n, dtype=np.int64)
         self.t0 = np.zeros(n, dtype=np.int64)
+        self.shoved_t = np.full(n, np.iinfo(np.int64).min // 2)  # the step of each env's last shove
         self.fail_rate = np.full(bank.n_clips, 0.5)
         self.ep_return = np.zeros(n)
         self.ep_err = np.zeros(n)
@@ -225,6 +235,7 @@ class TrackingEnv:
         length = self.bank.length[clips]
         start = (self.rng.integers(0, np.maximum(length - 10, 1)) if self.cfg.random_start else np.zeros(len(ids), dtype=np.int64))
         self.clip[ids], self.t[ids], self.t0[ids] = clips, start, start
+        self.shoved_t[ids] = np.iinfo(np.int64).min // 2
         f = self.bank.frame(clips, start)
         qpos = self.qpos[ids]
         qvel = self.qvel[ids]
@@ -290,7 +301,7 @@ class TrackingEnv:
         ref = self.ref_state(0)
         terms, err, fell = self._kernels[2](sim, ref, self.cfg.reward)
         err = err.numpy()
-        terminated = fell.numpy() | (err.max(1) > self.cfg.max_drift) | ~stable
+        terminated = fell.numpy() | (err.max(1) > self.drift_limit()) | ~stable
         truncated = ~terminated & (self.t >= self.bank.length[self.clip] - 1)
         reward = terms["reward"].float() * torch.from_numpy(stable[:, None]).float()
         self.ep_return += reward.numpy().mean(1)
@@ -320,6 +331,13 @@ class TrackingEnv:
         info["final_obs"], info["trunc_ids"] = obs[self.cfg.num_envs :], trunc
         return obs[: self.cfg.num_envs], reward, terminated, truncated, info
 
+    def drift_limit(self) -> np.ndarray:
+        """Per env, the mean body position error (m) past which its episode ends: `max_drift`,
+        or `push_drift` within `push_grace_s` of the env's last shove."""
+        grace = self.t - self.shoved_t <= round(self.cfg.push_grace_s / self._control_dt)
+        after = self.cfg.max_drift if self.cfg.push_drift is None else self.cfg.push_drift
+        return np.where(grace, after, self.cfg.max_drift)
+
     def shove(self, which: np.ndarray) -> np.ndarray:
         """Shove one agent (drawn at random) in each env where `which` is set: its pelvis gets a
         horizontal velocity of a speed in `push_mps`, in a random direction. Returns the
@@ -336,6 +354,7 @@ class TrackingEnv:
             qvel[:, self.qvel_idx[a][:3]] += dv[:, a]
         self.qvel[ids] = qvel
         self.batch.forward(ids, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        self.shoved_t[ids] = self.t[ids]
         return dv
 
     def _record(self, ids: np.ndarray, failed: np.ndarray, unstable: np.ndarray) -> None:
