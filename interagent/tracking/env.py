@@ -89,6 +89,10 @@ class EnvConfig:
             raise ValueError(f"a shove's drift limit must be > 0 m and its grace >= 0 s, got {self.push_drift} m, {self.push_grace_s} s")
 
 
+NEVER_SHOVED = np.iinfo(np.int64).min // 2
+"""`TrackingEnv.shoved_t` of an env not shoved in its episode: any step minus it is past every grace."""
+
+
 class _Fused:
     """`fn` through torch.compile, for any batch size; `fn` itself where compiling fails."""
 
@@ -202,7 +206,7 @@ class TrackingEnv:
         self.clip = np.zeros(n, dtype=np.int64)
         self.t = np.zeros(n, dtype=np.int64)
         self.t0 = np.zeros(n, dtype=np.int64)
-        self.shoved_t = np.full(n, np.iinfo(np.int64).min // 2)  # the step of each env's last shove
+        self.shoved_t = np.full(n, NEVER_SHOVED)  # the step of each env's last shove
         self.fail_rate = np.full(bank.n_clips, 0.5)
         self.ep_return = np.zeros(n)
         self.ep_err = np.zeros(n)
@@ -235,7 +239,7 @@ class TrackingEnv:
         length = self.bank.length[clips]
         start = (self.rng.integers(0, np.maximum(length - 10, 1)) if self.cfg.random_start else np.zeros(len(ids), dtype=np.int64))
         self.clip[ids], self.t[ids], self.t0[ids] = clips, start, start
-        self.shoved_t[ids] = np.iinfo(np.int64).min // 2
+        self.shoved_t[ids] = NEVER_SHOVED
         f = self.bank.frame(clips, start)
         qpos = self.qpos[ids]
         qvel = self.qvel[ids]
