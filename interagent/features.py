@@ -77,9 +77,9 @@ def proprioception(state: BodyState, h_inv: torch.Tensor | None = None) -> torch
     return _in_frame(state, state, first=1, h_inv=h_inv)
 
 
-def relative_state(me: BodyState, other: BodyState) -> torch.Tensor:
+def relative_state(me: BodyState, other: BodyState, h_inv: torch.Tensor | None = None) -> torch.Tensor:
     """RS exteroception: `other` in `me`'s heading frame, (..., 226)."""
-    return _in_frame(me, other, first=0)
+    return _in_frame(me, other, first=0, h_inv=h_inv)
 
 
 def interaction_graph(me: BodyState, other: BodyState, velocities: bool = True, h_inv: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
@@ -110,11 +110,12 @@ class PairFeatures:
 def pair_features(state: BodyState) -> PairFeatures:
     """Body state of a pair with agent axis (..., 2, 15, ·) -> PairFeatures."""
     a, b = _agent(state, 0), _agent(state, 1)
-    fig_a, vel_a = interaction_graph(a, b)
-    fig_b, vel_b = interaction_graph(b, a)
+    ha, hb = heading_inverse(a), heading_inverse(b)
+    fig_a, vel_a = interaction_graph(a, b, h_inv=ha)
+    fig_b, vel_b = interaction_graph(b, a, h_inv=hb)
     return PairFeatures(
-        proprio=torch.stack([proprioception(a), proprioception(b)], dim=-2),
-        rs=torch.stack([relative_state(a, b), relative_state(b, a)], dim=-2),
+        proprio=torch.stack([proprioception(a, ha), proprioception(b, hb)], dim=-2),
+        rs=torch.stack([relative_state(a, b, ha), relative_state(b, a, hb)], dim=-2),
         fig=torch.stack([fig_a, fig_b], dim=-4),
         fig_vel=torch.stack([vel_a, vel_b], dim=-4),
     )
@@ -186,6 +187,16 @@ def extero_of(feats, kind: str) -> torch.Tensor:
 
 
 def state_features(qpos, qvel, kind: str) -> dict[str, torch.Tensor]:
-    """Raw states (..., 2, 35) / (..., 2, 34) -> {"p": (..., 2, 223), "e": (..., 2, E)} float32."""
-    f = pair_features_from_qpos(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64))
-    return {"p": f.proprio.float(), "e": extero_of(f, kind).float()}
+    """Raw states (..., 2, 35) / (..., 2, 34) -> {"p": (..., 2, 223), "e": (..., 2, E)} float32:
+    the PairFeatures' proprioception and `extero_of` them, computing only those (the closed
+    loop's every sampling reads its history through here)."""
+    state = forward(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64))
+    a, b = _agent(state, 0), _agent(state, 1)
+    ha, hb = heading_inverse(a), heading_inverse(b)
+    p = torch.stack([proprioception(a, ha), proprioception(b, hb)], dim=-2)
+    if kind == "rs":
+        e = torch.stack([relative_state(a, b, ha), relative_state(b, a, hb)], dim=-2)
+    else:
+        fig = torch.stack([interaction_graph(a, b, False, ha)[0], interaction_graph(b, a, False, hb)[0]], dim=-4)
+        e = fig.reshape(*fig.shape[:-3], -1)
+    return {"p": p.float(), "e": e.float()}

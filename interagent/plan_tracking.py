@@ -29,6 +29,8 @@ sees what it was trained on. It reads the reference one frame ahead (`tracking.e
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import torch
 
@@ -88,26 +90,34 @@ def blend_targets(model: np.ndarray, tracker: np.ndarray, w: np.ndarray) -> np.n
     return np.where(w >= 1.0, tracker, np.where(w <= 0.0, model, (1.0 - w) * model + w * tracker))
 
 
+@lru_cache(maxsize=1)
+def _hinge_groups() -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
+    """The bodies that carry hinges, in two groups: (bodies, parents, DoF indices (n, k)) for
+    the ball joints (k = 3, y-x-z) and for the knees' and elbows' one hinge (k = 1)."""
+    sk = skeleton()
+    groups = []
+    for k in (3, 1):
+        bodies = [b for b, p in enumerate(sk.parent) if p >= 0 and len(sk.hinges[b]) == k]
+        groups.append((np.array(bodies), np.array([sk.parent[b] for b in bodies]), np.array([sk.hinges[b] for b in bodies])))
+    return tuple(groups)
+
+
 def _joint_angles(rot: np.ndarray, current: np.ndarray) -> np.ndarray:
     """Body rotations (..., 15, 3, 3) in the world -> hinge angles (..., 28), the ball joints'
     branch chosen nearest `current` (..., 28)."""
     sk = skeleton()
     out = np.zeros(rot.shape[:-3] + (C.N_DOF,))
-    for b, p in enumerate(sk.parent):
-        dofs = sk.hinges[b]
-        if p < 0 or not dofs:
-            continue
-        local = sk.local_rot[b].T @ np.swapaxes(rot[..., p, :, :], -1, -2) @ rot[..., b, :, :]  # the hinges' product
-        if len(dofs) == 3:
-            ang = np.arctan2(local[..., 0, 2], local[..., 2, 2]), np.arcsin(np.clip(-local[..., 1, 2], -1, 1)), np.arctan2(local[..., 1, 0], local[..., 1, 1])
-            cands = _branches(np.stack(ang, -1))  # (6, ..., 3)
-            lim = sk.dof_range[list(dofs)]
-            over = (np.maximum(lim[:, 0] - cands, 0) + np.maximum(cands - lim[:, 1], 0)).sum(-1)
-            cost = 3.0 * over + np.abs(cands - current[..., list(dofs)]).sum(-1)
-            out[..., list(dofs)] = np.take_along_axis(cands, cost.argmin(0)[None, ..., None], 0)[0]
-        else:  # one hinge about +-y
-            (d,) = dofs
-            out[..., d] = np.sign(sk.hinge_axes[d, 1]) * np.arctan2(local[..., 0, 2], local[..., 0, 0])
+    (balls, ball_parents, ball_dofs), (hinges, hinge_parents, hinge_dofs) = _hinge_groups()
+    local = sk.local_rot[balls].swapaxes(-1, -2) @ np.swapaxes(rot[..., ball_parents, :, :], -1, -2) @ rot[..., balls, :, :]  # the hinges' product
+    ang = np.arctan2(local[..., 0, 2], local[..., 2, 2]), np.arcsin(np.clip(-local[..., 1, 2], -1, 1)), np.arctan2(local[..., 1, 0], local[..., 1, 1])
+    cands = _branches(np.stack(ang, -1))  # (6, ..., bodies, 3)
+    lim = sk.dof_range[ball_dofs]  # (bodies, 3, 2)
+    over = (np.maximum(lim[..., 0] - cands, 0) + np.maximum(cands - lim[..., 1], 0)).sum(-1)
+    cost = 3.0 * over + np.abs(cands - current[..., ball_dofs]).sum(-1)
+    out[..., ball_dofs] = np.take_along_axis(cands, cost.argmin(0)[None, ..., None], 0)[0]
+    local = sk.local_rot[hinges].swapaxes(-1, -2) @ np.swapaxes(rot[..., hinge_parents, :, :], -1, -2) @ rot[..., hinges, :, :]
+    d = hinge_dofs[:, 0]  # one hinge about +-y
+    out[..., d] = np.sign(sk.hinge_axes[d, 1]) * np.arctan2(local[..., 0, 2], local[..., 0, 0])
     return np.clip(out, sk.dof_range[:, 0], sk.dof_range[:, 1])
 
 

@@ -139,6 +139,36 @@ def test_forward_kinematics_matches_mujoco(world, rng):
             np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), atol=1e-10, err_msg=name)
 
 
+def test_batched_forward_kinematics_matches_mujoco_state_by_state_and_keeps_the_float_type(world, rng):
+    states = []
+    for _ in range(6):
+        random_pair_state(world, rng)
+        a = world.agents[1]
+        states.append((world.data.qpos[a.qpos].copy(), world.data.qvel[a.qvel].copy(), K.body_state_from_mujoco(world.model, world.data, a.body_ids)))
+    qpos = np.stack([s[0] for s in states]).reshape(2, 3, -1)
+    qvel = np.stack([s[1] for s in states]).reshape(2, 3, -1)
+    ours = K.forward(qpos, qvel)
+    for name in ("pos", "rot", "linvel", "angvel"):
+        want = np.stack([getattr(s[2], name).numpy() for s in states]).reshape(getattr(ours, name).shape)
+        np.testing.assert_allclose(getattr(ours, name), want, atol=1e-10, err_msg=name)
+    assert ours.pos.dtype == torch.float64 and K.forward(torch.from_numpy(qpos).float()).pos.dtype == torch.float32
+    np.testing.assert_array_equal(K.forward(qpos).linvel, 0.0)  # no qvel: at rest
+
+
+def test_state_features_are_the_pair_features_proprioception_and_exteroception(world, rng):
+    qpos, qvel = [], []
+    for _ in range(4):
+        random_pair_state(world, rng)
+        qpos.append(np.stack([world.data.qpos[a.qpos] for a in world.agents]))
+        qvel.append(np.stack([world.data.qvel[a.qvel] for a in world.agents]))
+    qpos, qvel = np.stack(qpos), np.stack(qvel)
+    full = F.pair_features_from_qpos(qpos, qvel)
+    for kind in ("rs", "sig"):
+        got = F.state_features(qpos, qvel, kind)
+        np.testing.assert_allclose(got["p"].numpy(), full.proprio.astype(np.float32), atol=1e-6)
+        np.testing.assert_allclose(got["e"].numpy(), np.asarray(F.extero_of(full, kind), np.float32), atol=1e-6)
+
+
 def test_6d_round_trip_and_unpack(world, rng):
     random_pair_state(world, rng)
     f = _features(world)

@@ -17,7 +17,6 @@ import mujoco
 import numpy as np
 import torch
 
-from interagent import rotations as R
 from interagent.sim import constants as C
 
 
@@ -67,38 +66,101 @@ def skeleton() -> Skeleton:
     return Skeleton(tuple(parent), np.array(offset), np.array(local_rot), tuple(hinges), dof_range, hinge_axes)
 
 
-def forward(qpos, qvel=None) -> BodyState:
-    """(..., 35) qpos and optional (..., 34) qvel of one agent -> BodyState (float64 in, float64 out)."""
+@dataclass(frozen=True)
+class _Plan:
+    """The skeleton laid out for `forward`: the hinges by slot (the bodies with a first hinge
+    and those hinges' DoF indices, then with a second, a third) and the bodies grouped by depth
+    in the tree, so that each slot's and each depth's bodies are handled by one batch of array
+    operations."""
+
+    slots: tuple[tuple[np.ndarray, np.ndarray], ...]  # per hinge slot, innermost first: (bodies, DoF indices)
+    levels: tuple[tuple[np.ndarray, np.ndarray], ...]  # per depth >= 1: (bodies, their parents)
+
+
+@lru_cache(maxsize=1)
+def _plan() -> _Plan:
     sk = skeleton()
-    qpos = R.as_torch(qpos)
-    qvel = torch.zeros(qpos.shape[:-1] + (C.QVEL_PER_AGENT,), dtype=qpos.dtype) if qvel is None else R.as_torch(qvel)
-    dtype = qpos.dtype
-    offset = torch.as_tensor(sk.offset, dtype=dtype)
-    local_rot = torch.as_tensor(sk.local_rot, dtype=dtype)
-    dof, dof_vel = qpos[..., 7:], qvel[..., 6:]
-    # Every hinge's rotation in one Rodrigues call (..., 28, 3, 3): a call per hinge was most
-    # of this function's time on small batches.
-    axes = torch.as_tensor(sk.hinge_axes, dtype=dtype)
-    hinge_rot = R.axis_angle_to_matrix(axes.expand(dof.shape + (3,)), dof)
-    pos, rot, lin, ang = [], [], [], []
-    for b, p in enumerate(sk.parent):
-        if p < 0:
-            rb = R.quat_to_matrix(qpos[..., 3:7])
-            pb, vb = qpos[..., :3], qvel[..., :3]
-            wb = (rb @ qvel[..., 3:6, None])[..., 0]
-        else:
-            pb = pos[p] + (rot[p] @ offset[b][:, None])[..., 0]
-            vb = lin[p] + torch.linalg.cross(ang[p], pb - pos[p], dim=-1)
-            rb = rot[p] @ local_rot[b]
-            wb = ang[p]
-            for d in sk.hinges[b]:
-                wb = wb + (rb @ axes[d]) * dof_vel[..., d, None]
-                rb = rb @ hinge_rot[..., d, :, :]
-        pos.append(pb)
-        rot.append(rb)
-        lin.append(vb)
-        ang.append(wb)
-    return BodyState(torch.stack(pos, -2), torch.stack(rot, -3), torch.stack(lin, -2), torch.stack(ang, -2))
+    slots = []
+    for k in range(max(len(h) for h in sk.hinges)):
+        bodies = [b for b, h in enumerate(sk.hinges) if len(h) > k]
+        slots.append((np.array(bodies), np.array([sk.hinges[b][k] for b in bodies])))
+    depth = [0] * C.N_BODIES
+    for b, p in enumerate(sk.parent):  # parents come before their children in BODY_NAMES
+        depth[b] = 0 if p < 0 else depth[p] + 1
+    levels = []
+    for d in range(1, max(depth) + 1):
+        bodies = np.array([b for b in range(C.N_BODIES) if depth[b] == d])
+        levels.append((bodies, np.array([sk.parent[b] for b in bodies])))
+    return _Plan(tuple(slots), tuple(levels))
+
+
+def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Unit axes (K, 3) and angles (..., K) -> rotation matrices (..., K, 3, 3)."""
+    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
+    c, s = np.cos(angle), np.sin(angle)
+    t = 1 - c
+    m = [c + x * x * t, x * y * t - z * s, x * z * t + y * s,
+         y * x * t + z * s, c + y * y * t, y * z * t - x * s,
+         z * x * t - y * s, z * y * t + x * s, c + z * z * t]  # fmt: skip
+    return np.stack(m, -1).reshape(angle.shape + (3, 3))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (np.cross costs more than the rest of a small call)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
+def _quat_matrix(quat: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z), normalised here -> (..., 3, 3), as rotations.quat_to_matrix."""
+    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
+    m = [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]  # fmt: skip
+    return np.stack(m, -1).reshape(quat.shape[:-1] + (3, 3))
+
+
+def forward(qpos, qvel=None) -> BodyState:
+    """(..., 35) qpos and optional (..., 34) qvel of one agent -> BodyState of torch tensors in
+    the input's float type (float64 in, float64 out).
+
+    Each body's frame is its parent's, moved by its offset and turned by its fixed orientation
+    and then its hinges in MJCF order; its angular velocity adds each hinge's axis, turned into
+    the world, times the hinge's rate, and its origin's velocity is the parent's plus the
+    parent's angular velocity crossed with the lever between the origins. The bodies of one
+    depth in the tree are placed together (four batches after the pelvis), in numpy: on the
+    closed loop's few frames a tensor library's per-operation cost was most of the time."""
+    sk, plan = skeleton(), _plan()
+    dtype = qpos.dtype if isinstance(qpos, torch.Tensor) else torch.from_numpy(np.asarray(qpos)[..., :0]).dtype
+    q = np.asarray(qpos.detach().cpu() if isinstance(qpos, torch.Tensor) else qpos, np.float64)
+    lead = q.shape[:-1]
+    if qvel is None:
+        v = np.zeros(lead + (C.QVEL_PER_AGENT,))
+    else:
+        v = np.asarray(qvel.detach().cpu() if isinstance(qvel, torch.Tensor) else qvel, np.float64)
+    hinge_rot = _rodrigues(sk.hinge_axes, q[..., 7:])  # (..., 28, 3, 3)
+    rates = v[..., 6:]
+    # Each body's rotation and angular velocity relative to its parent's frame, (..., 15, 3, 3) / (..., 15, 3).
+    local = np.array(np.broadcast_to(sk.local_rot, lead + (C.N_BODIES, 3, 3)))
+    spin = np.zeros(lead + (C.N_BODIES, 3))
+    for bodies, dofs in plan.slots:
+        turn = local[..., bodies, :, :]
+        spin[..., bodies, :] += (turn @ sk.hinge_axes[dofs][:, :, None])[..., 0] * rates[..., dofs, None]
+        local[..., bodies, :, :] = turn @ hinge_rot[..., dofs, :, :]
+    pos, lin, ang = (np.empty(lead + (C.N_BODIES, 3)) for _ in range(3))
+    rot = np.empty(lead + (C.N_BODIES, 3, 3))
+    root = _quat_matrix(q[..., 3:7])
+    pos[..., 0, :], rot[..., 0, :, :], lin[..., 0, :] = q[..., :3], root, v[..., :3]
+    ang[..., 0, :] = (root @ v[..., 3:6, None])[..., 0]
+    for bodies, parents in plan.levels:
+        rp, wp = rot[..., parents, :, :], ang[..., parents, :]
+        lever = (rp @ sk.offset[bodies][:, :, None])[..., 0]
+        pos[..., bodies, :] = pos[..., parents, :] + lever
+        lin[..., bodies, :] = lin[..., parents, :] + _cross(wp, lever)
+        rot[..., bodies, :, :] = rp @ local[..., bodies, :, :]
+        ang[..., bodies, :] = wp + (rp @ spin[..., bodies, :, None])[..., 0]
+    return BodyState(*(torch.from_numpy(x).to(dtype) for x in (pos, rot, lin, ang)))
 
 
 def body_state_from_mujoco(model: mujoco.MjModel, data: mujoco.MjData, body_ids) -> BodyState:
