@@ -21,9 +21,9 @@ TRACKED, BLENDED = EXECUTION_SUFFIXES
 """Suffixes of a variant run with the shipped tracker (`interagent.plan_tracking`):
 "sig3_dagger+tracked" follows the predicted states; "sig3_dagger+blended" executes the actions
 with the legs' targets pulled towards the tracker's."""
-FOLLOWED_VARIANTS = ("sig3_act_dagger", "sig3_act", "sig3", "sig3_dagger")
+FOLLOWED_VARIANTS = ("sig3_wide", "sig3_act_dagger", "sig3_act", "sig3", "sig3_dagger")
 """The Inter-DiT variants offered with the tracked and blended executions too (where the tracker is shipped)."""
-OPENING = "sig3_act_dagger" + BLENDED
+OPENING = "sig3_wide" + BLENDED
 """The variant the studio opens on where it is shipped: of every Inter-DiT variant and
 execution measured on the val texts, the one that acts out the most prompts standing."""
 
