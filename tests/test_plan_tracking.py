@@ -130,7 +130,7 @@ def test_the_studio_offers_the_tracked_execution_where_the_tracker_is_shipped(tm
 
     from test_control import save_tiny_checkpoint
 
-    from ui.variants import OPENING, VariantStore
+    from ui.variants import OPENING, VariantStore, checkpoint_variant
 
     save_tiny_checkpoint(tmp_path / "inter_dit_sig3.safetensors", "sig3")
     store = VariantStore(tmp_path)
@@ -145,7 +145,7 @@ def test_the_studio_offers_the_tracked_execution_where_the_tracker_is_shipped(tm
     assert store.guidance("sig3+tracked") == store.guidance("sig3")
     assert store.temperature("sig3+tracked") == 0.0 and store.temperature("sig3") == 1.0  # the tracked windows' steady setting
     assert store.temperature("sig3+blended") == 1.0
-    opening = OPENING.split("+")[0]
+    opening = checkpoint_variant(OPENING)
     save_tiny_checkpoint(tmp_path / f"inter_dit_{opening}.safetensors", "sig3")
     names = store.names()
     assert names[0] == OPENING and names[1] == "sig3" and f"{opening}+tracked" in names  # the studio opens on it
