@@ -107,17 +107,30 @@ class PairFeatures:
     fig_vel: torch.Tensor  # (..., 2, 15, 15, 3)
 
 
+def _views(state: BodyState):
+    """A pair's state -> for each agent (me, other, my heading frame), agent 0 first."""
+    a, b = _agent(state, 0), _agent(state, 1)
+    return (a, b, heading_inverse(a)), (b, a, heading_inverse(b))
+
+
+def _both(views, f, dim: int = -2) -> torch.Tensor:
+    """f(me, other, h_inv) of each agent, stacked on the agent axis at `dim`."""
+    return torch.stack([f(*v) for v in views], dim=dim)
+
+
+def _proprio(me: BodyState, other: BodyState, h_inv: torch.Tensor) -> torch.Tensor:
+    return proprioception(me, h_inv)
+
+
 def pair_features(state: BodyState) -> PairFeatures:
     """Body state of a pair with agent axis (..., 2, 15, ·) -> PairFeatures."""
-    a, b = _agent(state, 0), _agent(state, 1)
-    ha, hb = heading_inverse(a), heading_inverse(b)
-    fig_a, vel_a = interaction_graph(a, b, h_inv=ha)
-    fig_b, vel_b = interaction_graph(b, a, h_inv=hb)
+    views = _views(state)
+    graphs = [interaction_graph(me, other, h_inv=h) for me, other, h in views]
     return PairFeatures(
-        proprio=torch.stack([proprioception(a, ha), proprioception(b, hb)], dim=-2),
-        rs=torch.stack([relative_state(a, b, ha), relative_state(b, a, hb)], dim=-2),
-        fig=torch.stack([fig_a, fig_b], dim=-4),
-        fig_vel=torch.stack([vel_a, vel_b], dim=-4),
+        proprio=_both(views, _proprio),
+        rs=_both(views, relative_state),
+        fig=torch.stack([g[0] for g in graphs], dim=-4),
+        fig_vel=torch.stack([g[1] for g in graphs], dim=-4),
     )
 
 
@@ -190,13 +203,10 @@ def state_features(qpos, qvel, kind: str) -> dict[str, torch.Tensor]:
     """Raw states (..., 2, 35) / (..., 2, 34) -> {"p": (..., 2, 223), "e": (..., 2, E)} float32:
     the PairFeatures' proprioception and `extero_of` them, computing only those (the closed
     loop's every sampling reads its history through here)."""
-    state = forward(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64))
-    a, b = _agent(state, 0), _agent(state, 1)
-    ha, hb = heading_inverse(a), heading_inverse(b)
-    p = torch.stack([proprioception(a, ha), proprioception(b, hb)], dim=-2)
+    views = _views(forward(torch.as_tensor(qpos, dtype=torch.float64), torch.as_tensor(qvel, dtype=torch.float64)))
     if kind == "rs":
-        e = torch.stack([relative_state(a, b, ha), relative_state(b, a, hb)], dim=-2)
+        e = _both(views, relative_state)
     else:
-        fig = torch.stack([interaction_graph(a, b, False, ha)[0], interaction_graph(b, a, False, hb)[0]], dim=-4)
+        fig = _both(views, lambda me, other, h: interaction_graph(me, other, False, h)[0], dim=-4)
         e = fig.reshape(*fig.shape[:-3], -1)
-    return {"p": p.float(), "e": e.float()}
+    return {"p": _both(views, _proprio).float(), "e": e.float()}

@@ -1,5 +1,7 @@
 """Rotation helpers on torch tensors (batched over any leading axes); numpy arrays go through
-`as_torch` / `like` so every function serves both.
+`as_torch` / `like`, except in `quat_to_matrix` and `axis_angle_to_matrix`, which take either
+kind natively (the closed loop's forward kinematics runs in numpy, where a tensor library's
+per-operation cost would be most of a small call's time).
 
 Quaternions are (w, x, y, z), as in MuJoCo. The 6D representation of a rotation matrix is its
 first two columns (Zhou et al. 2019), flattened column by column: (r00, r10, r20, r01, r11, r21).
@@ -24,17 +26,27 @@ def like(out: torch.Tensor, ref):
     return out.numpy()
 
 
-def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    """(..., 4) unit quaternions -> (..., 3, 3) rotation matrices."""
-    q = q / q.norm(dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    m = torch.stack(
+def _unstack(x):
+    """The last axis's entries of a tensor or an array."""
+    return x.unbind(-1) if isinstance(x, torch.Tensor) else tuple(np.moveaxis(x, -1, 0))
+
+
+def _stack(parts, ref):
+    """Stack on a new last axis, as the kind of array `ref` is."""
+    return torch.stack(parts, dim=-1) if isinstance(ref, torch.Tensor) else np.stack(parts, -1)
+
+
+def quat_to_matrix(q):
+    """(..., 4) quaternions, normalised here -> (..., 3, 3) rotation matrices; tensor or array."""
+    norm = q.norm(dim=-1, keepdim=True) if isinstance(q, torch.Tensor) else np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = _unstack(q / norm)
+    m = _stack(
         [
             1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
         ],
-        dim=-1,
+        q,
     )  # fmt: skip
     return m.reshape(q.shape[:-1] + (3, 3))
 
@@ -88,18 +100,19 @@ def matrix_angle(m: torch.Tensor) -> torch.Tensor:
     return torch.arccos(torch.clamp((tr - 1) / 2, -1.0, 1.0))
 
 
-def axis_angle_to_matrix(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """Rodrigues: axis (..., 3) unit, angle (...) -> (..., 3, 3)."""
-    x, y, z = axis.unbind(-1)
-    c, s = torch.cos(angle), torch.sin(angle)
+def axis_angle_to_matrix(axis, angle):
+    """Rodrigues: unit axes (..., 3), angles (...) broadcast with them -> (..., 3, 3); tensors
+    or arrays (e.g. a skeleton's K hinge axes (K, 3) with angles (..., K))."""
+    x, y, z = _unstack(axis)
+    c, s = (torch.cos(angle), torch.sin(angle)) if isinstance(angle, torch.Tensor) else (np.cos(angle), np.sin(angle))
     t = 1 - c
-    m = torch.stack(
+    m = _stack(
         [
             c + x * x * t, x * y * t - z * s, x * z * t + y * s,
             y * x * t + z * s, c + y * y * t, y * z * t - x * s,
             z * x * t - y * s, z * y * t + x * s, c + z * z * t,
         ],
-        dim=-1,
+        angle,
     )  # fmt: skip
     return m.reshape(angle.shape + (3, 3))
 

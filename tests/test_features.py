@@ -185,6 +185,20 @@ def test_6d_round_trip_and_unpack(world, rng):
     np.testing.assert_allclose(torch.abs((q * q2).sum(-1)).numpy(), 1.0, atol=1e-9)
 
 
+def test_matrix_builders_take_numpy_arrays_natively_and_agree_with_torch(rng):
+    q = rng.normal(size=(5, 3, 4))  # not unit: both kinds normalise
+    m = R.quat_to_matrix(q)
+    assert isinstance(m, np.ndarray) and m.shape == (5, 3, 3, 3)
+    np.testing.assert_allclose(m, R.quat_to_matrix(torch.from_numpy(q)).numpy(), atol=1e-12)
+    axes = rng.normal(size=(7, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    angles = rng.normal(size=(4, 7))  # K axes shared by every leading index
+    m = R.axis_angle_to_matrix(axes, angles)
+    assert isinstance(m, np.ndarray) and m.shape == (4, 7, 3, 3)
+    np.testing.assert_allclose(m, R.axis_angle_to_matrix(torch.from_numpy(axes), torch.from_numpy(angles)).numpy(), atol=1e-12)
+    np.testing.assert_allclose(m @ np.swapaxes(m, -1, -2), np.broadcast_to(np.eye(3), m.shape), atol=1e-12)
+
+
 def test_normalizer_round_trip():
     x = np.random.default_rng(0).normal(3.0, 2.0, size=(100, 5, 7)).astype(np.float32)
     n = F.Normalizer.fit(x)

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 import torch
 
+from interagent import rotations as R
 from interagent.sim import constants as C
 
 
@@ -94,31 +95,11 @@ def _plan() -> _Plan:
     return _Plan(tuple(slots), tuple(levels))
 
 
-def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Unit axes (K, 3) and angles (..., K) -> rotation matrices (..., K, 3, 3)."""
-    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
-    c, s = np.cos(angle), np.sin(angle)
-    t = 1 - c
-    m = [c + x * x * t, x * y * t - z * s, x * z * t + y * s,
-         y * x * t + z * s, c + y * y * t, y * z * t - x * s,
-         z * x * t - y * s, z * y * t + x * s, c + z * z * t]  # fmt: skip
-    return np.stack(m, -1).reshape(angle.shape + (3, 3))
-
-
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b over the last axis (np.cross costs more than the rest of a small call)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
-
-
-def _quat_matrix(quat: np.ndarray) -> np.ndarray:
-    """(..., 4) quaternions (w, x, y, z), normalised here -> (..., 3, 3), as rotations.quat_to_matrix."""
-    w, x, y, z = np.moveaxis(quat / np.linalg.norm(quat, axis=-1, keepdims=True), -1, 0)
-    m = [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-         2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-         2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]  # fmt: skip
-    return np.stack(m, -1).reshape(quat.shape[:-1] + (3, 3))
 
 
 def forward(qpos, qvel=None) -> BodyState:
@@ -139,7 +120,7 @@ def forward(qpos, qvel=None) -> BodyState:
         v = np.zeros(lead + (C.QVEL_PER_AGENT,))
     else:
         v = np.asarray(qvel.detach().cpu() if isinstance(qvel, torch.Tensor) else qvel, np.float64)
-    hinge_rot = _rodrigues(sk.hinge_axes, q[..., 7:])  # (..., 28, 3, 3)
+    hinge_rot = R.axis_angle_to_matrix(sk.hinge_axes, q[..., 7:])  # (..., 28, 3, 3)
     rates = v[..., 6:]
     # Each body's rotation and angular velocity relative to its parent's frame, (..., 15, 3, 3) / (..., 15, 3).
     local = np.array(np.broadcast_to(sk.local_rot, lead + (C.N_BODIES, 3, 3)))
@@ -150,7 +131,7 @@ def forward(qpos, qvel=None) -> BodyState:
         local[..., bodies, :, :] = turn @ hinge_rot[..., dofs, :, :]
     pos, lin, ang = (np.empty(lead + (C.N_BODIES, 3)) for _ in range(3))
     rot = np.empty(lead + (C.N_BODIES, 3, 3))
-    root = _quat_matrix(q[..., 3:7])
+    root = R.quat_to_matrix(q[..., 3:7])
     pos[..., 0, :], rot[..., 0, :, :], lin[..., 0, :] = q[..., :3], root, v[..., :3]
     ang[..., 0, :] = (root @ v[..., 3:6, None])[..., 0]
     for bodies, parents in plan.levels:
