@@ -208,6 +208,28 @@ def test_short_ppo_run_improves_the_return(tmp_path):
     assert np.mean(rewards[-8:]) > np.mean(rewards[:8]) + 0.05, np.round(rewards, 3)
 
 
+def test_critic_warmup_updates_the_value_function_only_then_both(tmp_path):
+    bank = ReferenceBank.from_clips(_clips(("bow",)))
+    trainer = Trainer(bank, _tiny_cfg(total_env_steps=8 * 16 * 2), tmp_path / "run")
+    trainer.run(log=lambda *_: None)  # two ordinary iterations: Adam holds moments of the policy too
+    policy = lambda: [p.detach().clone() for p in (*trainer.model.actor.parameters(), trainer.model.log_std)]  # noqa: E731
+    critic = lambda: [p.detach().clone() for p in trainer.model.critic.parameters()]  # noqa: E731
+    before_p, before_c = policy(), critic()
+    trainer.critic_warmup(2)
+    trainer.cfg = replace(trainer.cfg, total_env_steps=8 * 16 * 4, target_kl=0.01)
+    lr = trainer.lr
+    trainer.run(log=lambda *_: None)
+    assert trainer.lr == lr  # the adaptive rate ignores the policy's zero KL while it is held
+    assert [h["critic_only"] for h in trainer.history] == [False, False, True, True]
+    for a, b in zip(before_p, policy()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert any(not torch.equal(a, b) for a, b in zip(before_c, critic()))
+    trainer.cfg = replace(trainer.cfg, total_env_steps=8 * 16 * 5)
+    trainer.run(log=lambda *_: None)  # the warm-up is over: the policy moves again
+    assert trainer.history[-1]["critic_only"] is False
+    assert any(not torch.equal(a, b) for a, b in zip(before_p, policy()))
+
+
 def test_resume_continues_the_step_count_and_refuses_other_data(tmp_path):
     bank = ReferenceBank.from_clips(_clips(("bow",)))
     cfg = _tiny_cfg(total_env_steps=8 * 16 * 3)

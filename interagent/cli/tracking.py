@@ -20,7 +20,8 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
     trainer = tracker_trainer(args.run, args.steps, envs=args.envs, threads=args.threads, seed=args.seed, clips=args.clips, motions=args.motions,
                               kinds=args.kinds, lr=args.lr, target_kl=args.target_kl, curriculum_floor=args.curriculum_floor,
                               snapshot_every=args.snapshot_every, init=args.init, init_other_library=args.init_other_library,
-                              push_rate=args.push_rate, push_mps=args.push_mps, push_drift=args.push_drift)  # fmt: skip
+                              push_rate=args.push_rate, push_mps=args.push_mps, push_drift=args.push_drift,
+                              critic_warmup=args.critic_warmup)  # fmt: skip
     result = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), progress=not args.json)
     return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in result.items() if k.startswith("charts/")}}
 
@@ -99,6 +100,9 @@ def add_track_commands(track) -> None:
     sp.add_argument("--push-drift", type=flags.positive, default=None, metavar="M",
                     help="for 2 s after a shove the pair may drift this far (mean body error, m) before the episode ends "
                          "(default: the 0.5 m limit of every step; also for a resumed run)")
+    sp.add_argument("--critic-warmup", type=flags.whole(0), default=0, metavar="N",
+                    help="update only the value function for the first N iterations of this call (the policy as it was), "
+                         "e.g. when shoves are added to a trained tracker (default 0)")
     sp = add_command(track, "export", cmd_track_export, "write a run's policy (no critic, no optimiser) for shipping")
     sp.add_argument("--run", default="runs/tracker", help="run folder (its last state) or a snapshot file of one")
     sp.add_argument("--out", default="checkpoints/tracker.safetensors")

@@ -72,8 +72,10 @@ def gae(rewards, values, next_values, terminated, done, gamma: float, lam: float
     return adv
 
 
-def ppo_loss(model: ActorCritic, obs, actions, old_logp, advantages, returns, cfg: PPOConfig) -> tuple[torch.Tensor, dict]:
-    """Clipped surrogate + value loss - entropy bonus, with normalised advantages."""
+def ppo_loss(model: ActorCritic, obs, actions, old_logp, advantages, returns, cfg: PPOConfig,
+             critic_only: bool = False) -> tuple[torch.Tensor, dict]:  # fmt: skip
+    """Clipped surrogate + value loss - entropy bonus, with normalised advantages; with
+    `critic_only` the value loss alone (the surrogate and entropy still reported)."""
     d = model.dist(obs)
     logp = d.log_prob(actions).sum(-1)
     ratio = (logp - old_logp).exp()
@@ -81,7 +83,7 @@ def ppo_loss(model: ActorCritic, obs, actions, old_logp, advantages, returns, cf
     policy = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
     value = 0.5 * (model.value(obs) - returns).pow(2).mean()
     entropy = d.entropy().sum(-1).mean()
-    loss = policy + cfg.vf_coef * value - cfg.ent_coef * entropy
+    loss = cfg.vf_coef * value if critic_only else policy + cfg.vf_coef * value - cfg.ent_coef * entropy
     with torch.no_grad():
         kl = ((ratio - 1) - (logp - old_logp)).mean().item()
     stats = {"losses/policy": policy.item(), "losses/value": value.item(), "losses/entropy": entropy.item(),
@@ -104,6 +106,8 @@ class Trainer:
         self.lr = cfg.lr
         self.history: list[dict] = []
         self.warm_start_from: dict | None = None  # the policy a warm-started run began from
+        self.critic_until = 0
+        """Iterations below this update the value function only (`critic_warmup`)."""
         if (self.run_dir / "last.safetensors").is_file():
             self._resume()
 
@@ -140,6 +144,13 @@ class Trainer:
                                 "before": meta.get("warm_start_from")}  # fmt: skip
         if version != self.data_version:
             self.warm_start_from["data_version"] = version
+
+    def critic_warmup(self, iterations: int) -> None:
+        """Update only the value function for the next `iterations` iterations: the policy,
+        its action spread and its optimiser state stay as they are. After a change of task
+        (shoves added to a trained tracker) the old critic's errors would otherwise steer full
+        sized policy updates."""
+        self.critic_until = self.iteration + iterations
 
     def set_lr(self, lr: float) -> None:
         self.lr = lr
@@ -205,23 +216,29 @@ class Trainer:
         flat = lambda x: x.reshape(-1, *x.shape[3:])  # noqa: E731  (T, N, 2, ...) -> (T*N*2, ...)
         obs, actions, logp, adv, returns = map(flat, (roll["obs"], roll["actions"], roll["logp"], adv, returns))
         stats: dict[str, float] = {}
+        critic_only = self.iteration < self.critic_until
+        policy_params = [*model.actor.parameters(), model.log_std]
         size = obs.shape[0] // cfg.minibatches
         for _ in range(cfg.epochs):
             perm = torch.randperm(obs.shape[0])
             for k in range(cfg.minibatches):
                 idx = perm[k * size : (k + 1) * size]
-                loss, s = ppo_loss(model, obs[idx], actions[idx], logp[idx], adv[idx], returns[idx], cfg)
-                self.opt.zero_grad()
+                loss, s = ppo_loss(model, obs[idx], actions[idx], logp[idx], adv[idx], returns[idx], cfg, critic_only)
+                self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 # Clip the two networks apart: early value errors are large, and one joint
                 # norm would let them shrink the policy's gradient to nothing.
-                nn.utils.clip_grad_norm_([*model.actor.parameters(), model.log_std], cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(policy_params, cfg.max_grad_norm)
                 nn.utils.clip_grad_norm_(model.critic.parameters(), cfg.max_grad_norm)
+                if critic_only:  # no gradient: Adam leaves the policy (and its moments) alone
+                    for p in policy_params:
+                        p.grad = None
                 self.opt.step()
-                if cfg.target_kl is not None and s["losses/approx_kl"] > 2 * cfg.target_kl:
-                    self.set_lr(max(self.lr / 1.5, 1e-5))
-                elif cfg.target_kl is not None and s["losses/approx_kl"] < cfg.target_kl / 2:
-                    self.set_lr(min(self.lr * 1.5, 1e-3))
+                if cfg.target_kl is not None and not critic_only:  # a held policy's zero KL says nothing about the step size
+                    if s["losses/approx_kl"] > 2 * cfg.target_kl:
+                        self.set_lr(max(self.lr / 1.5, 1e-5))
+                    elif s["losses/approx_kl"] < cfg.target_kl / 2:
+                        self.set_lr(min(self.lr * 1.5, 1e-3))
                 for key, v in s.items():
                     stats[key] = stats.get(key, 0.0) + v / (cfg.epochs * cfg.minibatches)
         # Only now: the rollout's log-probabilities were taken under the old statistics.
@@ -244,7 +261,7 @@ class Trainer:
             stats = self.update(roll)
             self.iteration += 1
             episodes += self.env.pop_finished()
-            rec = {"iteration": self.iteration, "env_steps": self.env_steps, **stats,
+            rec = {"iteration": self.iteration, "env_steps": self.env_steps, **stats, "critic_only": self.iteration <= self.critic_until,
                    "charts/reward": float(roll["rewards"].mean()),
                    "charts/mpjpe_mm": 1000 * float(np.mean([i["mpjpe_m"] for i in roll["infos"]])),
                    "charts/sps": round(cfg.horizon * cfg.env.num_envs / (time.time() - t0)),
@@ -305,13 +322,14 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                     motions: str | None = None, kinds: list[str] | None = None, lr: float | None = None, target_kl: float | None = None,
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
                     init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
-                    push_drift: float | None = None, say=print) -> Trainer:  # fmt: skip
+                    push_drift: float | None = None, critic_warmup: int = 0, say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
     state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor`,
     `snapshot_every` and the shoves (`push_rate`, `push_mps`, `push_drift`) replace the settings where
     given, also a resumed run's. A new run starts
-    from the policy `init` if given (`Trainer.warm_start`). `say` reports a warm start or a
+    from the policy `init` if given (`Trainer.warm_start`). The first `critic_warmup`
+    iterations from here update the value function only. `say` reports a warm start or a
     resumption."""
     from interagent.tracking.reference import library_bank
 
@@ -341,6 +359,7 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
         say(f"warm start from {init} ({trainer.env_steps} env steps of experience)")
     if trainer.iteration:
         say(f"resuming {run} at iteration {trainer.iteration} ({trainer.env_steps} env steps)")
+    trainer.critic_warmup(critic_warmup)
     return trainer
 
 
