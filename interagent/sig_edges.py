@@ -10,6 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 LOW, HIGH = np.array([70, 130, 230], float), np.array([235, 60, 40], float)  # weak blue -> strong red
+BODY_PARTS = {"torso": (0, 1, 2), "arms": (3, 4, 5, 6, 7, 8), "legs": (9, 10, 11, 12, 13, 14)}
+"""The partner's bodies by part (indices into BODY_NAMES: pelvis, torso, head; the arms; the legs)."""
+UNIFORM_SHARES = {part: len(bodies) / sum(map(len, BODY_PARTS.values())) for part, bodies in BODY_PARTS.items()}
+"""Each part's share of the kept weight if attention did not select (0.2 / 0.4 / 0.4)."""
 
 
 def select_attention(attention: np.ndarray | None, layer: int = 0, head: int | None = None) -> np.ndarray | None:
@@ -25,6 +29,16 @@ def select_attention(attention: np.ndarray | None, layer: int = 0, head: int | N
         raise ValueError(f"attention must be (2, 15, 15) or (layers, 2, heads, 15, 15), got {att.shape}")
     per_layer = att[min(layer, att.shape[0] - 1)]
     return per_layer.mean(1) if head is None else per_layer[:, min(head, per_layer.shape[1] - 1)]
+
+
+def part_shares(attention, layer: int = 0, head: int | None = None, agents=(0, 1)) -> np.ndarray:
+    """Per frame, the share of the kept weight on the partner's torso, arms and legs (the
+    studio's plot): `attention` a sequence of frames as `select_attention` takes them ->
+    (frames, 3), rows summing to 1 (a frame without attention: zeros)."""
+    att = np.stack([select_attention(a, layer, head) for a in attention]).astype(np.float32)
+    att = att[:, list(agents)].sum(1)  # (frames, own j, other i)
+    per_part = np.stack([att[:, :, list(idx)].sum((1, 2)) for idx in BODY_PARTS.values()], 1)
+    return per_part / np.maximum(per_part.sum(1, keepdims=True), 1e-9)
 
 
 def top_edges(body_pos: np.ndarray, attention: np.ndarray, top_k: int, agents=(0, 1)) -> tuple[np.ndarray, np.ndarray]:

@@ -11,9 +11,9 @@ import numpy as np
 import viser
 
 from interagent.rules import GAP_RANGE, REST_GAP
+from interagent.sig_edges import BODY_PARTS
 from ui.variants import VariantStore, make_hint
 
-BODY_PARTS = {"torso": (0, 1, 2), "arms": (3, 4, 5, 6, 7, 8), "legs": (9, 10, 11, 12, 13, 14)}
 NO_CHECKPOINT = "(no checkpoint)"
 PIN_CHOICES = {"nobody": None, "agent 0": 0, "agent 1": 1}
 

@@ -14,13 +14,28 @@ import numpy as np
 from interagent.motion.clip import MotionClip
 from interagent.rules import check_prompt
 from interagent.session import LiveSession
-from interagent.sig_edges import select_attention
+from interagent.sig_edges import part_shares
 from interagent.sim import constants as C
-from ui.gui import BODY_PARTS, StudioGui, edge_choice, no_checkpoint_message
+from ui.gui import StudioGui, edge_choice, no_checkpoint_message
 from ui.stage import PAIR_OFFSET
 from ui.variants import VariantStore
 
 PLOT_SECONDS = 10.0
+
+
+def plot_series(first: int, attention: list, choice: dict) -> tuple | None:
+    """The body-part plot's data from the recent steps' attention (the first of them step
+    `first`): times and each part's share, the steps without attention (the tracker holding
+    the pair after the prompt's clock: nothing sampled) left out rather than drawn as zeros;
+    None while fewer than two steps have any."""
+    if len(attention) < 2:
+        return None
+    share = part_shares(attention, choice["layer"], choice["head"], choice["agents"])
+    t = np.arange(first, first + len(attention)) / C.CONTROL_HZ
+    keep = share.sum(1) > 0
+    if keep.sum() < 2:
+        return None
+    return (t[keep].astype(np.float64), *share[keep].T.astype(np.float64))
 FIGURE_ROWS = (
     ("real-time factor", lambda f: f["rtf"]), ("floating (mm)", lambda f: f["floating_mm"]),
     ("skating (mm/frame)", lambda f: f["skating_mm"]), ("jerk (m/s³)", lambda f: f["jerk"]), ("simulated (s)", lambda f: f["seconds"]),
@@ -225,12 +240,6 @@ class LivePlayer:
     def _plot_shares(self) -> None:
         """The partner-body-part share of the kept weight over the last seconds."""
         first, attention = self.session.recent_attention(int(PLOT_SECONDS * C.CONTROL_HZ))
-        if len(attention) < 2:
-            return
-        choice = edge_choice(self.gui)
-        att = np.stack([select_attention(a, choice["layer"], choice["head"]) for a in attention]).astype(np.float32)
-        att = att[:, list(choice["agents"])].sum(1)  # (n, own j, other i)
-        per_part = np.stack([att[:, :, list(idx)].sum((1, 2)) for idx in BODY_PARTS.values()], 1)
-        share = per_part / np.maximum(per_part.sum(1, keepdims=True), 1e-9)
-        t = (np.arange(first, first + len(attention)) / C.CONTROL_HZ).astype(np.float64)
-        self.gui.mass_plot.data = (t, *share.T.astype(np.float64))
+        series = plot_series(first, attention, edge_choice(self.gui))
+        if series is not None:
+            self.gui.mass_plot.data = series
