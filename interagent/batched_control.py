@@ -43,7 +43,7 @@ from interagent.model.fused import fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.plan_tracking import blend_targets, hold_step
-from interagent.rules import DEFAULT_FOLLOW_SHARE, REST_GAP, checked_gap, fell_from_heights
+from interagent.rules import REST_GAP, checked_gap, fell_from_heights
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState
 from interagent.sim.scene import WorldConfig, build_world
@@ -208,12 +208,13 @@ class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
+                 follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
             raise ValueError(f"a batch needs at least one pair, got {pairs}")
         self.execution = checked_execution(execution, follower)
+        follow_share = model.cfg.follow_share if follow_share is None else follow_share  # None: the model's own
         self.follow_share = float(follow_share)
         self.planner = Planner(model, norms, reading(text_encoder, text_snap), pairs, steps, guidance, execute, rescale, guidance_interval,
                                follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level)  # fmt: skip

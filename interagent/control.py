@@ -30,8 +30,8 @@ from interagent.model.config import checked_interval, checked_last_level
 from interagent.model.fused import FusedInterDiT, fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
+from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.rules import (
-    DEFAULT_FOLLOW_SHARE,
     MAX_GUIDANCE,
     MAX_SAMPLE_STEPS,
     MAX_TEMPERATURE,
@@ -40,7 +40,6 @@ from interagent.rules import (
     checked_gap,
     fell_from_heights,
 )
-from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.sim import constants as C
 from interagent.sim.scene import WorldConfig, build_world
 
@@ -137,10 +136,11 @@ class Controller:
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float = DEFAULT_FOLLOW_SHARE, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
+                 follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights, hold_step
 
         self.execution, self.follower = checked_execution(execution, follower), follower
+        follow_share = model.cfg.follow_share if follow_share is None else follow_share  # None: the model's own
         self.follow_share = float(follow_share)
         self.weights = execution_weights(execution, follow_share)  # per hinge, the tracker's share of the executed target
         if path not in PATHS:

@@ -183,6 +183,19 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     model_o, _, meta_o = load_inter_dit(out)
     assert (meta_a["source_run"], meta_a["weights"], meta_a["step"]) == (meta_o["source_run"], meta_o["weights"], meta_o["step"])
     assert model_a.cfg.sample_last_level == 0.05 and model_a.cfg.sample_steps == 2
+    # The blended execution's follow share ships with the model too, and its controllers run with it unless told otherwise.
+    assert model_a.cfg.follow_share == 0.3
+    assert main(["dit", "export", "--run", str(out), "--out", str(again), "--follow-share", "0.2", "--json"]) == 0
+    capsys.readouterr()
+    assert load_inter_dit(again)[0].cfg.follow_share == 0.2
+    from interagent.batched_control import BatchedController
+    from interagent.control import Controller
+    from interagent.plan_tracking import LEGS
+
+    for make in (lambda **kw: Controller.from_checkpoint(again, **kw), lambda **kw: BatchedController.from_checkpoint(again, pairs=1, **kw)):
+        assert make(execution="blended").follow_share == 0.2
+        assert make(execution="blended", follow_share=0.5).follow_share == 0.5
+    np.testing.assert_allclose(Controller.from_checkpoint(again, execution="blended").weights, np.where(LEGS, 0.2, 0.0))
     for (name, a), b in zip(model_a.state_dict().items(), model_o.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
 

@@ -51,8 +51,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
                     help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
     sp.add_argument("--execution", choices=EXECUTIONS, default="actions",
                     help="how a sampled window drives the pair: its actions as PD targets (the paper), its predicted states followed by the tracker (tracker.safetensors beside the model, else the shipped one), or its actions with the legs' targets pulled towards the tracker's by --follow-share")
-    sp.add_argument("--follow-share", type=flags.share, default=DEFAULT_FOLLOW_SHARE,
-                    help=f"the blended execution's share of the tracker in the legs' PD targets (default {DEFAULT_FOLLOW_SHARE:g})")
+    sp.add_argument("--follow-share", type=flags.share, default=None,
+                    help=f"the blended execution's share of the tracker in the legs' PD targets (default: the model's own, else {DEFAULT_FOLLOW_SHARE:g})")
     sp.add_argument("--text-snap", action="store_true",
                     help="read each prompt as the nearest training phrasing (cosine of the text embeddings) before the model sees it")
     sp.add_argument("--threads", type=flags.threads, default=2)

@@ -36,7 +36,8 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     from interagent.model.checkpoint import export_inter_dit
 
     return export_inter_dit(args.run, args.out, half=args.half, weights=args.weights, quality=args.quality, guidance=args.guidance,
-                            rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps, last_level=args.last_level)  # fmt: skip
+                            rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps, last_level=args.last_level,
+                            follow_share=args.follow_share)  # fmt: skip
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
@@ -102,6 +103,32 @@ def cmd_dit_probe(args: argparse.Namespace) -> dict:
             "rollouts": len(picks), "text_share": round(share, 4), **tf, "ig_selectivity": sel.figures() if ig else None}  # fmt: skip
 
 
+def cmd_dit_attention(args: argparse.Namespace) -> dict:
+    """Where the IG attention goes in closed-loop episodes (the studio's body-part plot as
+    figures): per kind, the share of the kept weight on the partner's torso, arms and legs."""
+    import torch
+
+    from interagent.evaluation.attention import attention_by_kind
+    from interagent.evaluation.closed_loop import eval_texts
+    from interagent.motion.library import MotionLibrary
+
+    torch.set_num_threads(args.threads)
+    lib = MotionLibrary.open_default()
+    try:
+        texts = eval_texts(args.texts, args.kinds, None, lib)
+    except ValueError as err:
+        raise CliError(f"--kinds: {err}") from None
+    if args.per_kind:
+        texts = [t for k in dict.fromkeys(k for k, _ in texts) for t in [x for x in texts if x[0] == k][: args.per_kind]]
+    controller = build_controller(args)
+    if not controller.model.sig_modules():
+        raise CliError("this model has no IG attention to measure (RS exteroception)")
+    seeds = list(dict.fromkeys(args.seeds or [args.seed]))
+    res = attention_by_kind(controller, texts, seeds, args.seconds, args.start_gap, lib)
+    return {"variant": None if args.checkpoint else args.variant, "checkpoint": dit_checkpoint(args), "texts": args.texts, "seeds": seeds,
+            "start_gap": args.start_gap, "execution": getattr(controller, "execution", None), **res}  # fmt: skip
+
+
 def cmd_generate(args: argparse.Namespace) -> dict:
     import torch
 
@@ -162,6 +189,18 @@ def add_dit_commands(dit) -> None:
                     help="run the episodes once per sampling seed and pool them (the mean, the spread and the pooled per-kind rates; instead of --seed)")
     sp.add_argument("--workers", type=flags.count, default=1, help="with --seeds: processes, a seed each at a time")
 
+    sp = add_command(dit, "attention", cmd_dit_attention,
+                     "where the IG attention goes in closed-loop episodes: the share on the partner's torso, arms and legs, per kind")
+    control_args(sp)
+    sp.add_argument("--kinds", nargs="+", default=["handshake", "kick"], help="interaction kinds to run (default: handshake kick)")
+    sp.add_argument("--texts", choices=("held_out", "train", "val", "val_paraphrase"), default="val",
+                    help="whose texts of those kinds (default: the first text of each val clip)")
+    sp.add_argument("--per-kind", type=flags.count, default=2, help="texts of each kind (default 2)")
+    sp.add_argument("--seeds", type=flags.seed, nargs="+", default=None, help="sampling seeds, each text once per seed (default: --seed)")
+    sp.add_argument("--seconds", type=flags.episode_seconds, default=10.0)
+    sp.add_argument("--start-gap", type=flags.gap_or_data, default="data",
+                    help="metres between the pelvises at the start, or 'data' (default): where the kind's training clips start")
+
     sp = add_command(dit, "probe", cmd_dit_probe, "teacher-forced action error on recorded rollouts (offline, quick)")
     control_args(sp)
     sp.add_argument("--rollouts", default=None, help="rollout folder (default: data/rollouts/v2)")
@@ -181,6 +220,8 @@ def add_dit_commands(dit) -> None:
     sp.add_argument("--steps", type=flags.sample_steps, default=None, help="the DDIM steps it samples with by default (else the run's)")
     sp.add_argument("--last-level", type=flags.last_level, default=None, help="the noise level t/T its last DDIM step predicts from by default (else the run's, 0)")
     sp.add_argument("--rescale", type=flags.share, default=None, help="the guidance rescale phi it samples with by default (else the run's, 0)")
+    sp.add_argument("--follow-share", type=flags.share, default=None,
+                    help="the blended execution's share of the tracker in the legs' targets it runs with by default (else the run's, 0.3)")
     sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
                     help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")
 

@@ -58,6 +58,12 @@ def data_reference(lib, kinds, per_kind: int = 20) -> tuple[dict, dict]:
     return extent, gaps
 
 
+def start_gap_of(kind: str, start_gap, data_gaps: dict) -> float:
+    """Where an episode of `kind` starts: `start_gap` metres, or with "data" the median gap its
+    training clips start at (`data_reference`; the rest gap where it has none)."""
+    return (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)
+
+
 def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: float) -> dict:
     """The figures of one finished episode (qpos (T, 2, 35), `result` of control.run_episode)."""
     pos = body_positions_from_qpos(qpos)
@@ -90,8 +96,7 @@ def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start
     from interagent.batched_control import Job, run_jobs
 
     data_extent, data_gaps = data_reference(lib, [k for k, _ in texts])
-    gap = lambda kind: (data_gaps[kind]["start_m"] or REST_GAP) if start_gap == "data" else float(start_gap)  # noqa: E731
-    jobs = [Job(text, gap(kind), seed, pushes=list(pushes or [])) for kind, text in texts]
+    jobs = [Job(text, start_gap_of(kind, start_gap, data_gaps), seed, pushes=list(pushes or [])) for kind, text in texts]
     per = []
     for (kind, text), res in zip(texts, run_jobs(controller, jobs, seconds, progress=progress, desc="episodes")):
         fig = dict(text=text, **episode_figures(kind, res["qpos"].astype(np.float64), res, data_extent[kind]))

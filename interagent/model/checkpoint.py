@@ -128,12 +128,12 @@ def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, de
 
 def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weights: str = "ema", quality: str | Path | None = None,
                      guidance: float | None = None, rescale: float | None = None, guidance_interval=None, steps: int | None = None,
-                     last_level: float | None = None) -> dict:  # fmt: skip
+                     last_level: float | None = None, follow_share: float | None = None) -> dict:  # fmt: skip
     """Ship a run: the model's weights (`weights` "ema": their moving average, "raw": the last
     ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
     measured figures of the JSON file `quality` if given, and the sampling defaults the model
-    ships with (guidance scale, rescale, interval, DDIM steps and the last one's noise level;
-    else the run's). `run` is a run folder (its last state), one of its checkpoint files, or a
+    ships with (guidance scale, rescale, interval, DDIM steps and the last one's noise level,
+    the blended execution's follow share; else the run's). `run` is a run folder (its last state), one of its checkpoint files, or a
     shipped checkpoint (exported again with other sampling defaults or figures: the same
     weights, its source run kept)."""
     from interagent.model.data import collection_info
@@ -152,7 +152,7 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
     sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval, "sample_steps": steps,
-                "sample_last_level": last_level}
+                "sample_last_level": last_level, "follow_share": follow_share}
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     provenance = {k: meta[k] for k in ("source_run", "weights")} if shipped else {"source_run": str(run), "weights": weights}
     checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, **provenance))

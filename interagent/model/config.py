@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from interagent.features import RS_DIM
+from interagent.rules import DEFAULT_FOLLOW_SHARE
 from interagent.sim import constants as C
 
 
@@ -113,6 +114,10 @@ class InterDiTConfig:
     window; the steps' timesteps run evenly from T - 1 down to it (0: down to t = 0, the
     usual DDIM grid). With two steps and 0.1 the second prediction starts from the first one
     noised back to t = 100 (diffusion.sampling_timesteps)."""
+    follow_share: float = DEFAULT_FOLLOW_SHARE
+    """Beyond the paper: the blended execution's share of the tracker in the legs' PD targets
+    this model runs with unless told otherwise (plan_tracking.execution_weights), chosen per
+    model on the val texts as the sampling settings are."""
 
     def __post_init__(self):
         if self.extero not in ("rs", "fig", "sig"):
