@@ -26,6 +26,7 @@ from interagent.control import (
     DEFAULT_EXECUTE,
     HEAD,
     _limits,
+    checked_guard,
     checkpoint_parts,
     decode_actions,
     decode_states,
@@ -37,6 +38,7 @@ from interagent.control import (
     sampling_settings,
     window_shapes,
     with_follower,
+    with_guard,
 )
 from interagent.diffusion import CosineSchedule, sample
 from interagent.model.fused import fused_or_model
@@ -77,13 +79,15 @@ class Planner:
 
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
-                 follower=None, temperature: float = 1.0, weights: np.ndarray | None = None, last_level: float | None = None):  # fmt: skip
+                 follower=None, temperature: float = 1.0, weights: np.ndarray | None = None, last_level: float | None = None,
+                 guard=None):  # fmt: skip
         cfg = model.cfg
         self.follower = follower  # plan_tracking.StateFollower: the tracked or blended execution (targets need the rows' body states)
         # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); none given: the actions alone
         self.weights = np.zeros(C.N_DOF) if weights is None else np.asarray(weights, np.float64)
         if self.weights.any() and follower is None:
             raise ValueError("the tracker's share of the targets needs the tracker (a plan_tracking.StateFollower)")
+        self.guard = guard  # guard.BalanceGuard of `rows` rows: an agent about to fall is held standing by the balance policy
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
         self.net = fused_or_model(model)  # the fast inference path (model/fused.py)
         self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level)
@@ -124,6 +128,8 @@ class Planner:
         self.plan_pos[ids] = self.execute
         self.frames[ids] = 0
         self.holding[ids] = False
+        if self.guard is not None:
+            self.guard.reset(ids)
 
     def remember(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""
@@ -136,7 +142,7 @@ class Planner:
         """The next PD targets (k, 2, 28) of rows `ids` (unclipped); rows whose plan is spent
         are sampled anew, all in one model call. `step` is the control step (a pinned
         agent's replay is read from it); `me`, the rows' simulated body states (k, 2, 15, ·),
-        is what the tracked execution's tracker reads."""
+        is what the tracked execution's tracker and the balance guard read."""
         ids = np.asarray(ids)
         if self.hold_from is not None:  # rows whose prompt's clock ran out: the tracker holds them standing
             late = ids[(self.frames[ids] >= self.hold_from) & ~self.holding[ids]]
@@ -154,7 +160,23 @@ class Planner:
                 raise ValueError("the tracked and blended executions need the rows' simulated body states")
             tracker = self.follower.targets(me, ids, k)
             out = np.where(held[:, None, None], tracker, blend_targets(out, tracker, self.weights))
+        if self.guard is not None:
+            out = self._guarded(ids, me, held, out)
         self.plan_pos[ids] = np.where(held, self.plan_pos[ids], self.plan_pos[ids] + 1)
+        return out
+
+    def _guarded(self, ids: np.ndarray, me, held: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """`out` with the agents the balance guard holds this step given its policy's targets;
+        a replayed agent and a row the tracker already holds are never taken."""
+        if me is None:
+            raise ValueError("the balance guard needs the rows' simulated body states")
+        free = np.array([[self.pins[i] is None or self.pins[i][0] != a for a in (0, 1)] for i in ids]) & ~held[:, None]
+        kept = self.guard.update(ids, me, self.hist_q[ids, self.slot], free)
+        if kept.any():
+            j = np.flatnonzero(kept.any(1))
+            mine = BodyState(me.pos[j], me.rot[j], me.linvel[j], me.angvel[j])
+            out = out.copy()
+            out[j] = np.where(kept[j][..., None], self.guard.targets(mine, ids[j], kept[j]), out[j])
         return out
 
     def _sample(self, rows: np.ndarray, step: int) -> None:
@@ -208,7 +230,7 @@ class BatchedController:
     def __init__(self, model, norms: dict, text_encoder, pairs: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
+                 follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False, guard=None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
@@ -217,7 +239,8 @@ class BatchedController:
         follow_share = model.cfg.follow_share if follow_share is None else follow_share  # None: the model's own
         self.follow_share = float(follow_share)
         self.planner = Planner(model, norms, reading(text_encoder, text_snap), pairs, steps, guidance, execute, rescale, guidance_interval,
-                               follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level)  # fmt: skip
+                               follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level,
+                               checked_guard(guard, pairs))  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)
@@ -248,7 +271,7 @@ class BatchedController:
         """`pairs` pairs driven by the Inter-DiT checkpoint at `path`, with the constructor's
         `settings` (steps, guidance, execute, threads, ...), as `Controller.from_checkpoint`."""
         model, norms, meta, encoder = checkpoint_parts(path, cache=cache)
-        controller = cls(model, norms, encoder, pairs=pairs, **with_follower(path, settings))
+        controller = cls(model, norms, encoder, pairs=pairs, **with_guard(path, with_follower(path, settings), rows=pairs))
         controller.checkpoint_meta = meta
         return controller
 
@@ -306,10 +329,13 @@ class BatchedController:
 
     def step(self) -> None:
         """One control step of every pair."""
-        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if self.planner.weights.any() else None)  # (N, 2, 28)
+        shoved = self._push()  # a shove lands before this step's targets, as the single controller's push() between steps
+        reads = self.planner.weights.any() or self.planner.guard is not None
+        if reads and len(shoved):
+            self.batch.forward(shoved)  # the shoved pairs' body velocities, for the tracker and the guard to read
+        target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if reads else None)  # (N, 2, 28)
         sane = np.isfinite(target).all((1, 2))  # a non-finite sampled window is not executed: its pair is unstable
         target = np.clip(np.where(sane[:, None, None], target, self.ctrl[:, self.ctrl_idx]), self.lo, self.hi)
-        self._push()
         t0 = time.perf_counter()
         ctrl = self.ctrl.copy()
         ctrl[:, self.ctrl_idx] = target
@@ -345,19 +371,24 @@ class BatchedController:
             q[bad], v[bad] = last, 0.0
         self.planner.remember(q, v)
 
-    def _push(self) -> None:
+    def _push(self) -> np.ndarray:
+        """This step's shoves of every job; the rows shoved."""
+        rows = []
         for i, job in enumerate(self.jobs):
             for step, agent, velocity in job.pushes:
                 if step == self.step_count:
                     qvel = self.qvel[i]
                     qvel[self.qvel_idx[agent][:3]] += np.asarray(velocity, dtype=np.float64)
                     self.qvel[i] = qvel
+                    rows.append(i)
+        return np.unique(np.array(rows, np.int64))
 
     def run(self, jobs: list[Job], seconds: float) -> list[dict]:
         """Run one batch of episodes for `seconds`; per job: qpos (T, 2, 35), qvel, actions
         (T, 2, 28) up to where it blew up (if it did), `fell`, `fell_at_step` per agent,
         `unstable`, `rtf` (an episode's simulated seconds per wall second) and `batch_rtf`
-        (all pairs' simulated seconds per wall second)."""
+        (all pairs' simulated seconds per wall second) and, with the balance guard, `guard_taken`
+        (per agent, how often the guard took it)."""
         self.reset(jobs)
         steps = max(1, int(round(seconds * C.CONTROL_HZ)))
         start = time.perf_counter()
@@ -372,7 +403,7 @@ class BatchedController:
             out.append({"qpos": rec["qpos"][i, :length], "qvel": rec["qvel"][i, :length], "actions": rec["actions"][i, :length],
                         "fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": bool(self.unstable[i]),
                         "steps": length, "rtf": round(steps / C.CONTROL_HZ / wall, 3), "batch_rtf": round(self.n * steps / C.CONTROL_HZ / wall, 3),
-                        "wall_s": round(wall, 3)})  # fmt: skip
+                        "wall_s": round(wall, 3), "guard_taken": self.planner.guard.taken[i].tolist() if self.planner.guard is not None else None})  # fmt: skip
         return out
 
 

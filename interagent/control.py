@@ -82,6 +82,7 @@ class StepInfo:
     unstable: bool
     sampled: bool
     timings: dict = field(default_factory=dict)
+    guarded: tuple[bool, bool] = (False, False)  # the agents the balance guard holds after this step's targets
 
 
 @dataclass
@@ -136,7 +137,7 @@ class Controller:
                  execute: int = DEFAULT_EXECUTE, seed: int = 0, world_config: WorldConfig | None = None,
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
-                 follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False):  # fmt: skip
+                 follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False, guard=None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights, hold_step
 
         self.execution, self.follower = checked_execution(execution, follower), follower
@@ -161,6 +162,7 @@ class Controller:
         # Past the prompt's clock the tracker holds the pair standing (rules.HOLD_AFTER_CLOCK); None: never.
         self.hold_from = hold_step(cfg, self.weights.any())
         self.holding = False
+        self.guard = checked_guard(guard, 1)  # guard.BalanceGuard of one row: an agent about to fall is held standing by the balance policy
         for sig in model.sig_modules():
             sig.record = True
         self.text = torch.zeros(1, cfg.text_dim)
@@ -177,7 +179,7 @@ class Controller:
         edges SIG keeps per query at inference (on a copy of the weights); `progress(fraction,
         text)` hears how far it got. The checkpoint's metadata is kept as `checkpoint_meta`."""
         model, norms, meta, encoder = checkpoint_parts(path, sig_ratio, cache, progress)
-        controller = cls(model, norms, encoder, **with_follower(path, settings))
+        controller = cls(model, norms, encoder, **with_guard(path, with_follower(path, settings), rows=1))
         controller.checkpoint_meta = meta
         return controller
 
@@ -200,6 +202,8 @@ class Controller:
         self.step_count = 0
         self.prompt_step = 0  # the control step the prompt began at (the prompt's clock)
         self.holding = False
+        if self.guard is not None:
+            self.guard.reset([0])
         if self.pinned is not None:
             self._apply_pin(0)
         self._remember()
@@ -338,6 +342,8 @@ class Controller:
                 target = blend_targets(target, tracker, self.weights)
         if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
             return self._blown_up(timings, sampled)
+        guarded = self._guarded(target) if self.guard is not None else np.zeros((2, 28), bool)
+        target = np.where(guarded, self._guard_targets, target) if guarded.any() else target
         target = np.clip(target, *_limits())
         t0 = time.perf_counter()
         self.world.step_control(target)
@@ -359,7 +365,23 @@ class Controller:
         ep.actions.append(target)
         att = self.attention()  # held by the tracker, the model attends to nothing: no edges to draw
         ep.attention.append((np.zeros_like(att) if self.holding else att).astype(np.float16))
-        return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings)
+        return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings, guarded=tuple(bool(g) for g in guarded[:, 0]))
+
+    def _guarded(self, target: np.ndarray) -> np.ndarray:
+        """The balance guard's step: per hinge (2, 28) whether the guard's policy sets this
+        step's target (`_guard_targets`), every hinge of each agent it holds; a replayed agent
+        and a pair the tracker already holds are never taken. An agent newly taken is an event."""
+        from interagent.plan_tracking import world_body_states
+
+        me = world_body_states(self.world)
+        free = np.array([[not self.holding and (self.pinned is None or self.pinned[0] != a) for a in (0, 1)]])
+        before = self.guard.on[0].copy()
+        kept = self.guard.update(np.array([0]), me, self.history[-1][0][None], free)[0]
+        for a in np.flatnonzero(kept & ~before):
+            self.episode.events.append((self.step_count, f"agent {a} caught by the balance guard"))
+        if kept.any():
+            self._guard_targets = self.guard.targets(me, np.array([0]), kept[None])[0]
+        return np.repeat(kept[:, None], C.N_DOF, 1)
 
     def _blown_up(self, timings: dict, sampled: bool) -> StepInfo:
         """The step of a non-finite sampled window: nothing is executed or recorded, the plan
@@ -410,6 +432,30 @@ def with_follower(path: str | Path, settings: dict) -> dict:
     if settings.get("execution", "actions") != "actions" and settings.get("follower") is None:
         return {**settings, "follower": follower_beside(path)}
     return settings
+
+
+def checked_guard(guard, rows: int):
+    """A controller's balance guard: None (or False) for none, else a `guard.BalanceGuard` of
+    `rows` rows; `True` is refused here (`from_checkpoint(..., guard=True)` builds the guard
+    beside the checkpoint)."""
+    if guard is None or guard is False:
+        return None
+    if guard is True:
+        raise ValueError("guard=True needs the checkpoint to find the balance policy: build the controller with from_checkpoint, or pass a guard.BalanceGuard")
+    if guard.on.shape[0] != rows:
+        raise ValueError(f"the balance guard has {guard.on.shape[0]} rows, the controller drives {rows}")
+    return guard
+
+
+def with_guard(path: str | Path, settings: dict, rows: int) -> dict:
+    """A controller's `settings` for the checkpoint at `path`: `guard=True` becomes the balance
+    guard of `rows` rows beside it (`guard.BalanceGuard.beside`); False or None: none."""
+    guard = settings.get("guard")
+    if guard is True:
+        from interagent.guard import BalanceGuard
+
+        return {**settings, "guard": BalanceGuard.beside(path, rows)}
+    return {**settings, "guard": guard or None}
 
 
 def follower_beside(path: str | Path):

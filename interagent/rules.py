@@ -104,3 +104,11 @@ HOLD_AFTER_CLOCK = True
 tracked and blended executions hand the pair to the tracker, which holds the rest pose where each
 agent stands until the next prompt (`plan_tracking.standing_reference`): past the data's horizon
 the model's pair drifts and falls (lab notes, "Executing the window")."""
+
+GUARD_CAPTURE_M = 0.25
+"""The balance guard takes an agent once its capture point lies this far (m) from its feet
+(`interagent.guard`; no episode of the main model's val texts without a fall goes past 0.20)."""
+GUARD_CALM_FACTOR = 0.6
+"""A held agent is calm while its capture point stays within this share of GUARD_CAPTURE_M..."""
+GUARD_RELEASE_S = 1.0
+"""...and is handed back to the model after this long calm (s)."""

@@ -55,6 +55,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
                     help=f"the blended execution's share of the tracker in the legs' PD targets (default: the model's own, else {DEFAULT_FOLLOW_SHARE:g})")
     sp.add_argument("--text-snap", action="store_true",
                     help="read each prompt as the nearest training phrasing (cosine of the text embeddings) before the model sees it")
+    sp.add_argument("--guard", action="store_true",
+                    help="the balance guard: an agent about to fall (its capture point off its feet) is held standing by the balance policy (balance.safetensors, else the tracker) until steady")
     sp.add_argument("--threads", type=flags.threads, default=2)
     sp.add_argument("--seed", type=flags.seed, default=0)
 
@@ -70,7 +72,7 @@ def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
             "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level,
-            "text_snap": args.text_snap}  # fmt: skip
+            "text_snap": args.text_snap, "guard": args.guard}  # fmt: skip
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):

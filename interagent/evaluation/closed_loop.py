@@ -76,6 +76,7 @@ def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: floa
             "fell_at_s": round(min(fell_at), 2) if fell_at else None, "unstable": result["unstable"], "rtf": result["rtf"],
             "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent, 3),
             "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
+            **({"guard_taken": int(sum(result["guard_taken"]))} if result.get("guard_taken") is not None else {}),
             **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
 
 
@@ -124,7 +125,7 @@ def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None
             "steps": getattr(controller, "steps", None), "last_level": getattr(controller, "last_level", None),
             "execution": getattr(controller, "execution", None), "temperature": getattr(controller, "temperature", None),
             "follow_share": getattr(controller, "follow_share", None) if getattr(controller, "execution", None) == "blended" else None,
-            "text_snap": getattr(controller, "text_snap", False),
+            "text_snap": getattr(controller, "text_snap", False), "guard": getattr(getattr(controller, "planner", None), "guard", None) is not None,
             "push": {"mps": push_mps, "at_s": push_at_s, "agent": 0} if push_mps > 0 else None, **res}  # fmt: skip
 
 
@@ -147,6 +148,7 @@ def summarise(per: list[dict]) -> dict:
         "fall_rate": round(float(np.mean(falls)), 3),
         "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
         **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
+        **({"guarded_share": round(float(np.mean([r["guard_taken"] > 0 for r in per])), 3)} if all("guard_taken" in r for r in per) else {}),
         "per_kind": {k: {"episodes": len(v), "acted_out_and_standing": rate(v, "acted_out_and_standing"), "acted_out": rate(v, "acted_out"),
                          "no_fall_rate": round(1 - float(np.mean([bool(r["fell"] or r["unstable"]) for r in v])), 3)}
                      for k, v in sorted(kinds.items())},  # fmt: skip

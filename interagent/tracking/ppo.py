@@ -322,18 +322,19 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                     motions: str | None = None, kinds: list[str] | None = None, lr: float | None = None, target_kl: float | None = None,
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
                     init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
-                    push_drift: float | None = None, critic_warmup: int = 0, say=print) -> Trainer:  # fmt: skip
+                    push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
     state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor`,
     `snapshot_every` and the shoves (`push_rate`, `push_mps`, `push_drift`) replace the settings where
     given, also a resumed run's. A new run starts
     from the policy `init` if given (`Trainer.warm_start`). The first `critic_warmup`
-    iterations from here update the value function only. `say` reports a warm start or a
-    resumption."""
-    from interagent.tracking.reference import library_bank
+    iterations from here update the value function only. With `standing` the references are
+    the rest pose held still (`reference.standing_bank`) instead of the library's clips: a
+    balance policy, trained with shoves. `say` reports a warm start or a resumption."""
+    from interagent.tracking.reference import library_bank, standing_bank
 
-    bank, version = library_bank("train", clips, motions, kinds)
+    bank, version = standing_bank() if standing else library_bank("train", clips, motions, kinds)
     last = Path(run) / "last.safetensors"
     if last.is_file():  # resuming keeps the run's own settings; only the step budget is new
         _, meta = checkpoint.load(last, KIND)

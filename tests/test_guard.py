@@ -1,0 +1,111 @@
+"""The balance guard: the capture point, when an agent is taken and given back, what it holds,
+and the guarded closed loops (single and batched agree; a pinned agent is never taken)."""
+
+import numpy as np
+import pytest
+import torch
+from test_control import tiny_controller
+
+from interagent import paths
+from interagent.batched_control import BatchedController, Job
+from interagent.control import Controller
+from interagent.guard import BalanceGuard, at_risk, capture_offset
+from interagent.motion.rest_pose import rest_qpos
+from interagent.plan_tracking import reference_states
+from interagent.rules import GUARD_CAPTURE_M, GUARD_RELEASE_S
+from interagent.sim import constants as C
+from interagent.sim.kinematics import BodyState
+from interagent.tracking.env import EnvConfig
+from interagent.tracking.policy import ActorCritic
+
+torch.set_num_threads(1)
+
+
+def _rest_states(velocity=(0.0, 0.0, 0.0)) -> tuple[BodyState, np.ndarray]:
+    """The rest pair's body states (1, 2, 15, ·) with every body moving at `velocity`, and its qpos (1, 2, 35)."""
+    q = rest_qpos(1.0)[None]
+    body, _ = reference_states(q[:, None])
+    body = BodyState(*(x[:, 0] for x in (body.pos, body.rot, body.linvel, body.angvel)))
+    lin = torch.zeros_like(body.linvel) + torch.tensor(velocity, dtype=body.linvel.dtype)
+    return BodyState(body.pos, body.rot, lin, body.angvel), q
+
+
+def test_the_capture_point_of_a_still_pair_is_under_its_feet_and_moves_with_its_velocity():
+    still, _ = _rest_states()
+    off = capture_offset(still.pos.numpy(), still.linvel.numpy())
+    assert off.shape == (1, 2) and (off < 0.1).all() and not at_risk(off).any()
+    moving, _ = _rest_states((0.0, 1.0, 0.0))
+    z = still.pos.numpy().mean(-2)[..., 2]
+    moved = capture_offset(moving.pos.numpy(), moving.linvel.numpy())
+    # the linear inverted pendulum's capture point: v sqrt(z / g) further along the velocity
+    assert np.abs(moved - np.hypot(off, 1.0 * np.sqrt(z / 9.81))).max() < 0.1
+    assert at_risk(moved).all() and (1.0 * np.sqrt(z / 9.81) > GUARD_CAPTURE_M).all()
+
+
+def _guard(rows=1) -> BalanceGuard:
+    torch.manual_seed(0)
+    return BalanceGuard(ActorCritic().eval(), EnvConfig(), rows)
+
+
+def test_an_agent_is_taken_when_at_risk_held_where_it_stood_and_given_back_once_calm():
+    guard = _guard()
+    still, q = _rest_states()
+    moving, _ = _rest_states((0.0, 1.0, 0.0))
+    assert not guard.update([0], still, q).any()
+    free = np.array([[True, False]])  # agent 1 is replayed: never taken
+    np.testing.assert_array_equal(guard.update([0], moving, q, free), [[True, False]])
+    np.testing.assert_array_equal(guard.taken, [[1, 0]])
+    np.testing.assert_allclose(guard.ref_q[0, 0], q[0, 0], atol=1e-9)  # the rest pose where it stood
+    np.testing.assert_allclose(guard.ref.pos[0, 0].numpy(), still.pos[0, 0].numpy(), atol=1e-5)
+    targets = guard.targets(still, [0], np.array([[True, False]]))
+    assert targets.shape == (1, 2, C.N_DOF) and np.isfinite(targets).all()
+    release = int(round(GUARD_RELEASE_S * C.CONTROL_HZ))
+    held = [guard.update([0], still, q)[0, 0] for _ in range(release)]
+    assert all(held[:-1]) and not held[-1]  # calm for GUARD_RELEASE_S: given back
+    assert guard.update([0], moving, q).all() and (guard.taken == [[2, 1]]).all()  # taken again, both free now
+    guard.reset([0])
+    assert not guard.on.any() and not guard.taken.any()
+
+
+def _guarded_single(seed: int) -> Controller:
+    c = tiny_controller(seed=seed)
+    return Controller(c.model, c.norms, c.text_encoder, execute=2, seed=seed, guard=_guard())
+
+
+def test_the_guarded_loops_agree_and_a_shoved_agent_is_caught():
+    shove = (10, 0, (0.0, 1.5, 0.0))
+    jobs = [Job("two people shake hands.", 1.0, 3, pushes=[shove]), Job("two people hug.", 0.8, 5)]
+    singles = []
+    for job in jobs:
+        c = _guarded_single(job.seed)
+        c.reset(start_gap=job.start_gap)
+        c.set_prompt(job.text)
+        caught = []
+        for k in range(20):
+            if k == 10 and job.pushes:
+                c.push(0, shove[2])
+            caught.append(c.step().guarded)
+        singles.append((np.asarray(c.episode.qpos), caught, list(c.episode.events)))
+    qpos, caught, events = singles[0]
+    assert any(g[0] for g in caught[10:]) and not any(g[0] for g in caught[:10])
+    assert any("agent 0 caught by the balance guard" in e for _, e in events)
+    t = tiny_controller()
+    b = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1, guard=_guard(2))
+    for res, (single, _, _) in zip(b.run(jobs, 20 / 30), singles):
+        np.testing.assert_allclose(res["qpos"], single, atol=1e-3)  # a batch of 2 rounds otherwise than one
+    assert b.run(jobs, 20 / 30)[0]["guard_taken"][0] >= 1
+    plain = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1).run(jobs, 20 / 30)
+    assert np.abs(plain[0]["qpos"][12:] - singles[0][0][12:]).max() > 1e-3  # the guard changed the shoved episode
+
+
+def test_a_guard_must_be_built_beside_a_checkpoint_and_fit_the_batch(tmp_path, monkeypatch):
+    c = tiny_controller()
+    with pytest.raises(ValueError, match="guard=True needs the checkpoint"):
+        Controller(c.model, c.norms, c.text_encoder, guard=True)
+    with pytest.raises(ValueError, match="has 1 rows, the controller drives 2"):
+        BatchedController(c.model, c.norms, c.text_encoder, pairs=2, threads=1, guard=_guard(1))
+    guard = BalanceGuard.beside(tmp_path / "inter_dit_sig3.safetensors", 3)  # none beside it: the shipped balance policy or tracker
+    assert guard.on.shape == (3, 2) and guard.policy_file.startswith(str(paths.checkpoint_dir()))
+    monkeypatch.setenv("INTERAGENT_CHECKPOINTS", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match="needs a balance policy or the tracker"):
+        BalanceGuard.beside(tmp_path / "inter_dit_sig3.safetensors", 1)
