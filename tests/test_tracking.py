@@ -171,6 +171,41 @@ def test_after_a_shove_the_drift_limit_is_the_shoves_for_its_grace_then_the_usua
         EnvConfig(push_drift=0.0)
 
 
+def test_the_recovery_reward_pays_upright_tall_and_still_and_replaces_tracking_within_a_shoves_grace(bank):
+    from interagent.tracking.env import recovery_reward
+
+    env = TrackingEnv(bank, EnvConfig(num_envs=2, threads=1, random_start=False), seed=0)
+    ref = env.ref_state(0)
+    np.testing.assert_allclose(recovery_reward(ref, ref).numpy(), 1.0, atol=1e-5)  # a still, upright pose
+    lean = ref.pos.clone()
+    lean[:, :, 1:, 0] += 0.3 * (lean[:, :, 1:, 2] - lean[:, :, :1, 2])  # every body above the pelvis leans forward
+    moving = BodyState(lean, ref.rot, ref.linvel + torch.tensor([0.8, 0.0, 0.0]), ref.angvel)
+    worse = recovery_reward(moving, ref).numpy()
+    assert (worse < 0.7).all() and (worse > 0.1).all()
+    shoved = TrackingEnv(bank, EnvConfig(num_envs=2, threads=1, random_start=False, push_rate=1e-9, recovery_reward=True), seed=0)
+    plain = TrackingEnv(bank, EnvConfig(num_envs=2, threads=1, random_start=False), seed=0)
+    shoved.shove(np.array([True, False]))
+    plain.qvel[:] = shoved.qvel  # the same shove, the tracking reward
+    plain.batch.forward()
+    _, r, _, _, _ = shoved.step(np.zeros((2, 2, 28)))
+    _, r0, _, _, _ = plain.step(np.zeros((2, 2, 28)))
+    np.testing.assert_allclose(r[1].numpy(), r0[1].numpy(), atol=1e-6)  # not shoved: tracking as ever
+    np.testing.assert_allclose(r[0].numpy(), recovery_reward(shoved.sim_state(), shoved.ref_state(0))[0].numpy(), atol=1e-5)
+
+
+def test_a_standing_bank_holds_the_rest_pose_at_the_kinds_start_gaps():
+    from interagent.metrics import pelvis_gap
+    from interagent.motion.rest_pose import rest_qpos
+    from interagent.tracking.reference import STANDING_VERSION, standing_bank
+
+    bank, version = standing_bank(clips=4, seconds=1.0)
+    assert version == STANDING_VERSION and bank.kinds == ["standing"] * 4 and (bank.length == 30).all()
+    gaps = [pelvis_gap(bank.qpos[s]) for s in bank.start]
+    np.testing.assert_allclose(gaps, np.linspace(0.6, 2.8, 4), atol=1e-3)  # pelvis_gap rounds to the millimetre
+    np.testing.assert_allclose(bank.qpos[bank.start[1] : bank.start[1] + 30], np.repeat(rest_qpos(gaps[1])[None], 30, 0), atol=1e-9)
+    np.testing.assert_allclose(bank.qvel, 0.0, atol=1e-9)
+
+
 def test_shoves_come_at_their_rate_in_training_and_never_in_evaluation(bank, monkeypatch):
     shoved = []
     orig = TrackingEnv.shove

@@ -21,7 +21,8 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
                               kinds=args.kinds, lr=args.lr, target_kl=args.target_kl, curriculum_floor=args.curriculum_floor,
                               snapshot_every=args.snapshot_every, init=args.init, init_other_library=args.init_other_library,
                               push_rate=args.push_rate, push_mps=args.push_mps, push_drift=args.push_drift,
-                              critic_warmup=args.critic_warmup, standing=args.standing)  # fmt: skip
+                              critic_warmup=args.critic_warmup, standing=args.standing,
+                              recovery_reward=True if args.recovery_reward else None)  # fmt: skip
     result = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), progress=not args.json)
     return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in result.items() if k.startswith("charts/")}}
 
@@ -78,6 +79,8 @@ def add_track_commands(track) -> None:
     sp.add_argument("--run", default="runs/tracker", help="run folder; an existing one is resumed")
     sp.add_argument("--init", default=None, help="start a new run from a shipped policy, e.g. checkpoints/tracker.safetensors")
     sp.add_argument("--init-other-library", action="store_true", help="let --init take a policy of another motion library version")
+    sp.add_argument("--recovery-reward", action="store_true",
+                    help="within a shove's grace, reward staying upright and coming to rest instead of tracking the pose (also for a resumed run)")
     sp.add_argument("--standing", action="store_true",
                     help="follow the rest pose held still instead of the library's clips: a balance policy, trained with --push-rate (needs --init-other-library to start from the tracker)")
     sp.add_argument("--steps", type=flags.count, default=40_000_000, help="total env steps")

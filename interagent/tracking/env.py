@@ -76,6 +76,9 @@ class EnvConfig:
     """m: the drift limit for `push_grace_s` after a shove (None: `max_drift`)."""
     push_grace_s: float = 2.0
     """s: how long after a shove `push_drift` replaces `max_drift`."""
+    recovery_reward: bool = False
+    """Within `push_grace_s` of a shove, reward staying upright (`recovery_reward`) instead of
+    tracking the reference: the step a recovery needs is not punished as a pose error."""
     reward: RewardConfig = RewardConfig()
     compile: bool = True
     """Fuse the state reading, observation and reward with torch.compile (same results)."""
@@ -151,6 +154,18 @@ def observation(me: BodyState, ref: BodyState) -> torch.Tensor:
         dim=-1,
     )  # fmt: skip
     return obs.float()
+
+
+def recovery_reward(sim: BodyState, ref: BodyState) -> torch.Tensor:
+    """(N, 2) the reward of staying upright after a shove: exp(-8 (1 - u_z)), u the unit
+    pelvis-to-head vector (0.62 at a 20-degree lean), times exp(-20 d^2), d how far the head is
+    below the reference's (m), times exp(-0.5 |v|^2), v the mean body velocity's horizontal
+    part (m/s): upright, tall and coming to rest, wherever the feet have gone."""
+    up = sim.pos[:, :, HEAD] - sim.pos[:, :, 0]
+    uz = up[..., 2] / up.norm(dim=-1).clamp_min(1e-6)
+    sag = (ref.pos[:, :, HEAD, 2] - sim.pos[:, :, HEAD, 2]).clamp_min(0.0)
+    v = sim.linvel.mean(-2)[..., :2]
+    return torch.exp(-8.0 * (1.0 - uz)) * torch.exp(-20.0 * sag**2) * torch.exp(-0.5 * (v**2).sum(-1))
 
 
 def body_states(xpos, xmat, cvel, com, body, root) -> tuple[torch.Tensor, ...]:
@@ -304,6 +319,9 @@ class TrackingEnv:
         sim = self.sim_state()
         ref = self.ref_state(0)
         terms, err, fell = self._kernels[2](sim, ref, self.cfg.reward)
+        if self.cfg.recovery_reward and self.cfg.push_rate > 0:
+            grace = torch.from_numpy(self.t - self.shoved_t <= round(self.cfg.push_grace_s / self._control_dt))[:, None]
+            terms["reward"] = torch.where(grace, recovery_reward(sim, ref).to(terms["reward"].dtype), terms["reward"])
         err = err.numpy()
         terminated = fell.numpy() | (err.max(1) > self.drift_limit()) | ~stable
         truncated = ~terminated & (self.t >= self.bank.length[self.clip] - 1)

@@ -322,11 +322,12 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                     motions: str | None = None, kinds: list[str] | None = None, lr: float | None = None, target_kl: float | None = None,
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
                     init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
-                    push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, say=print) -> Trainer:  # fmt: skip
+                    push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, recovery_reward: bool | None = None,
+                    say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
     state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor`,
-    `snapshot_every` and the shoves (`push_rate`, `push_mps`, `push_drift`) replace the settings where
+    `snapshot_every` and the shoves (`push_rate`, `push_mps`, `push_drift`, `recovery_reward`) replace the settings where
     given, also a resumed run's. A new run starts
     from the policy `init` if given (`Trainer.warm_start`). The first `critic_warmup`
     iterations from here update the value function only. With `standing` the references are
@@ -352,6 +353,8 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                                        push_mps=cfg.env.push_mps if push_mps is None else tuple(push_mps)))  # fmt: skip
     if push_drift is not None:
         cfg = replace(cfg, env=replace(cfg.env, push_drift=push_drift))
+    if recovery_reward is not None:
+        cfg = replace(cfg, env=replace(cfg.env, recovery_reward=recovery_reward))
     trainer = Trainer(bank, cfg, run, data_version=version)
     if lr is not None:
         trainer.set_lr(lr)
