@@ -249,6 +249,11 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     still = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert pushed["push"] == {"mps": 0.6, "at_s": 0.1, "agent": 0} and still["push"] is None
     assert [e["extent_rad"] for e in pushed["episodes_detail"]] != [e["extent_rad"] for e in still["episodes_detail"]]
+    # the balance guard (the shipped policy: none beside the tiny model) catches every hard-shoved agent, and says so
+    assert main([*common, "--kinds", "hug", "--seconds", "0.3", "--push", "1.5", "--push-at", "0.1", "--guard"]) == 0
+    guarded = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert guarded["guard"] is True and still["guard"] is False and "guarded_share" not in still
+    assert guarded["guarded_share"] == 1.0 and all(e["guard_taken"] >= 1 for e in guarded["episodes_detail"])
     # several sampling seeds pooled, two worker processes: each seed's episodes are its own run's
     assert main([*common, "--kinds", "hug", "--seconds", "0.3", "--seed", "3"]) == 0
     three = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
