@@ -171,13 +171,7 @@ class Planner:
         if me is None:
             raise ValueError("the balance guard needs the rows' simulated body states")
         free = np.array([[self.pins[i] is None or self.pins[i][0] != a for a in (0, 1)] for i in ids]) & ~held[:, None]
-        kept = self.guard.update(ids, me, self.hist_q[ids, self.slot], free)
-        if kept.any():
-            j = np.flatnonzero(kept.any(1))
-            mine = BodyState(me.pos[j], me.rot[j], me.linvel[j], me.angvel[j])
-            out = out.copy()
-            out[j] = np.where(kept[j][..., None], self.guard.targets(mine, ids[j], kept[j]), out[j])
-        return out
+        return self.guard.step(ids, me, self.hist_q[ids, self.slot], free, out)[0]
 
     def _sample(self, rows: np.ndarray, step: int) -> None:
         t0 = time.perf_counter()

@@ -342,8 +342,9 @@ class Controller:
                 target = blend_targets(target, tracker, self.weights)
         if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
             return self._blown_up(timings, sampled)
-        guarded = self._guarded(target) if self.guard is not None else np.zeros((2, 28), bool)
-        target = np.where(guarded, self._guard_targets, target) if guarded.any() else target
+        guarded = np.zeros(2, bool)
+        if self.guard is not None:
+            target, guarded = self._guarded(target)
         target = np.clip(target, *_limits())
         t0 = time.perf_counter()
         self.world.step_control(target)
@@ -365,23 +366,20 @@ class Controller:
         ep.actions.append(target)
         att = self.attention()  # held by the tracker, the model attends to nothing: no edges to draw
         ep.attention.append((np.zeros_like(att) if self.holding else att).astype(np.float16))
-        return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings, guarded=tuple(bool(g) for g in guarded[:, 0]))
+        return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings, guarded=tuple(bool(g) for g in guarded))
 
-    def _guarded(self, target: np.ndarray) -> np.ndarray:
-        """The balance guard's step: per hinge (2, 28) whether the guard's policy sets this
-        step's target (`_guard_targets`), every hinge of each agent it holds; a replayed agent
-        and a pair the tracker already holds are never taken. An agent newly taken is an event."""
+    def _guarded(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The balance guard's step (`guard.BalanceGuard.step`): the targets (2, 28) with the
+        agents it holds set by its policy, and its mask (2,); a replayed agent and a pair the
+        tracker already holds are never taken. An agent newly taken is an event."""
         from interagent.plan_tracking import world_body_states
 
-        me = world_body_states(self.world)
         free = np.array([[not self.holding and (self.pinned is None or self.pinned[0] != a) for a in (0, 1)]])
         before = self.guard.on[0].copy()
-        kept = self.guard.update(np.array([0]), me, self.history[-1][0][None], free)[0]
-        for a in np.flatnonzero(kept & ~before):
+        out, kept = self.guard.step(np.array([0]), world_body_states(self.world), self.history[-1][0][None], free, target[None])
+        for a in np.flatnonzero(kept[0] & ~before):
             self.episode.events.append((self.step_count, f"agent {a} caught by the balance guard"))
-        if kept.any():
-            self._guard_targets = self.guard.targets(me, np.array([0]), kept[None])[0]
-        return np.repeat(kept[:, None], C.N_DOF, 1)
+        return out[0], kept[0]
 
     def _blown_up(self, timings: dict, sampled: bool) -> StepInfo:
         """The step of a non-finite sampled window: nothing is executed or recorded, the plan

@@ -116,6 +116,19 @@ class BalanceGuard:
         self.on[rows], self.calm[rows] = on, np.where(on & ~newly, calm, 0)
         return on.copy()
 
+    def step(self, rows, me: BodyState, qpos_now: np.ndarray, free, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One control step of `rows` (`update` with their body states, qpos and free agents):
+        `targets` (k, 2, 28) with every hinge of each agent the guard holds set by its policy,
+        and the held mask (k, 2). What every closed loop calls."""
+        rows = np.asarray(rows)
+        held = self.update(rows, me, qpos_now, free)
+        if held.any():
+            j = np.flatnonzero(held.any(1))
+            mine = BodyState(me.pos[j], me.rot[j], me.linvel[j], me.angvel[j])
+            targets = targets.copy()
+            targets[j] = np.where(held[j][..., None], self.targets(mine, rows[j], held[j]), targets[j])
+        return targets, held
+
     def targets(self, me: BodyState, rows, held: np.ndarray) -> np.ndarray:
         """The policy's PD targets (k, 2, 28) of `rows` holding their `held` agents (k, 2) in
         their held poses; a partner not held is its own reference (where it is), and its

@@ -31,3 +31,12 @@ def rest_qpos(gap: float = REST_GAP) -> np.ndarray:
 @functools.cache
 def _solved(gap: float) -> np.ndarray:
     return rest_pair_qpos(gap)
+
+
+def rest_clip(gap: float = REST_GAP, seconds: float = 10.0, clip_id: str = "standing"):
+    """A clip of the rest pair `gap` m apart held still for `seconds` (at least two frames), of
+    kind "standing": the reference a standing tracker follows."""
+    from interagent.motion.clip import MotionClip
+
+    q = np.repeat(rest_qpos(gap)[None], max(2, int(round(seconds * C.CONTROL_HZ))), 0)
+    return MotionClip(clip_id, "standing", ["(standing)"], q[..., :3], q[..., 3:7], q[..., 7:])

@@ -28,10 +28,9 @@ class StandingSource:
     name = "standing"
 
     def __init__(self, seconds: float = 10.0, gap: float = REST_GAP):
-        from interagent.motion.rest_pose import rest_qpos
+        from interagent.motion.rest_pose import rest_clip
 
-        q = np.repeat(rest_qpos(gap)[None], max(2, int(round(seconds * C.CONTROL_HZ))), 0)
-        self.clip = MotionClip("standing", "standing", ["(standing)"], q[..., :3], q[..., 3:7], q[..., 7:])
+        self.clip = rest_clip(gap, seconds)
 
     def clip_for(self, prompt: str, seed: int = 0) -> tuple[MotionClip, dict]:
         return self.clip, {"clip": "standing"}

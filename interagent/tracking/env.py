@@ -320,7 +320,7 @@ class TrackingEnv:
         ref = self.ref_state(0)
         terms, err, fell = self._kernels[2](sim, ref, self.cfg.reward)
         if self.cfg.recovery_reward and self.cfg.push_rate > 0:
-            grace = torch.from_numpy(self.t - self.shoved_t <= round(self.cfg.push_grace_s / self._control_dt))[:, None]
+            grace = torch.from_numpy(self.in_grace())[:, None]
             terms["reward"] = torch.where(grace, recovery_reward(sim, ref).to(terms["reward"].dtype), terms["reward"])
         err = err.numpy()
         terminated = fell.numpy() | (err.max(1) > self.drift_limit()) | ~stable
@@ -356,9 +356,12 @@ class TrackingEnv:
     def drift_limit(self) -> np.ndarray:
         """Per env, the mean body position error (m) past which its episode ends: `max_drift`,
         or `push_drift` within `push_grace_s` of the env's last shove."""
-        grace = self.t - self.shoved_t <= round(self.cfg.push_grace_s / self._control_dt)
         after = self.cfg.max_drift if self.cfg.push_drift is None else self.cfg.push_drift
-        return np.where(grace, after, self.cfg.max_drift)
+        return np.where(self.in_grace(), after, self.cfg.max_drift)
+
+    def in_grace(self) -> np.ndarray:
+        """Per env, whether its last shove was within `push_grace_s`."""
+        return self.t - self.shoved_t <= round(self.cfg.push_grace_s / self._control_dt)
 
     def shove(self, which: np.ndarray) -> np.ndarray:
         """Shove one agent (drawn at random) in each env where `which` is set: its pelvis gets a

@@ -88,13 +88,7 @@ def standing_bank(clips: int = 12, seconds: float = 10.0) -> tuple[ReferenceBank
     """A reference bank of the rest pose held still, `clips` pairs at start gaps spread over
     0.6-2.8 m (where the library's kinds start), each `seconds` long: what a balance policy
     trained with shoves follows (`track train --standing`), the pose the balance guard holds."""
-    from interagent.motion.clip import MotionClip
-    from interagent.motion.rest_pose import rest_qpos
-    from interagent.sim import constants as C
+    from interagent.motion.rest_pose import rest_clip
 
-    frames = max(2, int(round(seconds * C.CONTROL_HZ)))
-    out = []
-    for i, gap in enumerate(np.linspace(0.6, 2.8, clips)):
-        q = np.repeat(rest_qpos(float(gap))[None], frames, 0)
-        out.append(MotionClip(f"standing_{i:02d}", "standing", ["(standing)"], q[..., :3], q[..., 3:7], q[..., 7:]))
+    out = [rest_clip(float(gap), seconds, f"standing_{i:02d}") for i, gap in enumerate(np.linspace(0.6, 2.8, clips))]
     return ReferenceBank.from_clips(out), STANDING_VERSION
