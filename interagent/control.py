@@ -239,9 +239,10 @@ class Controller:
 
     def _remember(self) -> None:
         qpos, qvel = self._state()
+        frame = HistoryFrame((qpos, qvel))
         if not self.history:
-            self.history.extend([(qpos, qvel)] * self.cfg.history)  # a fresh buffer holds the first state
-        self.history.append((qpos, qvel))
+            self.history.extend([frame] * self.cfg.history)  # a fresh buffer holds the first state
+        self.history.append(frame)
 
     def _apply_pin(self, step: int) -> None:
         agent, clip, qvel = self.pinned
@@ -254,7 +255,14 @@ class Controller:
     def _history_features(self) -> dict:
         frames = [self.history[len(self.history) - 1 + o] for o in self.offsets]
         clock = (self.step_count - self.prompt_step) / C.CONTROL_HZ
-        return history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], self.cfg, self.norms, clock)
+        if not all(isinstance(f, HistoryFrame) for f in frames):  # a history written from outside (`teacher_forced`)
+            return history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], self.cfg, self.norms, clock)
+        new = list({id(f): f for f in frames if f.features is None}.values())  # the frames no sampling has read yet, once each
+        if new:
+            feats = normalised_features(np.stack([f[0] for f in new]), np.stack([f[1] for f in new]), self.cfg, self.norms)
+            for i, f in enumerate(new):
+                f.features = {k: v[i] for k, v in feats.items()}
+        return window_of_features({k: torch.stack([f.features[k] for f in frames])[None] for k in frames[0].features}, self.cfg, clock)
 
     def _inpaint(self):
         if self.pinned is None:
@@ -509,10 +517,25 @@ def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict, clock=0
     """History frames qpos (B, L, 2, 35) / qvel (B, L, 2, 34) -> the model's normalised
     history {"p": (B, 2, L, 223), "e": (B, 2, L, E)}, and for a model with the prompt's clock
     "clock" (B,): `clock`, the seconds since the prompt began (a number or one per row)."""
-    hist = {k: v.transpose(1, 2) for k, v in normalised_features(qpos, qvel, cfg, norms).items()}  # (B, L, 2, ·) -> (B, 2, L, ·)
+    return window_of_features(normalised_features(qpos, qvel, cfg, norms), cfg, clock)
+
+
+def window_of_features(features: dict[str, torch.Tensor], cfg, clock=0.0) -> dict:
+    """The history window of frames' normalised features (B, L, 2, ·) (`normalised_features`):
+    as `history_window` gives it."""
+    hist = {k: v.transpose(1, 2) for k, v in features.items()}  # (B, L, 2, ·) -> (B, 2, L, ·)
     if cfg.clock_s > 0:
-        hist["clock"] = torch.as_tensor(np.broadcast_to(np.asarray(clock, np.float32), (qpos.shape[0],)).copy())
+        rows = next(iter(features.values())).shape[0]
+        hist["clock"] = torch.as_tensor(np.broadcast_to(np.asarray(clock, np.float32), (rows,)).copy())
     return hist
+
+
+class HistoryFrame(tuple):
+    """(qpos (2, 35), qvel (2, 34)) of one control frame in a controller's history; `features`,
+    its normalised model features, are computed once, by the first sampling that reads the
+    frame (each frame is read by many samplings)."""
+
+    features: dict | None = None
 
 
 def replay_window(clip: MotionClip, clip_qvel: np.ndarray, agent: int, step: int, cfg, norms: dict) -> torch.Tensor:

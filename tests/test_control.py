@@ -284,6 +284,22 @@ def test_the_prompts_clock_counts_control_steps_and_restarts_with_a_new_prompt()
     assert c.step_count == 0 and c._history_features()["clock"].item() == 0.0
 
 
+def test_the_history_window_keeps_each_frames_features_and_equals_the_one_from_the_states():
+    from interagent.control import history_window
+
+    c = tiny_controller(seed=1)
+    c.set_prompt("two people shake hands.")
+    for _ in range(7):
+        c.step()
+    frames = [c.history[len(c.history) - 1 + o] for o in c.offsets]
+    want = history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], c.cfg, c.norms, 7 / 30)
+    got = c._history_features()
+    assert all(f.features is not None for f in frames)  # kept for the next samplings
+    assert set(got) == set(want)
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], atol=1e-6, rtol=1e-6)
+
+
 def test_pooled_seeds_summarise_every_episode_and_give_each_seeds_rates():
     from interagent.evaluation.closed_loop import pooled_seeds, summarise
 

@@ -92,3 +92,30 @@ def test_the_block_layout_is_not_folded():
     assert fused_or_model(model) is model
     with pytest.raises(ValueError, match="input layout"):
         FusedInterDiT(model)
+
+
+@pytest.mark.parametrize("frame", [0, 31, 32, 299, 400])
+def test_one_sample_at_a_whole_clock_frame_takes_its_condition_from_the_clock_chunk(frame):
+    """One sample (and its guided pair) whose prompt clock is a whole control frame reads its
+    modulations from the chunk of frames computed in one product (chunk edges, the clamp at
+    clock_s): the same window as the model's; a clock between frames is computed directly."""
+    model = _model("fig3")  # dense IG attention: no top-k ties between the two roundings
+    net = FusedInterDiT(model)
+    hist, text, noise = _inputs(model.cfg)
+    hist, text, noise = ({k: v[:1] for k, v in hist.items()}, text[:1], {k: v[:1] for k, v in noise.items()})
+    hist["clock"] = torch.tensor([frame / 30.0])
+    shapes = window_shapes(model.cfg)
+    for guidance in (1.0, 3.0):
+        with torch.inference_mode():
+            ref = sample(model, CosineSchedule(), text, hist, shapes, steps=3, guidance=guidance, noise=noise, cache_history=False)
+            fast = sample(net, CosineSchedule(), text, hist, shapes, steps=3, guidance=guidance, noise=noise)
+        for k in ref:
+            torch.testing.assert_close(fast[k], ref[k], atol=2e-5, rtol=1e-5)
+    first = min(frame, 300) // 32 * 32
+    assert {key[2] for key in net._chunks} == {first}
+    assert len(net._chunks) == 3 * 2  # three timesteps, the prompt's text and the empty one
+    net._chunks.clear()
+    hist["clock"] = torch.tensor([(frame + 0.5) / 30.0])
+    with torch.inference_mode():
+        sample(net, CosineSchedule(), text, hist, shapes, steps=3, guidance=3.0, noise=noise)
+    assert not net._chunks

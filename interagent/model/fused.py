@@ -15,7 +15,10 @@ This wrapper spends it on fewer, larger ones, with no compiler:
   (sig_attention.py's factoring, taken one step further);
 - everything that depends only on the timestep, the text and the prompt's clock (the condition
   c, every block's and final layer's modulation, SIG's query condition) is one matrix product
-  per denoising step, computed for both agents of a sample once rather than for each.
+  per denoising step, computed for both agents of a sample once rather than for each; for one
+  sample whose clock is a whole control frame (the closed loop's), the modulations come from
+  one product per timestep for a chunk of 32 clock frames, kept for the samplings after: the
+  product's weights cost more to read than one row's arithmetic.
 
 Use: `diffusion.sample(FusedInterDiT(model), ...)`, as with the model itself. The condition's
 cache lives for one sampling: it is cleared by `history_cues`, which the sampler calls once
@@ -32,6 +35,11 @@ from torch.nn import functional as F
 
 from interagent.model.inter_dit import HistoryCues, InterDiT
 from interagent.sim import constants as C
+
+CLOCK_CHUNK = 32
+"""Clock frames whose condition products `FusedInterDiT` computes in one product."""
+MAX_CHUNKS = 8
+"""Chunks it keeps (a prompt's text and the empty one, a sampling's timesteps, the clock's next chunk)."""
 
 
 def fused_or_model(model: InterDiT):
@@ -57,6 +65,8 @@ class FusedInterDiT:
         self._versions = None
         self._t_embed: dict[int, torch.Tensor] = {}
         self._cond: dict = {}
+        self._chunks: dict = {}  # (text, timestep, first clock frame) -> the chunk's (c, modulations), oldest first
+        self._last_frame = int(round(self.cfg.clock_s * C.CONTROL_HZ))
         self.fold()
 
     def __getattr__(self, name):  # sig_modules, explicit_attention, ...: the model's own
@@ -142,14 +152,29 @@ class FusedInterDiT:
             self.sig = {"module": sig, "qk_w": qk_w.float(), "qk_q": (queries @ qk_w + qk_b).float(), "vo_w": vo.float(), "vo_b": bo.float()}
         self._versions = self._params_version()
         self._t_embed.clear()
+        self._chunks.clear()
 
     # ---- sampling ----------------------------------------------------------------------
     def history_cues(self, hist: dict) -> HistoryCues:
-        """The model's own history cues (once per sampling); a new sampling's condition cache."""
+        """The model's own history cues (once per sampling), with the prompt's clock in whole
+        frames where it is one (`_frames`); a new sampling's condition cache."""
         if self._params_version() != self._versions:
             self.fold()
         self._cond = {}
-        return self.model.history_cues(hist)
+        cues = self.model.history_cues(hist)
+        cues.frames = self._frames(hist)
+        return cues
+
+    def _frames(self, hist: dict) -> torch.Tensor | None:
+        """The prompt's clock of each history row in whole control frames (clamped at clock_s),
+        or None where the model has no clock or a row's clock falls between frames."""
+        if self.model.clock_embed is None or "clock" not in hist:
+            return None
+        frames = hist["clock"].double() * C.CONTROL_HZ
+        whole = frames.round()
+        if (frames - whole).abs().max() > 1e-3:
+            return None
+        return whole.long().clamp(0, self._last_frame)
 
     def _condition(self, t: torch.Tensor, text: torch.Tensor, cues: HistoryCues) -> dict:
         """Everything of one denoising step that the noisy window does not change, per sample."""
@@ -164,11 +189,15 @@ class FusedInterDiT:
         text_key = (text.shape[0], text.data_ptr())
         if text_key not in self._cond:
             self._cond[text_key] = m.text_embed(text)
-        c = self._cond[text_key] + self._t_embed[step]  # (B, d)
-        if cues.clock is not None:
-            c = c + cues.clock
+        text_e, t_e = self._cond[text_key], self._t_embed[step]
+        if cues.frames is not None and text.shape[0] <= 2:  # one sample (its guided pair): the products of its clock's chunk
+            c, mods = (torch.stack(x) for x in zip(*(self._chunk_row(text[i], text_e[i], step, t_e[0], int(f)) for i, f in enumerate(cues.frames))))
+        else:
+            c = text_e + t_e  # (B, d)
+            if cues.clock is not None:
+                c = c + cues.clock
+            mods = torch.addmm(self.mod_b, F.silu(c), self.mod_w)  # (B, total)
         b = c.shape[0]
-        mods = torch.addmm(self.mod_b, F.silu(c), self.mod_w)  # (B, total)
         per_block = S * 9 * d
         got = {"blocks": [], "c": c}
         for i in range(len(self.blocks)):
@@ -181,6 +210,24 @@ class FusedInterDiT:
             got["sig_q"] = (self.sig["qk_q"][None] + (c @ self.sig["qk_w"])[:, None]).view(b, 1, -1, self.sig["module"].heads, 4).transpose(2, 3)
         self._cond[key] = got
         return got
+
+    def _chunk_row(self, text: torch.Tensor, text_e: torch.Tensor, step: int, t_e: torch.Tensor, frame: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(c (d,), its modulations (total,)) of one text at one timestep and clock frame. The
+        modulations are one (d, total) product whose weights, several megabytes, cost more to
+        read than the arithmetic of one row: so they come in chunks of CLOCK_CHUNK frames of the
+        prompt's clock, one product per chunk, kept for the samplings of the frames after
+        (the clock's embedding computed as `InterDiT.clock_condition` computes it)."""
+        lo = frame - frame % CLOCK_CHUNK
+        key = (text.numpy().tobytes(), step, lo)
+        got = self._chunks.get(key)
+        if got is None:
+            seconds = (torch.arange(lo, lo + CLOCK_CHUNK, dtype=torch.float64) / C.CONTROL_HZ).float().clamp(0.0, self.cfg.clock_s)
+            c = text_e + t_e + self.model.clock_embed(seconds * C.CONTROL_HZ)  # (chunk, d)
+            got = (c, torch.addmm(self.mod_b, F.silu(c), self.mod_w))
+            self._chunks[key] = got
+            while len(self._chunks) > MAX_CHUNKS:
+                self._chunks.pop(next(iter(self._chunks)))
+        return got[0][frame - lo], got[1][frame - lo]
 
     def _window_edges(self, e: torch.Tensor, cond: dict) -> torch.Tensor:
         """The window's exteroception (B, 2, m, E) -> its stream's tokens (B, 2, m, d)."""

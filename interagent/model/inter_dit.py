@@ -217,15 +217,17 @@ class FinalLayer(nn.Module):
 
 class HistoryCues:
     """Per block, the keys and values of the history cues, [[(2, 2B, heads, L, d_h)] x 2], and
-    the prompt clock's part of the condition, (B, d) or None (config.clock_s 0)."""
+    the prompt clock's part of the condition, (B, d) or None (config.clock_s 0). `frames` (B,),
+    where the fast path sets it, is the prompt's clock in whole control frames (clamped at
+    clock_s), by which it looks up the condition's products (model/fused.py)."""
 
-    def __init__(self, per_block: list[list[torch.Tensor]], clock: torch.Tensor | None = None):
-        self.per_block, self.clock = per_block, clock
+    def __init__(self, per_block: list[list[torch.Tensor]], clock: torch.Tensor | None = None, frames: torch.Tensor | None = None):
+        self.per_block, self.clock, self.frames = per_block, clock, frames
 
     def repeat(self, n: int) -> HistoryCues:
         """The same cues for n copies of the batch, copy-major (the sampler's guided batch)."""
-        clock = None if self.clock is None else torch.cat([self.clock] * n)
-        return HistoryCues([[torch.cat([kv] * n, dim=1) for kv in block] for block in self.per_block], clock)
+        cat = lambda x: None if x is None else torch.cat([x] * n)  # noqa: E731
+        return HistoryCues([[torch.cat([kv] * n, dim=1) for kv in block] for block in self.per_block], cat(self.clock), cat(self.frames))
 
 
 class InterDiT(nn.Module):
