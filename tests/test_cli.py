@@ -54,6 +54,7 @@ REFUSED = [
     (["bench", "physics", "--seconds", "0"], "--seconds", "(0, 86400]"),
     (["track", "train", "--lr", "nan"], "--lr", "(0, 1]"),
     (["track", "train", "--hours", "-1"], "--hours", "number of hours in (0, 8760]"),
+    (["track", "train", "--action-std", "0"], "--action-std", "(0, 2]"),
     (["dit", "train", "--hold-weight", "2"], "--hold-weight", "[0, 1]"),
     (["dit", "export", "--run", "r", "--out", "o", "--guidance", "1e3"], "--guidance", "[0, 50]"),
     (["collect", "--noise", "0.01", "-0.1"], "--noise", ">= 0"),

@@ -524,6 +524,11 @@ def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_s
     assert main([*args, "--steps", "384", "--push-rate", "0.5", "--push-mps", "0.2", "0.6", "--push-drift", "1.0"]) == 0  # shoves from here on
     env = checkpoint.load(tmp_path / "run" / "last.safetensors", KIND)[1]["config"]["env"]
     assert env["push_rate"] == 0.5 and env["push_mps"] == [0.2, 0.6] and env["push_drift"] == 1.0 and env["curriculum_floor"] == 0.05
+    from interagent.tracking.ppo import tracker_trainer
+
+    wider = tracker_trainer(run, 384, motions=tiny_lib, clips=3, envs=4, threads=1, action_std=0.3, say=lambda *_: None)
+    assert wider.iteration > 0  # the resumed run, its action spread set from here on
+    torch.testing.assert_close(wider.model.log_std.detach().exp(), torch.full_like(wider.model.log_std, 0.3))
     capsys.readouterr()
     with pytest.raises(ValueError, match="curriculum floor must be > 0"):
         EnvConfig(curriculum_floor=0.0)

@@ -22,7 +22,7 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
                               snapshot_every=args.snapshot_every, init=args.init, init_other_library=args.init_other_library,
                               push_rate=args.push_rate, push_mps=args.push_mps, push_drift=args.push_drift,
                               critic_warmup=args.critic_warmup, standing=args.standing,
-                              recovery_reward=True if args.recovery_reward else None)  # fmt: skip
+                              recovery_reward=True if args.recovery_reward else None, action_std=args.action_std)  # fmt: skip
     result = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), progress=not args.json)
     return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in result.items() if k.startswith("charts/")}}
 
@@ -108,6 +108,9 @@ def add_track_commands(track) -> None:
     sp.add_argument("--critic-warmup", type=flags.whole(0), default=0, metavar="N",
                     help="update only the value function for the first N iterations of this call (the policy as it was), "
                          "e.g. when shoves are added to a trained tracker (default 0)")
+    sp.add_argument("--action-std", type=flags.finite_float(0.0, 2.0, above=True), default=None, metavar="S",
+                    help="set the policy's action spread to S (every hinge; the trained tracker's is about 0.12) from this call on, "
+                         "to explore what the trained spread never tries, such as stepping out of a shove (default: as it is)")
     sp = add_command(track, "export", cmd_track_export, "write a run's policy (no critic, no optimiser) for shipping")
     sp.add_argument("--run", default="runs/tracker", help="run folder (its last state) or a snapshot file of one")
     sp.add_argument("--out", default="checkpoints/tracker.safetensors")

@@ -9,6 +9,8 @@ through terminations (falls).
 
 from __future__ import annotations
 
+import math
+
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -323,7 +325,7 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
                     init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
                     push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, recovery_reward: bool | None = None,
-                    say=print) -> Trainer:  # fmt: skip
+                    action_std: float | None = None, say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
     state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor`,
@@ -332,7 +334,10 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
     from the policy `init` if given (`Trainer.warm_start`). The first `critic_warmup`
     iterations from here update the value function only. With `standing` the references are
     the rest pose held still (`reference.standing_bank`) instead of the library's clips: a
-    balance policy, trained with shoves. `say` reports a warm start or a resumption."""
+    balance policy, trained with shoves. `action_std` sets the policy's action spread (every
+    hinge alike, in units of the action) from here on, e.g. wider to explore a skill the
+    trained spread never tries (stepping out of a shove). `say` reports a warm start or a
+    resumption."""
     from interagent.tracking.reference import library_bank, standing_bank
 
     bank, version = standing_bank() if standing else library_bank("train", clips, motions, kinds)
@@ -364,6 +369,12 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
     if trainer.iteration:
         say(f"resuming {run} at iteration {trainer.iteration} ({trainer.env_steps} env steps)")
     trainer.critic_warmup(critic_warmup)
+    if action_std is not None:
+        if not action_std > 0:
+            raise ValueError(f"the action spread must be positive, got {action_std}")
+        with torch.no_grad():
+            trainer.model.log_std.fill_(math.log(action_std))
+        say(f"action spread set to {action_std:g}")
     return trainer
 
 
