@@ -545,6 +545,18 @@ def test_a_resumed_run_takes_a_new_curriculum_floor_and_evaluates_on_the_asked_s
     assert 0 < out["tracked_by_kind_train"]["hug"] <= 1
 
 
+def test_a_collection_of_some_kinds_rolls_out_their_clips_only(tiny_lib, tmp_path):
+    from interagent import paths
+    from interagent.tracking.collect import CollectConfig, collect
+
+    cfg = CollectConfig(rollouts=1, max_tries=1, noise=(0.0,), hold_until_s=0.0, envs=2, clips_per_shard=8)
+    tracker = paths.checkpoint_dir() / "tracker.safetensors"
+    with pytest.raises(ValueError, match="no clips of kind moonwalk"):
+        collect(tracker, tmp_path / "none", cfg, splits=("train",), motions=tiny_lib, kinds=["bow", "moonwalk"], progress=False)
+    manifest = collect(tracker, tmp_path / "bows", cfg, splits=("train",), motions=tiny_lib, workers=1, kinds=["bow"], progress=False)
+    assert set(manifest["kinds"]) == {"bow"} and manifest["only_kinds"] == ["bow"] and manifest["clips"] >= 1
+
+
 def test_the_tracked_share_of_a_kind_is_how_far_its_episodes_got(bank):
     from interagent.tracking.evaluate import by_kind
 
@@ -789,3 +801,53 @@ def test_a_blended_driver_drives_its_turns_with_the_legs_pulled_towards_the_trac
     assert np.abs(a["qpos"][first + 2 : first + 6] - b["qpos"][first + 2 : first + 6]).max() > 1e-5  # the legs' blend moved the pair otherwise
     with pytest.raises(ValueError, match="unknown execution"):
         rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, replace(cfg, driver_execution="both"), seed=0)
+
+
+def test_a_warped_reference_waits_for_a_pair_that_lags_behind_its_clip():
+    """`TrackingEnv.warp`: the reference of a pair held where it starts advances 0 frames while
+    its clip walks away, a pair on its clip's path advances one frame a step as without the
+    warp, and an episode lasts no longer than its clip's frames either way."""
+    from interagent.tracking.env import TrackingEnv
+
+    clips = _clips(("approach", "bow"))
+    env = TrackingEnv(ReferenceBank.from_clips(clips), EnvConfig(num_envs=3, threads=1, random_start=False, max_drift=10.0), seed=0)
+    env.reset_envs(np.arange(3), clips=np.array([0, 0, 1]))  # an approach, held still and not; a bow, warped
+    env.warp[:] = [True, False, True]
+    start = env.qpos[0][env.qpos_idx[:, :2]].copy()
+    zero = np.zeros((3, 2, 28))
+    for _ in range(20):
+        env.step(zero)
+        q = env.qpos[0]
+        q[env.qpos_idx[:, :2]] = start  # agent roots pinned where they started: the clip walks on without them
+        env.qpos[0] = q
+        env.qvel[0] = 0.0
+    assert env.t[0] <= 8 and env.t[1] == 20  # the held pair's clip waited, the unwarped one did not
+    assert env.t[2] == 20  # the bow's pelvises stay where its clip has them: one frame a step
+    length = int(env.bank.length[0])
+    ended = False
+    for _ in range(length):
+        _, _, term, trunc, info = env.step(zero)
+        q = env.qpos[0]
+        q[env.qpos_idx[:, :2]] = start
+        env.qpos[0] = q
+        if 0 in info.get("done_ids", []):
+            ended = True
+            break
+    assert ended  # within its clip's own number of frames
+
+
+def test_a_warped_collection_warps_the_driven_attempts_only(bank, tmp_path):
+    from test_control import save_tiny_checkpoint
+
+    from interagent.tracking.collect import CollectConfig, _Collection
+
+    save_tiny_checkpoint(tmp_path / "driver.safetensors")
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:18], c.root_quat[:18], c.dof[:18]) for c in _clips(("approach",))]
+    cfg = CollectConfig(rollouts=1, max_tries=2, noise=(0.0,), noise_rho=0.0, hold_until_s=0.0, envs=2, drive_s=(0.3, 0.3), warp=True)
+    plain = _Collection(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, cfg, seed=0)
+    plain.run()
+    assert not plain.env.warp.any()  # the tracker alone: its clips keep their clock
+    driven = _Collection(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, replace(cfg, driver=str(tmp_path / "driver.safetensors")), seed=0)
+    out, _ = driven.run()
+    assert driven.env.warp.all()  # every attempt was driven, so warped
+    assert out and all(len(r["qpos"]) <= 18 for r in out)  # no longer than the clip

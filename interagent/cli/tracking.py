@@ -65,12 +65,16 @@ def cmd_collect(args: argparse.Namespace) -> dict:
     cfg = CollectConfig(rollouts=args.rollouts, max_tries=args.max_tries, noise=tuple(args.noise), noise_rho=args.noise_rho,
                         hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed,
                         driver=args.driver or "", drive_s=tuple(args.drive_s), push_share=args.push_share, push_mps=tuple(args.push_mps),
-                        failed_prefix_s=args.failed_prefix_s, driver_execution=args.driver_execution, driver_follow_share=args.driver_follow_share)  # fmt: skip
+                        failed_prefix_s=args.failed_prefix_s, driver_execution=args.driver_execution, driver_follow_share=args.driver_follow_share,
+                        warp=args.warp)  # fmt: skip
     if args.driver and not Path(args.driver).is_file():
         raise CliError(f"no Inter-DiT checkpoint {args.driver} to drive the closed-loop data")
     out = args.out or str(paths.rollouts_dir())
-    manifest = collect(args.checkpoint, out, cfg, splits=tuple(args.splits), motions=args.motions, workers=args.workers, limit=args.clips,
-                       progress=not args.json)  # fmt: skip
+    try:
+        manifest = collect(args.checkpoint, out, cfg, splits=tuple(args.splits), motions=args.motions, workers=args.workers, limit=args.clips,
+                           progress=not args.json, kinds=args.kinds)  # fmt: skip
+    except ValueError as err:
+        raise CliError(str(err)) from err
     return dict(manifest, path=out)
 
 
@@ -164,3 +168,7 @@ def add_collect_command(sub) -> None:
     sp.add_argument("--push-mps", type=flags.non_negative, nargs=2, default=list(dc.push_mps), metavar=("MIN", "MAX"), help="speed range of a shove, m/s")
     sp.add_argument("--failed-prefix-s", type=flags.non_negative, default=dc.failed_prefix_s,
                     help="with --driver: keep a failed attempt up to this many seconds before it failed (0: drop it)")
+    sp.add_argument("--kinds", nargs="+", default=None, metavar="KIND", help="roll out the clips of these kinds only (default: every kind)")
+    sp.add_argument("--warp", action="store_true",
+                    help="with --driver: the clip's clock waits for a pair that moves slower than it (the tracker takes over from the "
+                         "clip's frame nearest where the pair stands, never further back)")

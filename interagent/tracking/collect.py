@@ -87,6 +87,11 @@ class CollectConfig:
     random time 1-6 s in, sideways or any way on the floor plane."""
     push_mps: tuple[float, float] = (0.3, 0.9)
     """Speed range of a shove, m/s added to the pelvis."""
+    warp: bool = False
+    """With a driver, the reference's clock waits for the pair (`TrackingEnv.warp`): where the
+    driver walks slower than its clip, the tracker takes over from the clip's frame nearest
+    where the pair stands instead of from a clip that has walked on (an approach the driver
+    shuffles through is lost past the drift limit otherwise)."""
     failed_prefix_s: float = 0.0
     """With a driver, a failed attempt (a fall, or the tracker lost the reference) is kept up to
     this many seconds before it ended, if at least `MIN_PREFIX_S` remain (meta `failed`):
@@ -174,6 +179,7 @@ class _Collection:
         self.state[i] = rng.standard_normal((2, 28))
         self.tries[c] += 1
         env.reset_envs(np.array([i]), clips=np.array([c]))
+        env.warp[i] = bool(cfg.warp and self.planner is not None)
         push = [int(self.push_at[i]), int(self.push_agent[i]), *self.push_v[i].round(3).tolist()] if self.push_at[i] >= 0 else None
         self.rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": self.tries[c], "noise": float(self.sigma[i, 0, 0]), "push": push}
         if self.planner is not None:
@@ -322,7 +328,9 @@ def tracker_library(checkpoint_path: str | Path):
 
 
 def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = CollectConfig(), splits=("train", "val", "test"),
-            motions: str | None = None, workers: int = 2, limit: int | None = None, progress: bool = True) -> dict:
+            motions: str | None = None, workers: int = 2, limit: int | None = None, progress: bool = True, kinds: list[str] | None = None) -> dict:
+    """Roll out the clips of `splits` (of `kinds` only, if given; `limit` N per split) and write
+    the shards and their manifest to `out_dir` (see the module's docstring)."""
     from interagent.checkpoint import file_hash
     from interagent.motion.library import MotionLibrary
 
@@ -331,8 +339,11 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ids, split_of = [], {}
+    unknown = [k for k in kinds or () if not any(lib.clip_ids(s, kind=k) for s in splits)]
+    if unknown:
+        raise ValueError(f"no clips of kind {', '.join(unknown)} in the {', '.join(splits)} split(s) of {lib.path}")
     for s in splits:
-        chosen = lib.clip_ids(s)
+        chosen = [c for k in kinds for c in lib.clip_ids(s, kind=k)] if kinds else lib.clip_ids(s)
         if limit and limit < len(chosen):  # spread evenly over the split (and so over the kinds)
             chosen = [chosen[i] for i in np.unique(np.linspace(0, len(chosen) - 1, limit).round().astype(int))]
         ids += chosen
@@ -344,7 +355,8 @@ def collect(checkpoint_path: str, out_dir: str | Path, cfg: CollectConfig = Coll
         # compared as JSON holds it (the noise levels come back as a list)
         if old.get("tracker_hash") != digest or old.get("config") != json.loads(json.dumps(asdict(cfg))):
             raise ValueError(f"{out_dir} holds a collection from another tracker or config; choose a new --out")
-    header = {"tracker": str(checkpoint_path), "tracker_hash": digest, "config": asdict(cfg), "motions": lib.manifest["version"], "seed": cfg.seed}
+    header = {"tracker": str(checkpoint_path), "tracker_hash": digest, "config": asdict(cfg), "motions": lib.manifest["version"], "seed": cfg.seed,
+              **({"only_kinds": sorted(kinds)} if kinds else {})}  # fmt: skip
     manifest_path.write_text(json.dumps(dict(header, complete=False), indent=1))
     jobs = [(k, ids[i : i + cfg.clips_per_shard], split_of, str(checkpoint_path), motions, cfg, str(out_dir))
             for k, i in enumerate(range(0, len(ids), cfg.clips_per_shard))]  # fmt: skip

@@ -54,6 +54,12 @@ OBS_DIM = C.PROPRIO_DIM + C.FIG_EDGES * 3 + 45 + 90 + 45 + 45 + 1  # 1124
 HEAD = C.BODY_INDEX["head"]
 
 
+WARP_STEPS = (0, 1, 2)
+"""The frames a warped reference may advance per control step (`TrackingEnv._warp_clock`)."""
+WARP_MARGIN_M = 0.002
+"""How much nearer (m, mean pelvis distance) another advance must bring the reference than one frame."""
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     num_envs: int = 64
@@ -222,6 +228,9 @@ class TrackingEnv:
         self.t = np.zeros(n, dtype=np.int64)
         self.t0 = np.zeros(n, dtype=np.int64)
         self.shoved_t = np.full(n, NEVER_SHOVED)  # the step of each env's last shove
+        self.warp = np.zeros(n, bool)
+        """Per env, whether its reference's clock waits for the pair (`_warp_clock`): set by a
+        closed-loop collection whose driver may lag behind its clip, never in training."""
         self.fail_rate = np.full(bank.n_clips, 0.5)
         self.ep_return = np.zeros(n)
         self.ep_err = np.zeros(n)
@@ -303,7 +312,10 @@ class TrackingEnv:
             self.shove(self.rng.random(self.cfg.num_envs) < self.cfg.push_rate * self._control_dt)
         start = self.time.copy()
         self.batch.step(nstep=C.SUBSTEPS, stage=mujoco.mjtStage.mjSTAGE_VEL)
-        self.t += 1
+        if self.warp.any():
+            self._warp_clock()
+        else:
+            self.t += 1
         # A blow-up: MuJoCo resets a simulation whose state turns non-finite or huge to the
         # model's default pose (with a warning on stderr), so its clock restarts; or a state
         # is left non-finite. Such an env is parked in a finite pose before it is read, gets
@@ -324,7 +336,8 @@ class TrackingEnv:
             terms["reward"] = torch.where(grace, recovery_reward(sim, ref).to(terms["reward"].dtype), terms["reward"])
         err = err.numpy()
         terminated = fell.numpy() | (err.max(1) > self.drift_limit()) | ~stable
-        truncated = ~terminated & (self.t >= self.bank.length[self.clip] - 1)
+        last = self.bank.length[self.clip] - 1
+        truncated = ~terminated & ((self.t >= last) | (self.t0 + self.ep_len + 1 >= last))  # a warped clip lasts no longer than its own frames
         reward = terms["reward"].float() * torch.from_numpy(stable[:, None]).float()
         self.ep_return += reward.numpy().mean(1)
         self.ep_err += err.mean(1)
@@ -352,6 +365,21 @@ class TrackingEnv:
         obs = self._observe(_cat(sim, last), _cat(self.ref_state(1), last_ref))
         info["final_obs"], info["trunc_ids"] = obs[self.cfg.num_envs :], trunc
         return obs[: self.cfg.num_envs], reward, terminated, truncated, info
+
+    def _warp_clock(self) -> None:
+        """Advance each env's reference by one frame, or for the envs with `warp` by the 0, 1
+        or 2 frames (an online time warp, never backwards) that bring both agents' reference
+        pelvises nearest the simulated ones on the floor, one frame unless another is nearer
+        by WARP_MARGIN_M: a pair that walks slower than its clip (a driver lagging behind an
+        approach) has the clip wait for it instead of losing it past `max_drift`."""
+        w = np.flatnonzero(self.warp)
+        now = self.qpos[w][:, self.qpos_idx][..., :2]  # (k, 2 agents, xy)
+        cost = np.stack([np.linalg.norm(self.bank.qpos[self.bank.frame(self.clip[w], self.t[w] + s)][..., :2] - now, axis=-1).mean(-1)
+                         for s in WARP_STEPS], 1)  # fmt: skip
+        cost[:, WARP_STEPS.index(1)] -= WARP_MARGIN_M
+        step = np.ones(len(self.t), dtype=np.int64)
+        step[w] = np.asarray(WARP_STEPS)[cost.argmin(1)]
+        self.t += step
 
     def drift_limit(self) -> np.ndarray:
         """Per env, the mean body position error (m) past which its episode ends: `max_drift`,

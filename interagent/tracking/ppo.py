@@ -9,9 +9,8 @@ through terminations (falls).
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
