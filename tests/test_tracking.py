@@ -848,6 +848,14 @@ def test_a_warped_collection_warps_the_driven_attempts_only(bank, tmp_path):
     plain.run()
     assert not plain.env.warp.any()  # the tracker alone: its clips keep their clock
     driven = _Collection(_ZeroPolicy(), EnvConfig(num_envs=2, threads=1), clips, replace(cfg, driver=str(tmp_path / "driver.safetensors")), seed=0)
+    seen = []
+    step = driven.env.step
+
+    def watched(action):
+        seen.append((driven.env.warp.copy(), driven.driving & (driven.slot >= 0)))
+        return step(action)
+
+    driven.env.step = watched
     out, _ = driven.run()
-    assert driven.env.warp.all()  # every attempt was driven, so warped
+    assert all(np.array_equal(w, d) for w, d in seen) and any(w.any() for w, _ in seen)  # warped while, and only while, driven
     assert out and all(len(r["qpos"]) <= 18 for r in out)  # no longer than the clip

@@ -88,10 +88,11 @@ class CollectConfig:
     push_mps: tuple[float, float] = (0.3, 0.9)
     """Speed range of a shove, m/s added to the pelvis."""
     warp: bool = False
-    """With a driver, the reference's clock waits for the pair (`TrackingEnv.warp`): where the
-    driver walks slower than its clip, the tracker takes over from the clip's frame nearest
-    where the pair stands instead of from a clip that has walked on (an approach the driver
-    shuffles through is lost past the drift limit otherwise)."""
+    """With a driver, the reference's clock waits for the pair during the driver's turns
+    (`TrackingEnv.warp`): where the driver walks slower than its clip, the tracker takes over
+    from the clip's frame nearest where the pair stands, and runs the clip at its own pace from
+    there, instead of from a clip that has walked on (an approach the driver shuffles through
+    is lost past the drift limit otherwise)."""
     failed_prefix_s: float = 0.0
     """With a driver, a failed attempt (a fall, or the tracker lost the reference) is kept up to
     this many seconds before it ended, if at least `MIN_PREFIX_S` remain (meta `failed`):
@@ -179,7 +180,6 @@ class _Collection:
         self.state[i] = rng.standard_normal((2, 28))
         self.tries[c] += 1
         env.reset_envs(np.array([i]), clips=np.array([c]))
-        env.warp[i] = bool(cfg.warp and self.planner is not None)
         push = [int(self.push_at[i]), int(self.push_agent[i]), *self.push_v[i].round(3).tolist()] if self.push_at[i] >= 0 else None
         self.rec[i] = {"qpos": [], "qvel": [], "target": [], "driver": [], "try": self.tries[c], "noise": float(self.sigma[i, 0, 0]), "push": push}
         if self.planner is not None:
@@ -212,6 +212,9 @@ class _Collection:
         noisy = clean + self.sigma * self.state
         qpos, qvel, target = env.qpos[:, env.qpos_idx].copy(), env.qvel[:, env.qvel_idx].copy(), env.targets(clean)
         drive = np.flatnonzero(self.driving & running) if self.planner is not None else np.zeros(0, np.int64)
+        env.warp[:] = False
+        if self.cfg.warp:  # the clip's clock waits for the driver; the tracker's turns run it at its own pace
+            env.warp[drive] = True
         if len(drive):  # Inter-DiT's PD targets, as the tracker's residual action units
             ref = env.bank.qpos[env.bank.frame(env.clip[drive], env.t[drive] + 1)][..., 7:]
             me = env.sim_state(drive) if self.planner.weights.any() else None  # the blended driver's tracker reads the pair
