@@ -146,6 +146,8 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
              zip(BODY_PARTS, ("#7a5", "#37c", "#c53")))), title="share of kept weight on the partner's body parts",
             scales={"x": viser.uplot.Scale(time=False), "y": viser.uplot.Scale(range=(0.0, 1.0))}, aspect=1.6,
         )  # fmt: skip
+        g.add_markdown("Edges are drawn while the model drives the pair. Ten seconds into a prompt a blended or tracked variant "
+                       "hands the pair to the tracker, which holds it standing: no edges then, until the next prompt.")
     with tabs.add_tab("Library", viser.Icon.BOOKS):
         kind = g.add_dropdown("Kind", kinds, initial_value="all")
         clip = g.add_dropdown("Clip", ids, initial_value=ids[0])
