@@ -255,8 +255,6 @@ class Controller:
     def _history_features(self) -> dict:
         frames = [self.history[len(self.history) - 1 + o] for o in self.offsets]
         clock = (self.step_count - self.prompt_step) / C.CONTROL_HZ
-        if not all(isinstance(f, HistoryFrame) for f in frames):  # a history written from outside (`teacher_forced`)
-            return history_window(np.stack([f[0] for f in frames])[None], np.stack([f[1] for f in frames])[None], self.cfg, self.norms, clock)
         new = list({id(f): f for f in frames if f.features is None}.values())  # the frames no sampling has read yet, once each
         if new:
             feats = normalised_features(np.stack([f[0] for f in new]), np.stack([f[1] for f in new]), self.cfg, self.norms)
@@ -637,8 +635,8 @@ def teacher_forced_error(controller: Controller, data, rollouts: list[int], ever
             controller.text = torch.zeros_like(controller.text)
         end = data.meta[r].get("hold_from_frame") or (b - a)
         for n in range(0, b - a - 1, every):
-            controller.history = deque([(qpos[0], qvel[0])] * controller.cfg.history, maxlen=controller.cfg.history)
-            controller.history.extend(zip(qpos[: n + 1], qvel[: n + 1]))
+            controller.history = deque([HistoryFrame((qpos[0], qvel[0]))] * controller.cfg.history, maxlen=controller.cfg.history)
+            controller.history.extend(HistoryFrame(f) for f in zip(qpos[: n + 1], qvel[: n + 1]))
             controller.step_count = n  # the prompt's clock: the rollout's frame
             controller.plan_actions()
             errors.append(float(np.sqrt(np.mean((controller.plan[0] - target[n]) ** 2))))

@@ -215,14 +215,13 @@ class FusedInterDiT:
         """(c (d,), its modulations (total,)) of one text at one timestep and clock frame. The
         modulations are one (d, total) product whose weights, several megabytes, cost more to
         read than the arithmetic of one row: so they come in chunks of CLOCK_CHUNK frames of the
-        prompt's clock, one product per chunk, kept for the samplings of the frames after
-        (the clock's embedding computed as `InterDiT.clock_condition` computes it)."""
+        prompt's clock, one product per chunk, kept for the samplings of the frames after."""
         lo = frame - frame % CLOCK_CHUNK
         key = (text.numpy().tobytes(), step, lo)
         got = self._chunks.get(key)
         if got is None:
-            seconds = (torch.arange(lo, lo + CLOCK_CHUNK, dtype=torch.float64) / C.CONTROL_HZ).float().clamp(0.0, self.cfg.clock_s)
-            c = text_e + t_e + self.model.clock_embed(seconds * C.CONTROL_HZ)  # (chunk, d)
+            seconds = (torch.arange(lo, lo + CLOCK_CHUNK, dtype=torch.float64) / C.CONTROL_HZ).float()  # as a history's clock holds them
+            c = text_e + t_e + self.model.clock_condition({"clock": seconds})  # (chunk, d)
             got = (c, torch.addmm(self.mod_b, F.silu(c), self.mod_w))
             self._chunks[key] = got
             while len(self._chunks) > MAX_CHUNKS:
