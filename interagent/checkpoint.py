@@ -61,6 +61,22 @@ def save(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict) -> None
     os.replace(tmp, meta_path)
 
 
+def weighted_mean(states: list[dict[str, torch.Tensor]], weights: list[float] | None = None, what: str = "checkpoint",
+                  holds: str = "a model") -> dict[str, torch.Tensor]:
+    """The mean, tensor by tensor, of state dicts with the same names and shapes, weighted by
+    `weights` (which must sum to 1; uniform when None), computed in float32 and stored in the
+    first state's dtypes. An error names the first state unlike the first by `what`, its index
+    in the list, and what it `holds`."""
+    weights = [1 / len(states)] * len(states) if weights is None else list(weights)
+    if len(weights) != len(states) or any(not 0 <= w <= 1 for w in weights) or abs(sum(weights) - 1) > 1e-6:
+        raise ValueError(f"the weights of an average must be shares in [0, 1] summing to 1, one per {what}, got {weights}")
+    first = states[0]
+    for i, s in enumerate(states[1:], 1):
+        if s.keys() != first.keys() or any(s[k].shape != first[k].shape for k in s):
+            raise CheckpointError(f"{what} {i} of the average holds {holds} of another shape")
+    return {k: sum(w * s[k].float() for w, s in zip(weights, states)).to(first[k].dtype) for k in first}
+
+
 def read_kind(path: str | Path) -> str | None:
     """What a checkpoint holds, from its metadata file (None where it has none or it is unreadable)."""
     try:

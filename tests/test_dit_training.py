@@ -454,3 +454,38 @@ def test_a_residual_state_run_saves_its_normaliser_and_an_old_checkpoint_loads_w
     meta_path.write_text(json.dumps(old))
     model, norms, _ = load_inter_dit(tmp_path / "plain" / "last.safetensors")
     assert model.cfg.state == "absolute" and set(norms) == {"p", "e", "a"}
+
+
+def test_export_averages_a_model_with_its_fine_tune_and_refuses_other_models(tmp_path, capsys):
+    from interagent.cli import main
+
+    folder = _rollouts(tmp_path / "roll", n=2)
+    cfg = replace(named_config("sig3"), **TINY)
+    tcfg = TrainConfig(batch=4, iterations=2, warmup=1, lr=1e-2)
+    InterDiTTrainer(_sampler(folder, cfg), tcfg, tmp_path / "a", model_cfg=cfg).run(log=lambda *_: None)
+    start = tmp_path / "a.safetensors"
+    assert main(["dit", "export", "--run", str(tmp_path / "a"), "--out", str(start), "--json"]) == 0
+    tuned = InterDiTTrainer(_sampler(folder, cfg), replace(tcfg, init=str(start)), tmp_path / "b", model_cfg=cfg)
+    tuned.run(log=lambda *_: None)
+    out = tmp_path / "mix.safetensors"
+    args = ["dit", "export", "--run", str(start), "--average", str(tmp_path / "b" / "last.safetensors"), "--out", str(out)]
+    assert main([*args, "--average-share", "0.25", "--half", "--json"]) == 0
+    capsys.readouterr()
+    model, norms, meta = load_inter_dit(out)
+    a, b = load_inter_dit(start)[0].state_dict(), tuned.ema
+    for name, v in model.state_dict().items():  # 3/4 the start, 1/4 its fine-tune's moving average
+        torch.testing.assert_close(v, 0.75 * a[name] + 0.25 * b[name], atol=2e-3, rtol=2e-3, msg=name)
+    assert meta["averaged_with"] == [{"checkpoint": str(tmp_path / "b" / "last.safetensors"), "step": 2, "source_run": str(tmp_path / "b" / "last.safetensors"),
+                                      "share": 0.25}]  # fmt: skip
+    assert not torch.equal(model.state_dict()[name], a[name].half().float())
+    # Another model's weights or another data's normalisers would read other inputs: refused, named.
+    other = _rollouts(tmp_path / "other", n=2, seed=5)
+    InterDiTTrainer(_sampler(other, cfg), tcfg, tmp_path / "c", model_cfg=cfg).run(log=lambda *_: None)
+    assert main([*args[:5], str(tmp_path / "c" / "last.safetensors"), *args[6:]]) == 2
+    assert "holds other normalisers" in capsys.readouterr().err
+    wide = replace(cfg, width=48)
+    InterDiTTrainer(_sampler(folder, wide), tcfg, tmp_path / "d", model_cfg=wide).run(log=lambda *_: None)
+    assert main([*args[:5], str(tmp_path / "d" / "last.safetensors"), *args[6:]]) == 2
+    assert "holds another model (width=48)" in capsys.readouterr().err
+    assert main([*args, "--average-share", "1"]) == 2
+    assert "strictly between 0 and 1" in capsys.readouterr().err

@@ -128,23 +128,27 @@ def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, de
 
 def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weights: str = "ema", quality: str | Path | None = None,
                      guidance: float | None = None, rescale: float | None = None, guidance_interval=None, steps: int | None = None,
-                     last_level: float | None = None, follow_share: float | None = None) -> dict:  # fmt: skip
+                     last_level: float | None = None, follow_share: float | None = None, average: list | None = None,
+                     average_share: float | None = None) -> dict:  # fmt: skip
     """Ship a run: the model's weights (`weights` "ema": their moving average, "raw": the last
     ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
     measured figures of the JSON file `quality` if given, and the sampling defaults the model
     ships with (guidance scale, rescale, interval, DDIM steps and the last one's noise level,
     the blended execution's follow share; else the run's). `run` is a run folder (its last state), one of its checkpoint files, or a
     shipped checkpoint (exported again with other sampling defaults or figures: the same
-    weights, its source run kept)."""
+    weights, its source run kept). With `average` (checkpoints of the same model and
+    normalisers: snapshots, or fine-tunes of one start), the weights are a weighted mean of
+    `run`'s and theirs, theirs together weighing `average_share` (default: all alike), as in
+    WiSE-FT (Wortsman et al. 2022, the mean of a model and its fine-tune) and model soups."""
     from interagent.model.data import collection_info
 
     source = Path(run) if Path(run).is_file() else Path(run) / "last.safetensors"
     tensors, meta = load(source)
     shipped = "source_run" in meta  # a shipped checkpoint exported again: its weights, and where they came from, stay
-    prefix = EMA if weights == "ema" and not shipped else MODEL
-    if not any(k.startswith(prefix) for k in tensors):
-        raise checkpoint.CheckpointError(f"{source} holds no {weights} weights (a run trained with ema 0); use --weights raw")
-    shipped_weights = checkpoint.prefixed(MODEL, checkpoint.unprefixed(prefix, tensors))  # the average ships as the weights
+    shipped_weights = _weights_to_ship(tensors, meta, weights, source)
+    averaged = []
+    if average:
+        shipped_weights, averaged = _averaged(shipped_weights, tensors, meta, source, average, average_share, weights)
     keep = {k: v.half() if half and v.is_floating_point() else v for k, v in shipped_weights.items()}
     keep |= {k: v for k, v in tensors.items() if k.startswith(NORM)}
     figures = json.loads(Path(quality).read_text()) if quality else {}
@@ -155,8 +159,41 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
                 "sample_last_level": last_level, "follow_share": follow_share}
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     provenance = {k: meta[k] for k in ("source_run", "weights")} if shipped else {"source_run": str(run), "weights": weights}
-    checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, **provenance))
-    return {"out": out, "bytes": Path(out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if half else torch.float32)}
+    if averaged:
+        provenance["averaged_with"] = averaged
+    meta = {k: v for k, v in meta.items() if k not in ("history_tail", "averaged_with")}
+    checkpoint.save(out, keep, dict(meta, quality=figures, **provenance))
+    return {"out": out, "bytes": Path(out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if half else torch.float32),
+            **({"averaged_with": averaged} if averaged else {})}  # fmt: skip
+
+
+def _weights_to_ship(tensors: dict, meta: dict, weights: str, source: Path) -> dict[str, torch.Tensor]:
+    """A checkpoint's weights as a shipped model names them: a run state's moving average
+    (`weights` "ema") or last weights ("raw"); a shipped model's own."""
+    prefix = EMA if weights == "ema" and "source_run" not in meta else MODEL
+    if not any(k.startswith(prefix) for k in tensors):
+        raise checkpoint.CheckpointError(f"{source} holds no {weights} weights (a run trained with ema 0); use --weights raw")
+    return checkpoint.prefixed(MODEL, checkpoint.unprefixed(prefix, tensors))
+
+
+def _averaged(own: dict, tensors: dict, meta: dict, source: Path, average: list, share: float | None, weights: str) -> tuple[dict, list]:
+    """`own` weights averaged with those of the checkpoints `average` (`export_inter_dit`),
+    and what the metadata records of each: refused, naming the file, where one holds another
+    model or other normalisers (its weights would then read other inputs)."""
+    share = len(average) / (len(average) + 1) if share is None else share
+    if not 0 < share < 1:
+        raise ValueError(f"the share of the averaged checkpoints must lie strictly between 0 and 1, got {share}")
+    states, record = [own], []
+    for path in average:
+        theirs, their_meta = load(path)
+        check_warm_start(their_meta, saved_config(meta), path)
+        if any(k.startswith(NORM) and not torch.equal(v, theirs.get(k, torch.empty(0))) for k, v in tensors.items()):
+            raise checkpoint.CheckpointError(f"{path} holds other normalisers than {source}; average fine-tunes of one start only")
+        states.append(_weights_to_ship(theirs, their_meta, weights, Path(path)))
+        record.append({"checkpoint": str(path), "step": their_meta.get("step"), "source_run": their_meta.get("source_run", str(path)),
+                       "share": round(share / len(average), 6)})  # fmt: skip
+    mean = checkpoint.weighted_mean(states, [1 - share, *[share / len(average)] * len(average)], what="checkpoint")
+    return mean, record
 
 
 # ---- loaded once -------------------------------------------------------------------------------

@@ -89,13 +89,9 @@ def average_policies(states: list[dict[str, torch.Tensor]]) -> dict[str, torch.T
     et al. 2018: the snapshots of one run stay near one another, so their mean is a policy
     too, often a steadier one). The observation count is the first one's."""
     policies = [{k: v for k, v in s.items() if k.startswith(POLICY_TENSORS)} for s in states]
-    first = policies[0]
-    for i, p in enumerate(policies[1:], 1):
-        if p.keys() != first.keys() or any(p[k].shape != first[k].shape for k in p):
-            raise checkpoint.CheckpointError(f"snapshot {i} of the average holds a policy of another shape")
-    out = {k: torch.stack([p[k].float() for p in policies]).mean(0).to(first[k].dtype) for k in first}
+    out = checkpoint.weighted_mean(policies, what="snapshot", holds="a policy")
     count = checkpoint.MODEL + "norm.count"
-    out[count] = first[count]
+    out[count] = policies[0][count]
     return out
 
 
