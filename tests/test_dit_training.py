@@ -489,3 +489,5 @@ def test_export_averages_a_model_with_its_fine_tune_and_refuses_other_models(tmp
     assert "holds another model (width=48)" in capsys.readouterr().err
     assert main([*args, "--average-share", "1"]) == 2
     assert "strictly between 0 and 1" in capsys.readouterr().err
+    assert main([*args[:4], *args[6:], "--average-share", "0.5"]) == 2
+    assert "needs checkpoints to average with" in capsys.readouterr().err

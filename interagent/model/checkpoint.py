@@ -146,6 +146,8 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
     tensors, meta = load(source)
     shipped = "source_run" in meta  # a shipped checkpoint exported again: its weights, and where they came from, stay
     shipped_weights = _weights_to_ship(tensors, meta, weights, source)
+    if average_share is not None and not average:
+        raise ValueError("an average share needs checkpoints to average with (--average)")
     averaged = []
     if average:
         shipped_weights, averaged = _averaged(shipped_weights, tensors, meta, source, average, average_share, weights)
