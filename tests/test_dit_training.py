@@ -478,6 +478,11 @@ def test_export_averages_a_model_with_its_fine_tune_and_refuses_other_models(tmp
     assert meta["averaged_with"] == [{"checkpoint": str(tmp_path / "b" / "last.safetensors"), "step": 2, "source_run": str(tmp_path / "b" / "last.safetensors"),
                                       "share": 0.25}]  # fmt: skip
     assert not torch.equal(model.state_dict()[name], a[name].half().float())
+    # Exported again with other sampling defaults, the average keeps its weights and its ingredients.
+    again = tmp_path / "again.safetensors"
+    assert main(["dit", "export", "--run", str(out), "--out", str(again), "--last-level", "0.05", "--json"]) == 0
+    capsys.readouterr()
+    assert load_inter_dit(again)[2]["averaged_with"] == meta["averaged_with"]
     # Another model's weights or another data's normalisers would read other inputs: refused, named.
     other = _rollouts(tmp_path / "other", n=2, seed=5)
     InterDiTTrainer(_sampler(other, cfg), tcfg, tmp_path / "c", model_cfg=cfg).run(log=lambda *_: None)

@@ -161,10 +161,9 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
                 "sample_last_level": last_level, "follow_share": follow_share}
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     provenance = {k: meta[k] for k in ("source_run", "weights")} if shipped else {"source_run": str(run), "weights": weights}
-    if averaged:
+    if averaged:  # a new average's ingredients; a shipped average exported again keeps its own
         provenance["averaged_with"] = averaged
-    meta = {k: v for k, v in meta.items() if k not in ("history_tail", "averaged_with")}
-    checkpoint.save(out, keep, dict(meta, quality=figures, **provenance))
+    checkpoint.save(out, keep, dict({k: v for k, v in meta.items() if k != "history_tail"}, quality=figures, **provenance))
     return {"out": out, "bytes": Path(out).stat().st_size, "step": meta["step"], "dtype": str(torch.float16 if half else torch.float32),
             **({"averaged_with": averaged} if averaged else {})}  # fmt: skip
 
