@@ -26,6 +26,7 @@ from interagent.control import (
     DEFAULT_EXECUTE,
     HEAD,
     _limits,
+    actor_slot,
     checked_guard,
     checkpoint_parts,
     decode_actions,
@@ -109,6 +110,7 @@ class Planner:
         self.hold_from = hold_step(cfg, follower is not None)
         self.holding = np.zeros(rows, bool)
         self.pins: list = [None] * rows
+        self.actors = np.zeros(rows, np.int64)  # per row, the agent who acts (config.agent_roles; control.actor_slot)
         self.timing = {"features_s": 0.0, "sampling_s": 0.0}
 
     def reset_rows(self, ids, qpos: np.ndarray, qvel: np.ndarray, texts: list[str], seeds: list[int], pins: list | None = None) -> None:
@@ -125,6 +127,7 @@ class Planner:
         for i, seed, pin in zip(ids, seeds, pins or [None] * len(ids)):
             self.generators[i].manual_seed(int(seed))
             self.pins[i] = pin
+            self.actors[i] = actor_slot(pin) if self.cfg.agent_roles else 0
         self.plan_pos[ids] = self.execute
         self.frames[ids] = 0
         self.holding[ids] = False
@@ -205,6 +208,8 @@ class Planner:
         hist = {key: torch.from_numpy(np.ascontiguousarray(f[rows[:, None], slots].transpose(0, 2, 1, 3))) for key, f in self.feats.items()}
         if self.cfg.clock_s > 0:
             hist["clock"] = torch.from_numpy((self.frames[rows] / C.CONTROL_HZ).astype(np.float32))
+        if self.cfg.agent_roles:
+            hist["actor"] = torch.from_numpy(self.actors[rows])
         return hist
 
     def _inpaint(self, rows: np.ndarray, step: int):

@@ -167,6 +167,7 @@ class Controller:
             sig.record = True
         self.text = torch.zeros(1, cfg.text_dim)
         self.pinned: tuple[int, MotionClip, np.ndarray] | None = None
+        self.actor = 0  # the agent who acts (config.agent_roles; `actor_slot`)
         self.checkpoint_meta: dict = {}  # the metadata of the checkpoint it was built from
         self.reset()
 
@@ -225,11 +226,12 @@ class Controller:
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
         """Replay `clip`'s agent `agent` (0 or 1) kinematically; `pin(None)` releases it."""
         if agent is None:
-            self.pinned = None
+            self.pinned, self.actor = None, 0
             return
         if agent not in (0, 1) or clip is None:
             raise ValueError("pin needs agent 0 or 1 and a clip")
         self.pinned = (agent, clip, clip_qvel(clip))
+        self.actor = actor_slot(self.pinned) if self.cfg.agent_roles else 0
         self._apply_pin(self.step_count)
 
     # ---- the loop --------------------------------------------------------------------------
@@ -260,7 +262,7 @@ class Controller:
             feats = normalised_features(np.stack([f[0] for f in new]), np.stack([f[1] for f in new]), self.cfg, self.norms)
             for i, f in enumerate(new):
                 f.features = {k: v[i] for k, v in feats.items()}
-        return window_of_features({k: torch.stack([f.features[k] for f in frames])[None] for k in frames[0].features}, self.cfg, clock)
+        return window_of_features({k: torch.stack([f.features[k] for f in frames])[None] for k in frames[0].features}, self.cfg, clock, self.actor)
 
     def _inpaint(self):
         if self.pinned is None:
@@ -518,14 +520,26 @@ def history_window(qpos: np.ndarray, qvel: np.ndarray, cfg, norms: dict, clock=0
     return window_of_features(normalised_features(qpos, qvel, cfg, norms), cfg, clock)
 
 
-def window_of_features(features: dict[str, torch.Tensor], cfg, clock=0.0) -> dict:
+def window_of_features(features: dict[str, torch.Tensor], cfg, clock=0.0, actor=0) -> dict:
     """The history window of frames' normalised features (B, L, 2, ·) (`normalised_features`):
-    as `history_window` gives it."""
+    as `history_window` gives it; with `cfg.agent_roles`, "actor" (B,), the slot that acts
+    (a number or one per row; `actor_slot`)."""
     hist = {k: v.transpose(1, 2) for k, v in features.items()}  # (B, L, 2, ·) -> (B, 2, L, ·)
+    rows = next(iter(features.values())).shape[0]
     if cfg.clock_s > 0:
-        rows = next(iter(features.values())).shape[0]
         hist["clock"] = torch.as_tensor(np.broadcast_to(np.asarray(clock, np.float32), (rows,)).copy())
+    if cfg.agent_roles:
+        hist["actor"] = torch.as_tensor(np.broadcast_to(np.asarray(actor, np.int64), (rows,)).copy())
     return hist
+
+
+def actor_slot(pin) -> int:
+    """Which agent acts in an episode (config.agent_roles): agent 0, unless an agent is pinned
+    to a clip (`pin` = (agent, clip, ...)); then the clip's own actor (`data.actor_of`), whether
+    that is the replayed agent (the free one reacts as its partner) or the free one."""
+    from interagent.model.data import actor_of
+
+    return 0 if pin is None else actor_of(pin[1].qpos())
 
 
 class HistoryFrame(tuple):
@@ -634,6 +648,10 @@ def teacher_forced_error(controller: Controller, data, rollouts: list[int], ever
         if texts == "empty":
             controller.text = torch.zeros_like(controller.text)
         end = data.meta[r].get("hold_from_frame") or (b - a)
+        if controller.cfg.agent_roles:  # the rollout's own actor, as training reads it (data.actor_first)
+            from interagent.model.data import actor_of
+
+            controller.actor = actor_of(qpos[: max(end, 2)])
         for n in range(0, b - a - 1, every):
             controller.history = deque([HistoryFrame((qpos[0], qvel[0]))] * controller.cfg.history, maxlen=controller.cfg.history)
             controller.history.extend(HistoryFrame(f) for f in zip(qpos[: n + 1], qvel[: n + 1]))

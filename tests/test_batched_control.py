@@ -14,8 +14,8 @@ from interagent.motion import generator as G
 torch.set_num_threads(1)
 
 
-def _single(job: Job, seconds: float):
-    c = tiny_controller(seed=job.seed)
+def _single(job: Job, seconds: float, **overrides):
+    c = tiny_controller(seed=job.seed, **overrides)
     if job.pin is not None:
         c.pin(*job.pin)
         c.reset()
@@ -30,25 +30,32 @@ def _single(job: Job, seconds: float):
     return c
 
 
-def _batched(pairs: int) -> BatchedController:
-    c = tiny_controller()
+def _batched(pairs: int, **overrides) -> BatchedController:
+    c = tiny_controller(**overrides)
     return BatchedController(c.model, c.norms, c.text_encoder, pairs=pairs, execute=c.execute, threads=1)
 
 
-def test_each_pair_of_a_batch_lives_the_single_controllers_episode():
+@pytest.mark.parametrize("roles", [False, True])
+def test_each_pair_of_a_batch_lives_the_single_controllers_episode(roles):
+    from interagent.model.data import actor_of
+
     clip, _ = G.generate("wave", G.sample_params("wave", np.random.default_rng(0)), "w", ["one waves."])
     jobs = [Job("two people shake hands.", 1.0, 4), Job("one person kicks the other.", 1.6, 7),
             Job("one waves.", 1.0, 2, pin=(0, clip)), Job("two people hug.", 0.8, 4, pushes=[(10, 1, (0.0, 1.5, 0.0))])]  # fmt: skip
-    results = _batched(len(jobs)).run(jobs, 1.0)
+    batch = _batched(len(jobs), agent_roles=roles)
+    results = batch.run(jobs, 1.0)
+    if roles:  # the pinned pair's actor is its clip's: the waver, agent 1 of this clip
+        assert actor_of(clip.qpos()) == 1 and batch.planner.actors.tolist() == [0, 0, 1, 0]
     for job, res in zip(jobs, results):
-        single = _single(job, 1.0)
+        single = _single(job, 1.0, agent_roles=roles)
+        assert single.actor == (1 if roles and job.pin is not None else 0)
         assert res["steps"] == 30 and not res["unstable"]
         # float32 matrix products of another batch size round differently (by CPU); 30 steps of contact physics carry it to ~1e-5
         np.testing.assert_allclose(res["qpos"], np.asarray(single.episode.qpos), atol=1e-4)
         np.testing.assert_allclose(res["actions"], np.asarray(single.episode.actions), atol=1e-4)
     # the pinned agent replays its clip; the pushed pair differs from the same job unpushed
     np.testing.assert_allclose(results[2]["qpos"][:, 0], clip.qpos()[1:31, 0], atol=1e-9)
-    calm = _batched(1).run([Job("two people hug.", 0.8, 4)], 1.0)[0]
+    calm = _batched(1, agent_roles=roles).run([Job("two people hug.", 0.8, 4)], 1.0)[0]
     assert np.abs(calm["qpos"][11:] - results[3]["qpos"][11:]).max() > 1e-3
     np.testing.assert_allclose(calm["qpos"][:10], results[3]["qpos"][:10], atol=1e-5)  # another batch size: rounding only
 

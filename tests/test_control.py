@@ -30,8 +30,8 @@ class _Text:
         return torch.nn.functional.normalize(torch.stack(rows), dim=-1)
 
 
-def tiny_controller(seed=0, name="sig3"):
-    cfg = replace(named_config(name), **TINY)
+def tiny_controller(seed=0, name="sig3", **overrides):
+    cfg = replace(named_config(name), **TINY, **overrides)
     torch.manual_seed(3)
     model = InterDiT(cfg).eval()
     for p in model.parameters():

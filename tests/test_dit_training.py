@@ -13,7 +13,7 @@ from interagent.diffusion import CosineSchedule
 from interagent.features import state_features
 from interagent.model.checkpoint import load_inter_dit
 from interagent.model.config import named_config
-from interagent.model.data import Rollouts, WindowSampler
+from interagent.model.data import Rollouts, WindowSampler, actor_first, actor_of
 from interagent.model.train import InterDiTTrainer, TrainConfig, global_batch
 from interagent.tracking.collect import write_shard
 
@@ -496,3 +496,35 @@ def test_export_averages_a_model_with_its_fine_tune_and_refuses_other_models(tmp
     assert "strictly between 0 and 1" in capsys.readouterr().err
     assert main([*args[:4], *args[6:], "--average-share", "0.5"]) == 2
     assert "needs checkpoints to average with" in capsys.readouterr().err
+
+
+def test_the_actor_goes_to_slot_0_and_a_model_without_roles_starts_them_at_zero(tmp_path):
+    cfg = replace(named_config("sig3"), **TINY)
+    data = Rollouts.load(_rollouts(tmp_path / "a", n=3))
+    r = 1  # agent 1 of rollout 1 moves most: its joints travel five times as far
+    lo, hi = data.offsets[r], data.offsets[r + 1]
+    data.qpos[lo:hi, 1, 7:] = data.qpos[lo, 1, 7:] + 5 * (data.qpos[lo:hi, 0, 7:] - data.qpos[lo, 0, 7:])
+    before = data.qpos.copy()
+    canon = actor_first(data)  # no library: each rollout's own frames say who acts
+    assert canon.meta[r]["actor"] == 1 and actor_of(canon.qpos[lo:hi]) == 0
+    np.testing.assert_array_equal(canon.qpos[lo:hi], before[lo:hi, ::-1])
+    np.testing.assert_array_equal(canon.target[lo:hi], data.target[lo:hi, ::-1])
+    np.testing.assert_array_equal(data.qpos, before)  # the input is kept
+    for other in (0, 2):
+        a, b = data.offsets[other], data.offsets[other + 1]
+        np.testing.assert_array_equal(canon.qpos[a:b], before[a:b, ::-1] if canon.meta[other]["actor"] else before[a:b])
+    # A run with roles warm-started from a model without them begins as that model.
+    first = InterDiTTrainer(_sampler(tmp_path / "a", cfg), TrainConfig(batch=4, iterations=2, warmup=1, lr=1e-2), tmp_path / "run_a", model_cfg=cfg)
+    first.run(log=lambda *_: None)
+    init = TrainConfig(batch=4, iterations=2, warmup=1, init=str(tmp_path / "run_a" / "last.safetensors"))
+    warm = InterDiTTrainer(_sampler(tmp_path / "a", cfg), init, tmp_path / "run_b", model_cfg=replace(cfg, agent_roles=True))
+    assert torch.equal(warm.model.role_pos, torch.zeros(2, cfg.width))
+    x0, hist, text, _ = warm.sampler.batch(2, np.random.default_rng(0))
+    t = torch.tensor([10, 900])
+    first.model.eval(), warm.model.eval()
+    with torch.no_grad():
+        for k, v in first.model(x0, t, text, hist).items():
+            torch.testing.assert_close(warm.model(x0, t, text, hist)[k], v)
+    warm.model.train()
+    warm.run(log=lambda *_: None)
+    assert warm.model.role_pos.abs().sum() > 0  # learnt

@@ -48,7 +48,7 @@ def _both(model, net, guidance, inpaint=None, interval=(0.0, 1.0)):
 # round differently), and guidance amplifies that: the sparse models are compared on inputs
 # without such a tie, the model without the prompt's clock densely.
 @pytest.mark.parametrize("name,overrides", [("sig3", {}), ("fig3", {}), ("fig2", {}), ("fig1", {}), ("rs3", {}), ("pdp", {}),
-                                            ("sig3_joint_1of4", {}), ("fig3", {"clock_s": 0.0})])  # fmt: skip
+                                            ("sig3_joint_1of4", {}), ("fig3", {"clock_s": 0.0}), ("sig3", {"agent_roles": True})])  # fmt: skip
 def test_the_fused_model_samples_what_the_model_samples(name, overrides):
     model = _model(name, **overrides)
     net = fused_or_model(model)
@@ -119,3 +119,23 @@ def test_one_sample_at_a_whole_clock_frame_takes_its_condition_from_the_clock_ch
     with torch.inference_mode():
         sample(net, CosineSchedule(), text, hist, shapes, steps=3, guidance=3.0, noise=noise)
     assert not net._chunks
+
+
+def test_the_role_embedding_tells_the_agents_apart_and_follows_the_actor():
+    """Without roles the agents are exchangeable (swapping them swaps the outputs); with them the
+    swapped pair predicts otherwise unless the actor's slot moves with it; the fused model
+    reads the actor as the model does."""
+    swap = lambda d: {k: v.flip(1) if v.dim() > 1 else v for k, v in d.items()}  # noqa: E731
+    for roles in (False, True):
+        model = _model("sig3", agent_roles=roles)
+        hist, text, noise = _inputs(model.cfg)
+        t = torch.full((3,), 500)
+        with torch.inference_mode():
+            out = model(noise, t, text, hist)
+            swapped = model(swap(noise), t, text, swap(hist))
+            moved = model(swap(noise), t, text, {**swap(hist), "actor": torch.ones(3, dtype=torch.long)})
+            fused = FusedInterDiT(model)(swap(noise), t, text, {**swap(hist), "actor": torch.ones(3, dtype=torch.long)})
+        for k in out:
+            torch.testing.assert_close(moved[k].flip(1), out[k], atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(fused[k], moved[k], atol=2e-5, rtol=1e-5)
+            assert torch.allclose(swapped[k].flip(1), out[k], atol=1e-5) is (not roles)

@@ -97,7 +97,8 @@ def check_resumable(meta: dict, model_cfg: InterDiTConfig, run_dir: str | Path) 
 def check_warm_start(meta: dict, model_cfg: InterDiTConfig, path: str | Path) -> None:
     """Refuse a warm start from a checkpoint of another model, naming the settings that differ
     (the sampling defaults may differ)."""
-    theirs, ours = (replace(c, **{k: getattr(model_cfg, k) for k in SAMPLING}) for c in (saved_config(meta), model_cfg))
+    keep = (*SAMPLING, "agent_roles") if model_cfg.agent_roles else SAMPLING  # a model without roles may start one with them
+    theirs, ours = (replace(c, **{k: getattr(model_cfg, k) for k in keep}) for c in (saved_config(meta), model_cfg))
     if theirs != ours:
         diff = ", ".join(f"{k}={getattr(theirs, k)!r}" for k in asdict(ours) if getattr(theirs, k) != getattr(ours, k))
         raise checkpoint.CheckpointError(f"{path} holds another model ({diff}); start from a checkpoint of this variant")

@@ -118,6 +118,14 @@ class InterDiTConfig:
     """Beyond the paper: the blended execution's share of the tracker in the legs' PD targets
     this model runs with unless told otherwise (plan_tracking.execution_weights), chosen per
     model on the val texts as the sampling settings are."""
+    agent_roles: bool = False
+    """Beyond the paper: a learned embedding per role added to every window token of an agent,
+    role 0 for the agent who acts (in training the more active agent of the clip, moved to
+    slot 0 by `data.actor_first`), role 1 for its partner; `hist["actor"]` (B,) says which slot
+    acts (default 0). Without it the weight-sharing agents are exchangeable: from the
+    symmetric standing start a sampler close to the conditional mean gives both agents the
+    same half of a one-sided act (both lift a foot 0.2 rad for a kick the data does with one
+    leg at 0.8-1.1 rad). False: checkpoints before this setting."""
 
     def __post_init__(self):
         if self.extero not in ("rs", "fig", "sig"):

@@ -81,6 +81,47 @@ class Rollouts:
         return np.linspace(0, len(self.meta) - 1, min(count, len(self.meta))).round().astype(int).tolist()
 
 
+def actor_of(qpos: np.ndarray) -> int:
+    """The agent who acts in a two-person motion (T, 2, 35): the one whose joints travel
+    further (the summed change of its 28 joint angles). On the library's training clips it is
+    the kicker, puncher, pusher and patter of all 56 clips of each kind (the agent whose foot
+    rises highest, whose hand comes nearest the partner)."""
+    travel = np.abs(np.diff(np.asarray(qpos)[:, :, 7:], axis=0)).sum(axis=(0, 2))
+    return int(np.argmax(travel))
+
+
+def actor_first(data: Rollouts, lib=None) -> Rollouts:
+    """The rollouts with the agents swapped wherever agent 1 acts, so that slot 0 always
+    holds the actor (config.agent_roles). The actor is the reference clip's (`actor_of` on the
+    library clip `lib` holds under the rollout's clip_id, so that every rollout of a clip, the
+    closed-loop ones included, agrees), else the rollout's own frames before its hold. Each
+    rollout's meta records `actor`, the slot its actor had. The arrays are new; `data` is kept."""
+    qpos, qvel, target = data.qpos.copy(), data.qvel.copy(), data.target.copy()
+    meta, cache = [], {}
+    for r, info in enumerate(data.meta):
+        lo, hi = data.offsets[r], data.offsets[r + 1]
+        clip_id = info.get("clip_id")
+        if clip_id not in cache:
+            clip = _clip_or_none(lib, clip_id)
+            end = lo + (info.get("hold_from_frame") or hi - lo)
+            cache[clip_id] = actor_of(clip.qpos() if clip is not None else data.qpos[lo : max(end, lo + 2)])
+        actor = cache[clip_id] if clip_id is not None else actor_of(data.qpos[lo:hi])
+        if actor == 1:
+            for arr in (qpos, qvel, target):
+                arr[lo:hi] = arr[lo:hi, ::-1]
+        meta.append({**info, "actor": actor})
+    return Rollouts(qpos, qvel, target, data.offsets, meta, data.driver)
+
+
+def _clip_or_none(lib, clip_id):
+    if lib is None or clip_id is None:
+        return None
+    try:
+        return lib.get(clip_id)
+    except KeyError:
+        return None
+
+
 def collection_info(folder: str | Path) -> dict | None:
     """What made a rollout folder (from its manifest): tracker hash, collection config, counts."""
     path = Path(folder) / "manifest.json"

@@ -293,6 +293,8 @@ class FusedInterDiT:
         tokens = {"p": m.window_proj["p"](x_t["p"]), "a": m.window_proj["a"](x_t["a"]), "e": self._window_edges(x_t["e"], cond)}
         h = torch.stack([sum(tokens[k] for k in g) for g in m.groups])  # (S, B, 2, m, d)
         h = h + m.window_pos[:, None, None]
+        if cues.role is not None:  # (2B, 1, d) -> (1, B, 2, 1, d)
+            h = h + cues.role.view(1, -1, 2, 1, cfg.width)
         for f, mod, kv in zip(self.blocks, cond["blocks"], cues.per_block):
             h = self._block(f, h, mod, kv)
         d = cfg.width

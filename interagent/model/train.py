@@ -210,7 +210,10 @@ class InterDiTTrainer:
         normalisers, which the weights were fitted to: new data is normalised as the old was."""
         tensors, meta = load(path)
         check_warm_start(meta, self.model_cfg, path)
-        self.model.load_state_dict(weights_of(tensors))
+        weights = weights_of(tensors)
+        if self.model.role_pos is not None and "role_pos" not in weights:  # a model without roles: they start at zero
+            weights["role_pos"] = torch.zeros_like(self.model.role_pos)
+        self.model.load_state_dict(weights)
         if self.ema is not None:
             self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
         self.sampler.norm = normalizers_of(tensors)
@@ -218,15 +221,16 @@ class InterDiTTrainer:
 
 def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = None, run: str | None = None, action: str | None = None,
                  lr: float | None = None, warmup: int | None = None, init: str | None = None, hold_weight: float | None = None,
-                 **settings) -> InterDiTTrainer:  # fmt: skip
+                 roles: bool = False, **settings) -> InterDiTTrainer:  # fmt: skip
     """A trainer of the named variant (at size `base`, cpu or paper) on the pooled rollout
     folders (default: data/rollouts/v2), in the folder `run` (default: runs/dit_<variant>).
     An existing run is resumed with its own model config, and `lr`, `warmup`, `init` and
     `hold_weight` left None take its own values; a new run warm-started from `init` takes that
-    checkpoint's model config. `settings` are the other TrainConfig fields (batch, iterations,
+    checkpoint's model config; `roles` gives a new run the agents' role embedding
+    (config.agent_roles; a warm start without one begins with it at zero). `settings` are the other TrainConfig fields (batch, iterations,
     seed, history_noise, snapshot_every, action_weight)."""
     from interagent import paths
-    from interagent.model.data import Rollouts, WindowSampler, collection_info
+    from interagent.model.data import Rollouts, WindowSampler, actor_first, collection_info
     from interagent.model.text import make_text_encoder
 
     folders = rollouts or [str(paths.rollouts_dir())]
@@ -237,6 +241,12 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     run_dir = Path(run or f"runs/dit_{variant}")
     given = {"model": variant, "lr": lr, "warmup": warmup, "init": init, "hold_weight": hold_weight}
     model_cfg, own = run_settings(run_dir, model_cfg, given, asdict(TrainConfig()))
+    if roles and not (run_dir / "last.safetensors").is_file():  # a new run; a resumed one keeps its own
+        model_cfg = replace(model_cfg, agent_roles=True)
+    if model_cfg.agent_roles:  # the actor in slot 0, as the role embedding reads it
+        from interagent.motion.library import MotionLibrary
+
+        data = actor_first(data, MotionLibrary.open_default())
     encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
     table = dict(zip(data.texts, encoder.encode(data.texts)))
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
