@@ -116,7 +116,7 @@ def optimizer_tensors(opt: torch.optim.Optimizer, prefix: str = "opt.") -> dict[
 def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], prefix: str = "opt.") -> None:
     """Inverse of `optimizer_tensors`."""
     state = opt.state_dict()
-    for i in state["param_groups"][0]["params"]:
+    for i in (i for group in state["param_groups"] for i in group["params"]):
         keys = [k for k in tensors if k.startswith(f"{prefix}{i}.")]
         if keys:
             state["state"][i] = {k[len(f"{prefix}{i}.") :]: tensors[k] for k in keys}

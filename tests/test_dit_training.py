@@ -527,4 +527,12 @@ def test_the_actor_goes_to_slot_0_and_a_model_without_roles_starts_them_at_zero(
             torch.testing.assert_close(warm.model(x0, t, text, hist)[k], v)
     warm.model.train()
     warm.run(log=lambda *_: None)
-    assert warm.model.role_pos.abs().sum() > 0  # learnt
+    assert warm.model.role_pos.abs().sum() > 0  # learnt, at its own rate
+    from interagent.model.train import ROLE_LR_SCALE
+
+    rest, roles = warm.opt.param_groups
+    assert roles["params"][0] is warm.model.role_pos and roles["lr"] == pytest.approx(ROLE_LR_SCALE * rest["lr"]) and rest["lr"] > 0
+    again = InterDiTTrainer(_sampler(tmp_path / "a", cfg), replace(init, iterations=3), tmp_path / "run_b", model_cfg=replace(cfg, agent_roles=True))
+    assert again.step == 2 and again.model_cfg.agent_roles
+    torch.testing.assert_close(again.model.role_pos, warm.model.role_pos)
+    torch.testing.assert_close(again.opt.state[again.model.role_pos]["exp_avg"], warm.opt.state[warm.model.role_pos]["exp_avg"])

@@ -103,6 +103,22 @@ def batch_loss(model, sched, x0, hist, text, t, noise, action_weight: float = 1.
     return sum(weights[k] * v for k, v in per.items()) / sum(weights.values()), per
 
 
+ROLE_LR_SCALE = 20.0
+"""The role embedding's learning rate over the rest's (config.agent_roles). It starts at zero in
+a model that does not yet read it: at the common rate (1e-4) it was still a hundredth of the
+window's positional embeddings (norm 0.01 against 0.8) after 1000 steps, and the two agents of
+a kick prompt moved alike."""
+
+
+def param_groups(model) -> list[dict]:
+    """The optimiser's parameter groups: the role embedding, where there is one, in a group of
+    its own at ROLE_LR_SCALE times the rate and without weight decay; the rest together."""
+    if getattr(model, "role_pos", None) is None:
+        return [{"params": list(model.parameters())}]
+    rest = [p for p in model.parameters() if p is not model.role_pos]
+    return [{"params": rest}, {"params": [model.role_pos], "lr_scale": ROLE_LR_SCALE, "weight_decay": 0.0}]
+
+
 class InterDiTTrainer:
     def __init__(self, sampler, cfg: TrainConfig, run_dir: str | Path, data_info: dict | None = None, model_cfg: InterDiTConfig | None = None):
         self.cfg, self.run_dir, self.sampler = cfg, Path(run_dir), sampler
@@ -111,7 +127,7 @@ class InterDiTTrainer:
         self.model = InterDiT(self.model_cfg)
         self.rank, self.world = _rank_world()
         self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.world > 1 else None
-        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
+        self.opt = torch.optim.AdamW(param_groups(self.model), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
         self.sched = CosineSchedule(self.model_cfg.train_timesteps)
         self.step, self.data_info, self.history = 0, data_info or {}, []
         self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()} if cfg.ema else None
@@ -127,7 +143,7 @@ class InterDiTTrainer:
             x0, hist, noise = ({k: v[rows] for k, v in d.items()} for d in (x0, hist, noise))
             text, t = text[rows], t[rows]
         for group in self.opt.param_groups:
-            group["lr"] = lr_at(self.step, self.cfg)
+            group["lr"] = lr_at(self.step, self.cfg) * group.get("lr_scale", 1.0)
         loss, per = batch_loss(self.ddp or self.model, self.sched, x0, hist, text, t, noise, self.cfg.action_weight)
         self.opt.zero_grad()
         loss.backward()
