@@ -94,16 +94,18 @@ def test_the_block_layout_is_not_folded():
         FusedInterDiT(model)
 
 
-@pytest.mark.parametrize("frame", [0, 31, 32, 299, 400])
-def test_one_sample_at_a_whole_clock_frame_takes_its_condition_from_the_clock_chunk(frame):
+@pytest.mark.parametrize("frame,roles", [(0, False), (31, False), (32, False), (299, False), (400, False), (33, True)])
+def test_one_sample_at_a_whole_clock_frame_takes_its_condition_from_the_clock_chunk(frame, roles):
     """One sample (and its guided pair) whose prompt clock is a whole control frame reads its
     modulations from the chunk of frames computed in one product (chunk edges, the clamp at
     clock_s): the same window as the model's; a clock between frames is computed directly."""
-    model = _model("fig3")  # dense IG attention: no top-k ties between the two roundings
+    model = _model("fig3", agent_roles=roles)  # dense IG attention: no top-k ties between the two roundings
     net = FusedInterDiT(model)
     hist, text, noise = _inputs(model.cfg)
     hist, text, noise = ({k: v[:1] for k, v in hist.items()}, text[:1], {k: v[:1] for k, v in noise.items()})
     hist["clock"] = torch.tensor([frame / 30.0])
+    if roles:
+        hist["actor"] = torch.tensor([1])  # agent 1 acts
     shapes = window_shapes(model.cfg)
     for guidance in (1.0, 3.0):
         with torch.inference_mode():

@@ -119,7 +119,7 @@ class InterDiTConfig:
     this model runs with unless told otherwise (plan_tracking.execution_weights), chosen per
     model on the val texts as the sampling settings are."""
     agent_roles: bool = False
-    """Beyond the paper: a learned embedding per role added to every window token of an agent,
+    """Beyond the paper: a learned embedding per role added to an agent's condition c,
     role 0 for the agent who acts (in training the more active agent of the clip, moved to
     slot 0 by `data.actor_first`), role 1 for its partner; `hist["actor"]` (B,) says which slot
     acts (default 0). Without it the weight-sharing agents are exchangeable: from the

@@ -190,39 +190,47 @@ class FusedInterDiT:
         if text_key not in self._cond:
             self._cond[text_key] = m.text_embed(text)
         text_e, t_e = self._cond[text_key], self._t_embed[step]
+        role = cues.role  # (B, 2, d) or None: then both agents share one condition (A = 1 below)
         if cues.frames is not None and text.shape[0] <= 2:  # one sample (its guided pair): the products of its clock's chunk
-            c, mods = (torch.stack(x) for x in zip(*(self._chunk_row(text[i], text_e[i], step, t_e[0], int(f)) for i, f in enumerate(cues.frames))))
+            rows = [self._chunk_row(text[i], text_e[i], step, t_e[0], int(f), None if role is None else role[i]) for i, f in enumerate(cues.frames)]
+            c, mods = (torch.stack(x) for x in zip(*rows))  # (B, A, d), (B, A, total)
         else:
             c = text_e + t_e  # (B, d)
             if cues.clock is not None:
                 c = c + cues.clock
-            mods = torch.addmm(self.mod_b, F.silu(c), self.mod_w)  # (B, total)
-        b = c.shape[0]
+            c = c[:, None] if role is None else c[:, None] + role  # (B, A, d)
+            mods = torch.addmm(self.mod_b, F.silu(c).flatten(0, 1), self.mod_w).view(*c.shape[:2], -1)  # (B, A, total)
+        b, agents = c.shape[:2]
         per_block = S * 9 * d
         got = {"blocks": [], "c": c}
         for i in range(len(self.blocks)):
-            # (9, S, B, 1, 1, d): shift, 1 + scale, gate of fusion, context and feed-forward
-            x = mods[:, i * per_block : (i + 1) * per_block].view(b, S, 9, d).permute(2, 1, 0, 3)
-            got["blocks"].append(x.contiguous().view(9, S, b, 1, 1, d))
-        x = mods[:, len(self.blocks) * per_block :].view(b, S, 2, d).permute(2, 1, 0, 3)
-        got["final"] = x.contiguous().view(2, S, b, 1, 1, d)
-        if self.sig is not None:
-            got["sig_q"] = (self.sig["qk_q"][None] + (c @ self.sig["qk_w"])[:, None]).view(b, 1, -1, self.sig["module"].heads, 4).transpose(2, 3)
+            # (9, S, B, A, 1, d): shift, 1 + scale, gate of fusion, context and feed-forward
+            x = mods[..., i * per_block : (i + 1) * per_block].view(b, agents, S, 9, d).permute(3, 2, 0, 1, 4)
+            got["blocks"].append(x.contiguous().view(9, S, b, agents, 1, d))
+        x = mods[..., len(self.blocks) * per_block :].view(b, agents, S, 2, d).permute(3, 2, 0, 1, 4)
+        got["final"] = x.contiguous().view(2, S, b, agents, 1, d)
+        if self.sig is not None:  # (B, A, H, Lq, 4)
+            q = self.sig["qk_q"][None, None] + (c @ self.sig["qk_w"])[:, :, None]
+            got["sig_q"] = q.view(b, agents, -1, self.sig["module"].heads, 4).transpose(2, 3)
         self._cond[key] = got
         return got
 
-    def _chunk_row(self, text: torch.Tensor, text_e: torch.Tensor, step: int, t_e: torch.Tensor, frame: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """(c (d,), its modulations (total,)) of one text at one timestep and clock frame. The
+    def _chunk_row(self, text: torch.Tensor, text_e: torch.Tensor, step: int, t_e: torch.Tensor, frame: int,
+                   role: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+        """(c (A, d), its modulations (A, total)) of one text at one timestep and clock frame,
+        for both agents' roles (2, d) where the model has them (A = 2), else shared (A = 1). The
         modulations are one (d, total) product whose weights, several megabytes, cost more to
         read than the arithmetic of one row: so they come in chunks of CLOCK_CHUNK frames of the
         prompt's clock, one product per chunk, kept for the samplings of the frames after."""
         lo = frame - frame % CLOCK_CHUNK
-        key = (text.numpy().tobytes(), step, lo)
+        key = (text.numpy().tobytes(), step, lo, None if role is None else role.numpy().tobytes())
         got = self._chunks.get(key)
         if got is None:
             seconds = (torch.arange(lo, lo + CLOCK_CHUNK, dtype=torch.float64) / C.CONTROL_HZ).float()  # as a history's clock holds them
-            c = text_e + t_e + self.model.clock_condition({"clock": seconds})  # (chunk, d)
-            got = (c, torch.addmm(self.mod_b, F.silu(c), self.mod_w))
+            c = (text_e + t_e + self.model.clock_condition({"clock": seconds}))[:, None]  # (chunk, 1, d)
+            if role is not None:
+                c = c + role  # (chunk, 2, d)
+            got = (c, torch.addmm(self.mod_b, F.silu(c).flatten(0, 1), self.mod_w).view(*c.shape[:2], -1))
             self._chunks[key] = got
             while len(self._chunks) > MAX_CHUNKS:
                 self._chunks.pop(next(iter(self._chunks)))
@@ -293,8 +301,6 @@ class FusedInterDiT:
         tokens = {"p": m.window_proj["p"](x_t["p"]), "a": m.window_proj["a"](x_t["a"]), "e": self._window_edges(x_t["e"], cond)}
         h = torch.stack([sum(tokens[k] for k in g) for g in m.groups])  # (S, B, 2, m, d)
         h = h + m.window_pos[:, None, None]
-        if cues.role is not None:  # (2B, 1, d) -> (1, B, 2, 1, d)
-            h = h + cues.role.view(1, -1, 2, 1, cfg.width)
         for f, mod, kv in zip(self.blocks, cond["blocks"], cues.per_block):
             h = self._block(f, h, mod, kv)
         d = cfg.width

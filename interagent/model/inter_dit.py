@@ -218,7 +218,7 @@ class FinalLayer(nn.Module):
 class HistoryCues:
     """Per block, the keys and values of the history cues, [[(2, 2B, heads, L, d_h)] x 2], and
     the prompt clock's part of the condition, (B, d) or None (config.clock_s 0), and each agent's
-    role embedding, (2B, 1, d) or None (config.agent_roles off). `frames` (B,),
+    role embedding, (B, 2, d) or None (config.agent_roles off). `frames` (B,),
     where the fast path sets it, is the prompt's clock in whole control frames (clamped at
     clock_s), by which it looks up the condition's products (model/fused.py)."""
 
@@ -251,7 +251,7 @@ class InterDiT(nn.Module):
         block_graph = cfg.sig_layout == "block" and cfg.extero in ("fig", "sig")
         self.hist_extero = None if block_graph else ExteroEmbedder(cfg, cfg.history_tokens)
         self.window_pos = nn.Parameter(torch.zeros(len(self.groups), cfg.horizon, d))
-        self.role_pos = nn.Parameter(torch.zeros(2, d)) if cfg.agent_roles else None  # zeros: a warm start begins as the model without roles
+        self.role_pos = nn.Parameter(torch.zeros(2, d)) if cfg.agent_roles else None  # in c; zeros: a warm start begins as the model without roles
         self.hist_pos = nn.Parameter(torch.zeros(2, cfg.history_tokens, d))
         self.blocks = nn.ModuleList(MultiStreamBlock(cfg, len(self.groups)) for _ in range(cfg.depth))
         self.final = nn.ModuleList(FinalLayer(d, sum(dims[k] for k in g)) for g in self.groups)
@@ -312,15 +312,14 @@ class InterDiT(nn.Module):
         return HistoryCues([block.history_keys_values(ctx) for block in self.blocks], self.clock_condition(hist), role=self.role_condition(hist))
 
     def role_condition(self, hist: dict) -> torch.Tensor | None:
-        """Each agent's role embedding (2B, 1, d), agent-major inside each sample: role 0 for the
-        slot `hist["actor"]` (B,) names (default 0: agent 0 acts), role 1 for the other."""
+        """Each agent's role embedding (B, 2, d), added to its condition c: role 0 for the slot
+        `hist["actor"]` (B,) names (default 0: agent 0 acts), role 1 for the other."""
         if self.role_pos is None:
             return None
         b = hist["p"].shape[0]
         actor = hist.get("actor")
         actor = torch.zeros(b, dtype=torch.long) if actor is None else torch.as_tensor(actor).long().view(b)
-        role = (torch.arange(2)[None] != actor[:, None]).long()  # (B, 2): 0 for the actor
-        return self.role_pos[role.reshape(-1)][:, None]
+        return self.role_pos[(torch.arange(2)[None] != actor[:, None]).long()]  # role 0 for the actor
 
     def clock_condition(self, hist: dict) -> torch.Tensor | None:
         """The prompt clock's part of c: `hist["clock"]` (B,), the seconds since the prompt
@@ -342,11 +341,11 @@ class InterDiT(nn.Module):
         if cues.clock is not None:
             c = c + cues.clock
         c = c.repeat_interleave(2, dim=0)  # (2B, d), agent-major inside each sample
+        if cues.role is not None:
+            c = c + cues.role.reshape(2 * b, -1)
         tokens = {"p": self.window_proj["p"](flat(x_t["p"])), "a": self.window_proj["a"](flat(x_t["a"])),
                   "e": self.window_extero(flat(x_t["e"]), c)}  # fmt: skip
         h = [sum(tokens[k] for k in g) + self.window_pos[i] for i, g in enumerate(self.groups)]
-        if cues.role is not None:
-            h = [x + cues.role for x in h]
         for block, kv in zip(self.blocks, cues.per_block):
             other = [x.view(b, 2, *x.shape[1:]).flip(1).reshape(x.shape) for x in h] if self.cfg.mutual else []
             h = block(h, c, kv, other)
