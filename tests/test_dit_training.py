@@ -331,6 +331,23 @@ def test_the_hold_weight_makes_the_interaction_dominate(tmp_path):
         WindowSampler(data, cfg, table, hold_weight=1.5)
 
 
+def test_the_start_weight_draws_a_clips_first_second_more_often(tmp_path):
+    from interagent.model.data import START_S
+
+    cfg = replace(named_config("fig3"), **TINY)
+    data = Rollouts.load(_rollouts(tmp_path / "roll", n=2, frames=100))  # anchors 0..95, no hold
+    first = int(START_S * 30)
+    table = {t: torch.zeros(cfg.text_dim) for t in data.texts}
+    even, weighted = WindowSampler(data, cfg, table), WindowSampler(data, cfg, table, start_weight=4.0)
+    rng = np.random.default_rng(0)
+    n_even, n = (s.anchors(np.zeros(40000, np.int64), rng) for s in (even, weighted))
+    assert (n_even < first).mean() == pytest.approx(first / 96, abs=0.01)
+    assert (n < first).mean() == pytest.approx(4 * first / (4 * first + 96 - first), abs=0.01)
+    assert n.min() >= 0 and n.max() <= 95 and (n >= first).any()
+    with pytest.raises(ValueError, match="start weight"):
+        WindowSampler(data, cfg, table, start_weight=0.5)
+
+
 def test_closed_loop_windows_are_anchored_where_the_tracker_acted(tmp_path):
     from interagent.tracking.collect import write_shard
 

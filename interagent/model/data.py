@@ -131,6 +131,12 @@ def collection_info(folder: str | Path) -> dict | None:
     return {k: m.get(k) for k in ("tracker_hash", "config", "motions", "rollouts", "frames")}
 
 
+START_S = 1.0
+"""Seconds at a clip's start that `WindowSampler`'s start weight weighs: there the pair stands as
+it does in the closed loop's first sampling, and whether, who and how the interaction begins
+comes from the text and the roles alone; later windows' history already shows it."""
+
+
 class WindowSampler:
     """Draws normalised training batches; `fit_normalizers` makes the statistics once.
 
@@ -141,10 +147,12 @@ class WindowSampler:
     the tracker executed are drawn; their history may hold the states Inter-DiT drove into."""
 
     def __init__(self, data: Rollouts, cfg: InterDiTConfig, text_table: dict[str, torch.Tensor], normalizers: dict | None = None,
-                 hold_weight: float = 1.0):  # fmt: skip
+                 hold_weight: float = 1.0, start_weight: float = 1.0):  # fmt: skip
         if not 0.0 <= hold_weight <= 1.0:
             raise ValueError(f"the hold weight must be in [0, 1], got {hold_weight}")
-        self.data, self.cfg, self.text_table, self.hold_weight = data, cfg, text_table, hold_weight
+        if not 1.0 <= start_weight <= 100.0:
+            raise ValueError(f"the start weight must be in [1, 100], got {start_weight}")
+        self.data, self.cfg, self.text_table, self.hold_weight, self.start_weight = data, cfg, text_table, hold_weight, start_weight
         self.offsets = np.array(cfg.history_offsets())
         lengths = np.diff(data.offsets)
         valid = lengths > cfg.horizon
@@ -155,8 +163,10 @@ class WindowSampler:
         ends = np.array([data.meta[r].get("hold_from_frame") or lengths[r] for r in self.rollouts])
         self.clip_anchors = np.clip(ends, 1, anchors)  # anchors before the hold
         self.hold_anchors = anchors - self.clip_anchors
-        mass = self.clip_anchors + hold_weight * self.hold_anchors
-        self.p_clip = self.clip_anchors / mass
+        self.start_anchors = np.minimum(self.clip_anchors, int(round(START_S * C.CONTROL_HZ)))  # the clip's first second
+        mass = self.clip_anchors + (start_weight - 1.0) * self.start_anchors + hold_weight * self.hold_anchors
+        self.p_clip = (self.clip_anchors + (start_weight - 1.0) * self.start_anchors) / mass
+        self.p_start = start_weight * self.start_anchors / mass
         self.weights = mass / mass.sum()
         self.norm = normalizers or self.fit_normalizers()
 
@@ -172,11 +182,17 @@ class WindowSampler:
 
     def anchors(self, idx: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Anchor frames for rollouts self.rollouts[idx]: in the clip with probability p_clip,
-        uniform within the part drawn."""
+        uniform within the part drawn; with a start weight w > 1, the clip's first START_S
+        seconds weigh w times the rest of it (probability p_start)."""
         u = rng.random(len(idx))
-        in_clip = rng.random(len(idx)) < self.p_clip[idx]
+        pick = rng.random(len(idx))
         clip, held = self.clip_anchors[idx], self.hold_anchors[idx]
-        return np.where(in_clip, u * clip, clip + u * held).astype(np.int64)
+        if self.start_weight == 1.0:  # the draws of runs before the start weight
+            return np.where(pick < self.p_clip[idx], u * clip, clip + u * held).astype(np.int64)
+        start = self.start_anchors[idx]
+        p_start, p_clip = self.p_start[idx], self.p_clip[idx]
+        rest = start + u * (clip - start)
+        return np.where(pick < p_start, u * start, np.where(pick < p_clip, rest, clip + u * held)).astype(np.int64)
 
     def fit_normalizers(self, frames: int = 4096, seed: int = 0) -> dict[str, Normalizer]:
         rng = np.random.default_rng(seed)
@@ -199,7 +215,7 @@ class WindowSampler:
     def batch(self, size: int, rng: np.random.Generator) -> tuple[dict, dict, torch.Tensor, list[str]]:
         """-> (window x0, history, text embeddings (B, text_dim), texts)."""
         d, m = self.data, self.cfg.horizon
-        if self.hold_weight == 1.0 and d.driver is None:  # every frame alike (the draws of runs before the hold weight)
+        if self.hold_weight == 1.0 and self.start_weight == 1.0 and d.driver is None:  # every frame alike (the draws of runs before the hold weight)
             r = rng.choice(self.rollouts, size=size, p=self.weights)
             start, length = d.offsets[r], np.diff(d.offsets)[r]
             n = (rng.random(size) * (length - m)).astype(np.int64)  # current frame: 0 .. length - m - 1

@@ -63,6 +63,8 @@ class TrainConfig:
     a little off the data, as closed-loop drift produces (0: off, the paper's setting)."""
     hold_weight: float = 1.0
     """Weight of anchor frames in a rollout's hold against the clip's (data.WindowSampler)."""
+    start_weight: float = 1.0
+    """Weight of anchor frames in a clip's first second against the rest of it (data.START_S)."""
     seed: int = 0
     init: str = ""
     """The Inter-DiT checkpoint a new run started from (its weights and normalisers; a fresh
@@ -237,11 +239,11 @@ class InterDiTTrainer:
 
 def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = None, run: str | None = None, action: str | None = None,
                  lr: float | None = None, warmup: int | None = None, init: str | None = None, hold_weight: float | None = None,
-                 roles: bool = False, **settings) -> InterDiTTrainer:  # fmt: skip
+                 start_weight: float | None = None, roles: bool = False, **settings) -> InterDiTTrainer:  # fmt: skip
     """A trainer of the named variant (at size `base`, cpu or paper) on the pooled rollout
     folders (default: data/rollouts/v2), in the folder `run` (default: runs/dit_<variant>).
     An existing run is resumed with its own model config, and `lr`, `warmup`, `init` and
-    `hold_weight` left None take its own values; a new run warm-started from `init` takes that
+    `hold_weight` and `start_weight` left None take its own values; a new run warm-started from `init` takes that
     checkpoint's model config; `roles` gives a new run the agents' role embedding
     (config.agent_roles; a warm start without one begins with it at zero). `settings` are the other TrainConfig fields (batch, iterations,
     seed, history_noise, snapshot_every, action_weight)."""
@@ -255,7 +257,7 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     if action:
         model_cfg = replace(model_cfg, action=action)
     run_dir = Path(run or f"runs/dit_{variant}")
-    given = {"model": variant, "lr": lr, "warmup": warmup, "init": init, "hold_weight": hold_weight}
+    given = {"model": variant, "lr": lr, "warmup": warmup, "init": init, "hold_weight": hold_weight, "start_weight": start_weight}
     model_cfg, own = run_settings(run_dir, model_cfg, given, asdict(TrainConfig()))
     if roles and not (run_dir / "last.safetensors").is_file():  # a new run; a resumed one keeps its own
         model_cfg = replace(model_cfg, agent_roles=True)
@@ -266,8 +268,8 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
     table = dict(zip(data.texts, encoder.encode(data.texts)))
     model_cfg = replace(model_cfg, text_dim=encoder.dim)
-    sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"])
     cfg = TrainConfig(**settings, **dict(own, init=str(own["init"])))
+    sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"], start_weight=cfg.start_weight)
     shown = [paths.shown(f) for f in folders]
     data_info = {"rollouts": shown[0] if len(shown) == 1 else shown, "rollouts_count": len(data.meta), "hold_share": round(sampler.hold_share(), 3),
                  "collection": collection_info(folders[0]) if len(folders) == 1 else [collection_info(f) for f in folders]}  # fmt: skip
