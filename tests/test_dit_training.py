@@ -515,7 +515,7 @@ def test_export_averages_a_model_with_its_fine_tune_and_refuses_other_models(tmp
     assert "needs checkpoints to average with" in capsys.readouterr().err
 
 
-def test_the_actor_goes_to_slot_0_and_a_model_without_roles_starts_them_at_zero(tmp_path):
+def test_the_actor_goes_to_slot_0_and_a_model_without_roles_takes_them_on(tmp_path):
     cfg = replace(named_config("sig3"), **TINY)
     data = Rollouts.load(_rollouts(tmp_path / "a", n=3))
     r = 1  # agent 1 of rollout 1 moves most: its joints travel five times as far
@@ -530,21 +530,21 @@ def test_the_actor_goes_to_slot_0_and_a_model_without_roles_starts_them_at_zero(
     for other in (0, 2):
         a, b = data.offsets[other], data.offsets[other + 1]
         np.testing.assert_array_equal(canon.qpos[a:b], before[a:b, ::-1] if canon.meta[other]["actor"] else before[a:b])
-    # A run with roles warm-started from a model without them begins as that model.
+    # A run with roles warm-started from a model without them keeps its weights; the roles start opposite.
+    from interagent.model.inter_dit import ROLE_NORM, initial_roles
+
     first = InterDiTTrainer(_sampler(tmp_path / "a", cfg), TrainConfig(batch=4, iterations=2, warmup=1, lr=1e-2), tmp_path / "run_a", model_cfg=cfg)
     first.run(log=lambda *_: None)
     init = TrainConfig(batch=4, iterations=2, warmup=1, init=str(tmp_path / "run_a" / "last.safetensors"))
     warm = InterDiTTrainer(_sampler(tmp_path / "a", cfg), init, tmp_path / "run_b", model_cfg=replace(cfg, agent_roles=True))
-    assert torch.equal(warm.model.role_pos, torch.zeros(2, cfg.width))
-    x0, hist, text, _ = warm.sampler.batch(2, np.random.default_rng(0))
-    t = torch.tensor([10, 900])
-    first.model.eval(), warm.model.eval()
-    with torch.no_grad():
-        for k, v in first.model(x0, t, text, hist).items():
-            torch.testing.assert_close(warm.model(x0, t, text, hist)[k], v)
-    warm.model.train()
+    roles = initial_roles(cfg.width)
+    assert torch.equal(warm.model.role_pos.detach(), roles) and torch.allclose(roles[0], -roles[1])
+    assert float(roles[0].norm()) == pytest.approx(ROLE_NORM)
+    for k, v in first.model.state_dict().items():
+        torch.testing.assert_close(warm.model.state_dict()[k], v, msg=k)
+    before = warm.model.role_pos.detach().clone()
     warm.run(log=lambda *_: None)
-    assert warm.model.role_pos.abs().sum() > 0  # learnt, at its own rate
+    assert not torch.equal(warm.model.role_pos.detach(), before)  # learnt, at its own rate
     from interagent.model.train import ROLE_LR_SCALE
 
     rest, roles = warm.opt.param_groups

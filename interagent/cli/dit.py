@@ -249,7 +249,7 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
                     "first samplings start the interaction (default 1: all alike; a resumed run keeps its own)")
     sp.add_argument("--roles", action="store_true",
                     help="a new run learns the agents' roles: agent 0 is the one who acts (the data's more active agent), agent 1 its partner "
-                    "(warm-started from a model without them, they begin at zero)")
+                    "(warm-started from a model without them, the rest of its weights are kept)")
     sp.add_argument("--init", default=None, help="start a new run from a trained Inter-DiT (its weights and normalisers), e.g. checkpoints/inter_dit_sig3.safetensors")
     sp.add_argument("--lr", type=flags.finite_float(0.0, 1.0, above=True), default=None, help="peak learning rate (default 1e-4; a resumed run keeps its own)")
     sp.add_argument("--warmup", type=flags.whole(0), default=None, help="warm-up steps (default 500; a resumed run keeps its own)")

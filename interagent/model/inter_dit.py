@@ -233,6 +233,21 @@ class HistoryCues:
                            cat(self.role))  # fmt: skip
 
 
+ROLE_NORM = 8.0
+"""Norm of each role's initial embedding (about a sixth of the condition c's, whose text part
+is near 27 in the shipped model). Started at zero, the embedding stayed under 2 % of c through
+a thousand fine-tuning steps even at twenty times the learning rate: past a clip's first
+frames the history already shows who acts, so the two roles' gradients mostly cancel."""
+
+
+def initial_roles(d: int) -> torch.Tensor:
+    """The two roles' starting embeddings (2, d): one direction, opposite signs, ROLE_NORM long
+    (a fixed direction: the same for every run of this width)."""
+    u = torch.randn(d, generator=torch.Generator().manual_seed(d))
+    u = ROLE_NORM * u / u.norm()
+    return torch.stack([u, -u])
+
+
 class InterDiT(nn.Module):
     def __init__(self, cfg: InterDiTConfig):
         super().__init__()
@@ -251,7 +266,7 @@ class InterDiT(nn.Module):
         block_graph = cfg.sig_layout == "block" and cfg.extero in ("fig", "sig")
         self.hist_extero = None if block_graph else ExteroEmbedder(cfg, cfg.history_tokens)
         self.window_pos = nn.Parameter(torch.zeros(len(self.groups), cfg.horizon, d))
-        self.role_pos = nn.Parameter(torch.zeros(2, d)) if cfg.agent_roles else None  # in c; zeros: a warm start begins as the model without roles
+        self.role_pos = nn.Parameter(initial_roles(d)) if cfg.agent_roles else None  # added to each agent's c
         self.hist_pos = nn.Parameter(torch.zeros(2, cfg.history_tokens, d))
         self.blocks = nn.ModuleList(MultiStreamBlock(cfg, len(self.groups)) for _ in range(cfg.depth))
         self.final = nn.ModuleList(FinalLayer(d, sum(dims[k] for k in g)) for g in self.groups)

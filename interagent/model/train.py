@@ -229,8 +229,8 @@ class InterDiTTrainer:
         tensors, meta = load(path)
         check_warm_start(meta, self.model_cfg, path)
         weights = weights_of(tensors)
-        if self.model.role_pos is not None and "role_pos" not in weights:  # a model without roles: they start at zero
-            weights["role_pos"] = torch.zeros_like(self.model.role_pos)
+        if self.model.role_pos is not None and "role_pos" not in weights:  # a model without roles: they start as initialised
+            weights["role_pos"] = self.model.role_pos.detach().clone()
         self.model.load_state_dict(weights)
         if self.ema is not None:
             self.ema = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
@@ -245,7 +245,7 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     An existing run is resumed with its own model config, and `lr`, `warmup`, `init` and
     `hold_weight` and `start_weight` left None take its own values; a new run warm-started from `init` takes that
     checkpoint's model config; `roles` gives a new run the agents' role embedding
-    (config.agent_roles; a warm start without one begins with it at zero). `settings` are the other TrainConfig fields (batch, iterations,
+    (config.agent_roles; a warm start from a model without it begins with `initial_roles`). `settings` are the other TrainConfig fields (batch, iterations,
     seed, history_noise, snapshot_every, action_weight)."""
     from interagent import paths
     from interagent.model.data import Rollouts, WindowSampler, actor_first, collection_info
