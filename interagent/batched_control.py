@@ -127,7 +127,7 @@ class Planner:
         for i, seed, pin in zip(ids, seeds, pins or [None] * len(ids)):
             self.generators[i].manual_seed(int(seed))
             self.pins[i] = pin
-            self.actors[i] = actor_slot(pin) if self.cfg.agent_roles else 0
+            self.actors[i] = actor_slot(pin, self.cfg)
         self.plan_pos[ids] = self.execute
         self.frames[ids] = 0
         self.holding[ids] = False

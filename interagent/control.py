@@ -231,7 +231,7 @@ class Controller:
         if agent not in (0, 1) or clip is None:
             raise ValueError("pin needs agent 0 or 1 and a clip")
         self.pinned = (agent, clip, clip_qvel(clip))
-        self.actor = actor_slot(self.pinned) if self.cfg.agent_roles else 0
+        self.actor = actor_slot(self.pinned, self.cfg)
         self._apply_pin(self.step_count)
 
     # ---- the loop --------------------------------------------------------------------------
@@ -533,13 +533,14 @@ def window_of_features(features: dict[str, torch.Tensor], cfg, clock=0.0, actor=
     return hist
 
 
-def actor_slot(pin) -> int:
-    """Which agent acts in an episode (config.agent_roles): agent 0, unless an agent is pinned
-    to a clip (`pin` = (agent, clip, ...)); then the clip's own actor (`data.actor_of`), whether
-    that is the replayed agent (the free one reacts as its partner) or the free one."""
+def actor_slot(pin, cfg) -> int:
+    """Which agent acts in an episode of a model with roles (config.agent_roles; 0 for one
+    without): agent 0, unless an agent is pinned to a clip (`pin` = (agent, clip, ...)); then
+    the clip's own actor (`data.actor_of`), whether that is the replayed agent (the free one
+    reacts as its partner) or the free one."""
     from interagent.model.data import actor_of
 
-    return 0 if pin is None else actor_of(pin[1].qpos())
+    return actor_of(pin[1].qpos()) if cfg.agent_roles and pin is not None else 0
 
 
 class HistoryFrame(tuple):
@@ -648,10 +649,10 @@ def teacher_forced_error(controller: Controller, data, rollouts: list[int], ever
         if texts == "empty":
             controller.text = torch.zeros_like(controller.text)
         end = data.meta[r].get("hold_from_frame") or (b - a)
-        if controller.cfg.agent_roles:  # the rollout's own actor, as training reads it (data.actor_first)
-            from interagent.model.data import actor_of
+        if controller.cfg.agent_roles:  # the rollout's own actor (its frames say who acts)
+            from interagent.model.data import own_actor
 
-            controller.actor = actor_of(qpos[: max(end, 2)])
+            controller.actor = own_actor(qpos, data.meta[r])
         for n in range(0, b - a - 1, every):
             controller.history = deque([HistoryFrame((qpos[0], qvel[0]))] * controller.cfg.history, maxlen=controller.cfg.history)
             controller.history.extend(HistoryFrame(f) for f in zip(qpos[: n + 1], qvel[: n + 1]))
@@ -660,6 +661,7 @@ def teacher_forced_error(controller: Controller, data, rollouts: list[int], ever
             errors.append(float(np.sqrt(np.mean((controller.plan[0] - target[n]) ** 2))))
             hold.append(float(np.sqrt(np.mean((qpos[n, :, 7:] - target[n]) ** 2))))
             during.append(n < end)
+    controller.actor = actor_slot(controller.pinned, controller.cfg)
     controller.reset()
     e, h, d = np.array(errors), np.array(hold), np.array(during)
     ratio = lambda m: round(float(e[m].mean() / h[m].mean()), 3) if m.any() else None  # noqa: E731

@@ -90,22 +90,30 @@ def actor_of(qpos: np.ndarray) -> int:
     return int(np.argmax(travel))
 
 
+def own_actor(qpos: np.ndarray, info: dict) -> int:
+    """`actor_of` a rollout's own frames (T, 2, 35) before its hold (`hold_from_frame` of its
+    meta `info`), where no library clip says who acts."""
+    return actor_of(qpos[: max(info.get("hold_from_frame") or len(qpos), 2)])
+
+
 def actor_first(data: Rollouts, lib=None) -> Rollouts:
     """The rollouts with the agents swapped wherever agent 1 acts, so that slot 0 always
     holds the actor (config.agent_roles). The actor is the reference clip's (`actor_of` on the
     library clip `lib` holds under the rollout's clip_id, so that every rollout of a clip, the
-    closed-loop ones included, agrees), else the rollout's own frames before its hold. Each
-    rollout's meta records `actor`, the slot its actor had. The arrays are new; `data` is kept."""
+    closed-loop ones included, agrees), else the rollout's own frames before its hold
+    (`own_actor`). Each rollout's meta records `actor`, the slot its actor had. The arrays are
+    new; `data` is kept."""
     qpos, qvel, target = data.qpos.copy(), data.qvel.copy(), data.target.copy()
-    meta, cache = [], {}
+    meta, clip_actor = [], {}
     for r, info in enumerate(data.meta):
         lo, hi = data.offsets[r], data.offsets[r + 1]
         clip_id = info.get("clip_id")
-        if clip_id not in cache:
+        if clip_id not in clip_actor:
             clip = _clip_or_none(lib, clip_id)
-            end = lo + (info.get("hold_from_frame") or hi - lo)
-            cache[clip_id] = actor_of(clip.qpos() if clip is not None else data.qpos[lo : max(end, lo + 2)])
-        actor = cache[clip_id] if clip_id is not None else actor_of(data.qpos[lo:hi])
+            clip_actor[clip_id] = None if clip is None else actor_of(clip.qpos())
+        actor = clip_actor[clip_id]
+        if actor is None:
+            actor = own_actor(data.qpos[lo:hi], info)
         if actor == 1:
             for arr in (qpos, qvel, target):
                 arr[lo:hi] = arr[lo:hi, ::-1]

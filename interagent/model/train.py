@@ -106,10 +106,10 @@ def batch_loss(model, sched, x0, hist, text, t, noise, action_weight: float = 1.
 
 
 ROLE_LR_SCALE = 20.0
-"""The role embedding's learning rate over the rest's (config.agent_roles). It starts at zero in
-a model that does not yet read it: at the common rate (1e-4) it was still a hundredth of the
-window's positional embeddings (norm 0.01 against 0.8) after 1000 steps, and the two agents of
-a kick prompt moved alike."""
+"""The role embedding's learning rate over the rest's (config.agent_roles), so that it moves
+as fast as the model learns to read it: added to the window's tokens and started at zero, at
+the common rate (1e-4) it was still a hundredth of the positional embeddings (norm 0.01
+against 0.8) after 1000 steps, and the two agents of a kick prompt moved alike."""
 
 
 def param_groups(model) -> list[dict]:
