@@ -163,18 +163,19 @@ def bench_control(make_controller, make_batched, paths: tuple[str, ...] = ("refe
     for c in controllers.values():  # warm-up (and compiling, for the compiled path)
         run_episode(c, prompt, 0.2)
     keys = ("physics_s", "features_s", "sampling_s", "other_s", "wall_s")
-    totals = {p: dict.fromkeys(keys, 0.0) | {"steps": 0} for p in paths}
+    totals = {p: dict.fromkeys(keys, 0.0) | {"steps": 0, "denoised": 0} for p in paths}
     for _ in range(rounds):
         for p, c in controllers.items():
             c.reset()
+            before = c.denoised
             res = run_episode(c, prompt, seconds / rounds)
             for k in keys + ("steps",):
                 totals[p][k] += res[k]
+            totals[p]["denoised"] += c.denoised - before
     out = {"seconds": seconds, "rounds": rounds}
     for p, c in controllers.items():
         t = totals[p]
-        samplings = t["steps"] / c.execute
-        out[p] = {"ms_per_denoise_step": round(1000 * t["sampling_s"] / (samplings * c.steps), 2), "rtf": round(t["steps"] / C.CONTROL_HZ / t["wall_s"], 3),
+        out[p] = {"ms_per_denoise_step": round(1000 * t["sampling_s"] / t["denoised"], 2), "rtf": round(t["steps"] / C.CONTROL_HZ / t["wall_s"], 3),
                   "split": {k: round(t[k] / t["wall_s"], 3) for k in keys[:-1]}, "compiled": getattr(c.net, "compiled", None) is not None and not getattr(c.net, "failed", False)}  # fmt: skip
     first = paths[0]
     for p in paths[1:]:
