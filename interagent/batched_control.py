@@ -82,7 +82,7 @@ class Planner:
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  follower=None, temperature: float = 1.0, weights: np.ndarray | None = None, last_level: float | None = None,
-                 guard=None, opening: tuple | None = None):  # fmt: skip
+                 guard=None, onset: tuple | None = None):  # fmt: skip
         cfg = model.cfg
         self.follower = follower  # plan_tracking.StateFollower: the tracked or blended execution (targets need the rows' body states)
         # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); none given: the actions alone
@@ -92,7 +92,7 @@ class Planner:
         self.guard = guard  # guard.BalanceGuard of `rows` rows: an agent about to fall is held standing by the balance policy
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
         self.net = fused_or_model(model)  # the fast inference path (model/fused.py)
-        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level, opening)
+        self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level, onset)
         for k, v in self.settings.items():
             setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
@@ -179,7 +179,7 @@ class Planner:
 
     def _sample(self, rows: np.ndarray, step: int) -> None:
         """Sample the rows' next windows: one model call per denoising step for the rows whose
-        sampler is alike (in a prompt's opening or past it, `control.sampler_at`)."""
+        sampler is alike (in a prompt's onset or past it, `control.sampler_at`)."""
         samplers = [sampler_at(self, f / C.CONTROL_HZ) for f in self.frames[rows]]
         for sampler in dict.fromkeys(samplers):
             self._sample_rows(rows[[s == sampler for s in samplers]], step, *sampler)
@@ -238,7 +238,7 @@ class BatchedController:
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
                  follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False, guard=None,
-                 opening: tuple | None = None):  # fmt: skip
+                 onset: tuple | None = None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
@@ -248,7 +248,7 @@ class BatchedController:
         self.follow_share = float(follow_share)
         self.planner = Planner(model, norms, reading(text_encoder, text_snap), pairs, steps, guidance, execute, rescale, guidance_interval,
                                follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level,
-                               checked_guard(guard, pairs), opening)  # fmt: skip
+                               checked_guard(guard, pairs), onset)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)

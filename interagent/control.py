@@ -33,7 +33,7 @@ from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.rules import (
     MAX_GUIDANCE,
-    MAX_OPENING_S,
+    MAX_ONSET_S,
     MAX_SAMPLE_STEPS,
     MAX_TEMPERATURE,
     REST_GAP,
@@ -139,7 +139,7 @@ class Controller:
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
                  follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False, guard=None,
-                 opening: tuple | None = None):  # fmt: skip
+                 onset: tuple | None = None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights, hold_step
 
         self.execution, self.follower = checked_execution(execution, follower), follower
@@ -154,7 +154,7 @@ class Controller:
         self.start_gap = checked_gap(start_gap)
         cfg = model.cfg
         self.cfg = cfg
-        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level, opening).items():
+        for k, v in sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level, onset).items():
             setattr(self, k, v)
         self.sched = CosineSchedule(cfg.train_timesteps)
         self.seed = seed
@@ -170,7 +170,7 @@ class Controller:
         self.text = torch.zeros(1, cfg.text_dim)
         self.pinned: tuple[int, MotionClip, np.ndarray] | None = None
         self.actor = 0  # the agent who acts (config.agent_roles; `actor_slot`)
-        self.denoised = 0  # denoising steps sampled since it was built (the opening's included)
+        self.denoised = 0  # denoising steps sampled since it was built (the onset's included)
         self.checkpoint_meta: dict = {}  # the metadata of the checkpoint it was built from
         self.reset()
 
@@ -486,13 +486,13 @@ def follower_beside(path: str | Path):
 
 
 def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXECUTE, rescale=None, guidance_interval=None,
-                      temperature: float = 1.0, last_level=None, opening=None) -> dict:  # fmt: skip
+                      temperature: float = 1.0, last_level=None, onset=None) -> dict:  # fmt: skip
     """The sampler's settings, the model config's own where not given: DDIM steps, guidance
     scale, guidance rescale (refused outside [0, 1]), guidance interval, the noise level of
     the last DDIM step (refused outside [0, 1); `diffusion.sampling_timesteps`), the predicted
     actions executed per sampling (1..m), and the temperature: the scale of the starting noise
     x_T (1: the model's distribution; 0: one deterministic window per history, whatever the seed),
-    and the opening's (seconds, DDIM steps, guidance) (`opening_settings`)."""
+    and the onset's (seconds, DDIM steps, guidance) (`onset_settings`)."""
     if not (np.isfinite(temperature) and 0.0 <= temperature <= MAX_TEMPERATURE):
         raise ValueError(f"the sampler's temperature must be a number in [0, {MAX_TEMPERATURE:g}], got {temperature}")
     rescale = cfg.guidance_rescale if rescale is None else rescale
@@ -501,7 +501,7 @@ def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXE
     if guidance is not None and not (np.isfinite(guidance) and 0.0 <= guidance <= MAX_GUIDANCE):
         raise ValueError(f"the guidance scale must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
     _check_steps(steps)
-    return {"opening": opening_settings(cfg, opening), "steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
+    return {"onset": onset_settings(cfg, onset), "steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
             "guidance_interval": cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval),
             "last_level": cfg.sample_last_level if last_level is None else checked_last_level(last_level),
             "execute": max(1, min(execute, cfg.horizon)), "temperature": float(temperature)}  # fmt: skip
@@ -512,26 +512,26 @@ def _check_steps(steps, what: str = "the sampler's steps") -> None:
         raise ValueError(f"{what} must be a whole number in [1, {MAX_SAMPLE_STEPS}], got {steps}")
 
 
-def opening_settings(cfg, opening=None) -> tuple[float, int, float]:
-    """The opening sampler (seconds, DDIM steps, guidance): the samplings in the first
+def onset_settings(cfg, onset=None) -> tuple[float, int, float]:
+    """The onset sampler (seconds, DDIM steps, guidance): the samplings in the first
     `seconds` of a prompt's clock take these steps and guidance instead of the sampler's own
-    (config `opening_s`). `opening` (seconds, steps, guidance), any of them None, overrides
-    the model's own; 0 seconds: no opening."""
-    own = (cfg.opening_s, cfg.opening_steps, cfg.opening_guidance)
-    seconds, steps, guidance = (o if v is None else v for o, v in zip(own, opening or (None, None, None)))
-    if not (np.isfinite(seconds) and 0.0 <= seconds <= MAX_OPENING_S):
-        raise ValueError(f"the opening must last between 0 and {MAX_OPENING_S:g} s, got {seconds}")
-    _check_steps(steps, "the opening's steps")
+    (config `onset_s`). `onset` (seconds, steps, guidance), any of them None, overrides
+    the model's own; 0 seconds: no onset."""
+    own = (cfg.onset_s, cfg.onset_steps, cfg.onset_guidance)
+    seconds, steps, guidance = (o if v is None else v for o, v in zip(own, onset or (None, None, None)))
+    if not (np.isfinite(seconds) and 0.0 <= seconds <= MAX_ONSET_S):
+        raise ValueError(f"the onset must last between 0 and {MAX_ONSET_S:g} s, got {seconds}")
+    _check_steps(steps, "the onset's steps")
     if not (np.isfinite(guidance) and 0.0 <= guidance <= MAX_GUIDANCE):
-        raise ValueError(f"the opening's guidance scale must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
+        raise ValueError(f"the onset's guidance scale must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
     return float(seconds), int(steps), float(guidance)
 
 
 def sampler_at(settings, clock_s: float) -> tuple[int, float]:
     """(DDIM steps, guidance) of a sampling at `clock_s` seconds of the prompt's clock: the
-    opening's within it, else the sampler's own. `settings` has `steps`, `guidance` and
-    `opening` (a controller, or `sampling_settings`' dict through a namespace)."""
-    seconds, steps, guidance = settings.opening
+    onset's within it, else the sampler's own. `settings` has `steps`, `guidance` and
+    `onset` (a controller, or `sampling_settings`' dict through a namespace)."""
+    seconds, steps, guidance = settings.onset
     return (steps, guidance) if clock_s < seconds - 1e-9 else (settings.steps, settings.guidance)
 
 

@@ -63,8 +63,8 @@ MAX_TEMPERATURE = 2.0
 """The largest sampler temperature (the scale of the starting noise x_T)."""
 MAX_SAMPLE_STEPS = 1000
 """The most DDIM steps a sampling may take (the models train on 1000 noise levels)."""
-MAX_OPENING_S = 10.0
-"""The longest opening a sampler may have (`control.opening_settings`): a prompt's clock."""
+MAX_ONSET_S = 10.0
+"""The longest onset a sampler may have (`control.onset_settings`): a prompt's clock."""
 
 
 INFERENCE_PATHS = ("reference", "fast", "compiled")

@@ -35,32 +35,31 @@ def _batched(pairs: int, **overrides) -> BatchedController:
     return BatchedController(c.model, c.norms, c.text_encoder, pairs=pairs, execute=c.execute, threads=1)
 
 
-@pytest.mark.parametrize("roles, opening", [(False, False), (True, False), (False, True)])
-def test_each_pair_of_a_batch_lives_the_single_controllers_episode(roles, opening):
+@pytest.mark.parametrize("roles, onset", [(False, False), (True, False), (False, True)])
+def test_each_pair_of_a_batch_lives_the_single_controllers_episode(roles, onset):
     from interagent.model.data import actor_of
 
-    if opening:  # the first 0.3 s of every prompt sampled with three guided steps
-        roles = dict(agent_roles=False, opening_s=0.3, opening_steps=3, opening_guidance=2.0)
-    else:
-        roles = dict(agent_roles=roles)
+    overrides = dict(agent_roles=roles)
+    if onset:  # the first 0.3 s of every prompt sampled with three guided steps
+        overrides |= dict(onset_s=0.3, onset_steps=3, onset_guidance=2.0)
 
     clip, _ = G.generate("wave", G.sample_params("wave", np.random.default_rng(0)), "w", ["one waves."])
     jobs = [Job("two people shake hands.", 1.0, 4), Job("one person kicks the other.", 1.6, 7),
             Job("one waves.", 1.0, 2, pin=(0, clip)), Job("two people hug.", 0.8, 4, pushes=[(10, 1, (0.0, 1.5, 0.0))])]  # fmt: skip
-    batch = _batched(len(jobs), **roles)
+    batch = _batched(len(jobs), **overrides)
     results = batch.run(jobs, 1.0)
-    if roles["agent_roles"]:  # the pinned pair's actor is its clip's: the waver, agent 1 of this clip
+    if roles:  # the pinned pair's actor is its clip's: the waver, agent 1 of this clip
         assert actor_of(clip.qpos()) == 1 and batch.planner.actors.tolist() == [0, 0, 1, 0]
     for job, res in zip(jobs, results):
-        single = _single(job, 1.0, **roles)
-        assert single.actor == (1 if roles["agent_roles"] and job.pin is not None else 0)
+        single = _single(job, 1.0, **overrides)
+        assert single.actor == (1 if roles and job.pin is not None else 0)
         assert res["steps"] == 30 and not res["unstable"]
         # float32 matrix products of another batch size round differently (by CPU); 30 steps of contact physics carry it to ~1e-5
         np.testing.assert_allclose(res["qpos"], np.asarray(single.episode.qpos), atol=1e-4)
         np.testing.assert_allclose(res["actions"], np.asarray(single.episode.actions), atol=1e-4)
     # the pinned agent replays its clip; the pushed pair differs from the same job unpushed
     np.testing.assert_allclose(results[2]["qpos"][:, 0], clip.qpos()[1:31, 0], atol=1e-9)
-    calm = _batched(1, **roles).run([Job("two people hug.", 0.8, 4)], 1.0)[0]
+    calm = _batched(1, **overrides).run([Job("two people hug.", 0.8, 4)], 1.0)[0]
     assert np.abs(calm["qpos"][11:] - results[3]["qpos"][11:]).max() > 1e-3
     np.testing.assert_allclose(calm["qpos"][:10], results[3]["qpos"][:10], atol=1e-5)  # another batch size: rounding only
 
@@ -191,9 +190,9 @@ def test_the_planners_feature_rings_give_the_history_window_of_the_states(monkey
     assert during[0] == 3 and max(during[1:]) <= 3 * b.execute and len(during) >= 15
 
 
-def test_a_prompts_opening_samples_with_its_own_steps_and_guidance(monkeypatch):
-    """The samplings in a prompt's first opening_s seconds take the opening's steps and
-    guidance; rows in and past their opening sample apart, each with its own; a new prompt
+def test_a_prompts_onset_samples_with_its_own_steps_and_guidance(monkeypatch):
+    """The samplings in a prompt's first onset_s seconds take the onset's steps and
+    guidance; rows in and past their onset sample apart, each with its own; a new prompt
     opens again."""
     from interagent import batched_control, control
     from interagent.motion.rest_pose import rest_qpos
@@ -206,10 +205,10 @@ def test_a_prompts_opening_samples_with_its_own_steps_and_guidance(monkeypatch):
 
     spy(control)
     spy(batched_control)
-    c = tiny_controller(opening_s=0.2, opening_steps=3, opening_guidance=2.0)
+    c = tiny_controller(onset_s=0.2, onset_steps=3, onset_guidance=2.0)
     own = (c.cfg.sample_steps, c.cfg.guidance)
-    assert c.opening == (0.2, 3, 2.0) and own == (5, 3.5)
-    run_episode(c, "two people shake hands.", 0.4)  # samplings at control steps 0, 2, ..., 10: three in the 0.2 s opening
+    assert c.onset == (0.2, 3, 2.0) and own == (5, 3.5)
+    run_episode(c, "two people shake hands.", 0.4)  # samplings at control steps 0, 2, ..., 10: three in the 0.2 s onset
     assert calls == [(3, 2.0, 1)] * 3 + [(*own, 1)] * 3 and c.denoised == 3 * 3 + 3 * 5
     calls.clear()
     c.set_prompt("two people hug.")

@@ -196,14 +196,14 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
         assert make(execution="blended").follow_share == 0.2
         assert make(execution="blended", follow_share=0.5).follow_share == 0.5
     np.testing.assert_allclose(Controller.from_checkpoint(again, execution="blended").weights, np.where(LEGS, 0.2, 0.0))
-    # So does the opening sampler: a flag overrides one of its settings, the model's own fill in the rest.
-    assert Controller.from_checkpoint(again).opening == (0.0, 20, 1.0)  # a model exported before it: none
-    opening = ["--opening-s", "0.5", "--opening-steps", "12", "--opening-guidance", "2.5"]
-    assert main(["dit", "export", "--run", str(out), "--out", str(again), *opening, "--json"]) == 0
+    # So does the onset sampler: a flag overrides one of its settings, the model's own fill in the rest.
+    assert Controller.from_checkpoint(again).onset == (0.0, 20, 1.0)  # a model exported before it: none
+    onset = ["--onset-s", "0.5", "--onset-steps", "12", "--onset-guidance", "2.5"]
+    assert main(["dit", "export", "--run", str(out), "--out", str(again), *onset, "--json"]) == 0
     capsys.readouterr()
     for make in (lambda **kw: Controller.from_checkpoint(again, **kw), lambda **kw: BatchedController.from_checkpoint(again, pairs=1, **kw)):
-        assert make().opening == (0.5, 12, 2.5)
-        assert make(opening=(0.0, None, None)).opening == (0.0, 12, 2.5)
+        assert make().onset == (0.5, 12, 2.5)
+        assert make(onset=(0.0, None, None)).onset == (0.0, 12, 2.5)
     for (name, a), b in zip(model_a.state_dict().items(), model_o.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
 

@@ -37,12 +37,12 @@ def test_a_last_noise_level_outside_zero_to_one_is_refused(level):
     assert Controller(c.model, c.norms, c.text_encoder, last_level=0.1).last_level == 0.1
 
 
-@pytest.mark.parametrize("opening, what", [((-0.1, None, None), "opening must last"), ((11.0, None, None), "opening must last"),
-                                           ((0.5, 0, None), "opening's steps"), ((0.5, None, math.inf), "opening's guidance")])
-def test_an_opening_out_of_range_is_refused(opening, what):
+@pytest.mark.parametrize("onset, what", [((-0.1, None, None), "onset must last"), ((11.0, None, None), "onset must last"),
+                                           ((0.5, 0, None), "onset's steps"), ((0.5, None, math.inf), "onset's guidance")])
+def test_an_onset_out_of_range_is_refused(onset, what):
     c = tiny_controller()
     with pytest.raises(ValueError, match=what):
-        Controller(c.model, c.norms, c.text_encoder, opening=opening)
+        Controller(c.model, c.norms, c.text_encoder, onset=onset)
 
 
 def test_non_finite_sampled_actions_are_reported_unstable_and_not_executed():

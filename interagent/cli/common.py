@@ -46,10 +46,10 @@ def control_args(sp: argparse.ArgumentParser) -> None:
                     help="guide only the sampling steps of noise level t/T in [LO, HI] (default: the model's own, else 0 1: every step)")
     sp.add_argument("--last-level", type=flags.last_level, default=None,
                     help="noise level t/T in [0, 1) the last DDIM step predicts from (default: the model's own, else 0)")
-    sp.add_argument("--opening-s", type=flags.opening_seconds, default=None,
-                    help="seconds of a prompt's start whose samplings take the opening's steps and guidance (default: the model's own; 0: no opening)")
-    sp.add_argument("--opening-steps", type=flags.sample_steps, default=None, help="DDIM steps of a sampling in the opening (default: the model's own)")
-    sp.add_argument("--opening-guidance", type=flags.guidance, default=None, help="guidance scale of a sampling in the opening (default: the model's own)")
+    sp.add_argument("--onset-s", type=flags.onset_seconds, default=None,
+                    help="seconds of a prompt's start whose samplings take the onset's steps and guidance (default: the model's own; 0: no onset)")
+    sp.add_argument("--onset-steps", type=flags.sample_steps, default=None, help="DDIM steps of a sampling in the onset (default: the model's own)")
+    sp.add_argument("--onset-guidance", type=flags.guidance, default=None, help="guidance scale of a sampling in the onset (default: the model's own)")
     sp.add_argument("--execute", type=flags.count, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
     sp.add_argument("--temperature", type=flags.temperature, default=1.0,
                     help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
@@ -76,7 +76,7 @@ def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
             "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level,
-            "text_snap": args.text_snap, "guard": args.guard, "opening": (args.opening_s, args.opening_steps, args.opening_guidance)}  # fmt: skip
+            "text_snap": args.text_snap, "guard": args.guard, "onset": (args.onset_s, args.onset_steps, args.onset_guidance)}  # fmt: skip
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):

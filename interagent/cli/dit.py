@@ -38,7 +38,7 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     return export_inter_dit(args.run, args.out, half=args.half, weights=args.weights, quality=args.quality, guidance=args.guidance,
                             rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps, last_level=args.last_level,
                             follow_share=args.follow_share, average=args.average, average_share=args.average_share,
-                            opening=(args.opening_s, args.opening_steps, args.opening_guidance))  # fmt: skip
+                            onset=(args.onset_s, args.onset_steps, args.onset_guidance))  # fmt: skip
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
@@ -225,10 +225,10 @@ def add_dit_commands(dit) -> None:
                     help="the blended execution's share of the tracker in the legs' targets it runs with by default (else the run's, 0.3)")
     sp.add_argument("--guidance-interval", type=flags.share, nargs=2, default=None, metavar=("LO", "HI"),
                     help="the noise levels t/T of the sampling steps it guides by default (else the run's, 0 1)")
-    sp.add_argument("--opening-s", type=flags.opening_seconds, default=None,
-                    help="seconds of a prompt's start whose samplings take the opening's steps and guidance by default (else the run's, 0: none)")
-    sp.add_argument("--opening-steps", type=flags.sample_steps, default=None, help="the DDIM steps of a sampling in the opening by default (else the run's)")
-    sp.add_argument("--opening-guidance", type=flags.guidance, default=None, help="the guidance of a sampling in the opening by default (else the run's)")
+    sp.add_argument("--onset-s", type=flags.onset_seconds, default=None,
+                    help="seconds of a prompt's start whose samplings take the onset's steps and guidance by default (else the run's, 0: none)")
+    sp.add_argument("--onset-steps", type=flags.sample_steps, default=None, help="the DDIM steps of a sampling in the onset by default (else the run's)")
+    sp.add_argument("--onset-guidance", type=flags.guidance, default=None, help="the guidance of a sampling in the onset by default (else the run's)")
     sp.add_argument("--average", nargs="+", default=None, metavar="CHECKPOINT",
                     help="average the weights with these checkpoints of the same model and normalisers (snapshots, or fine-tunes of one start)")
     sp.add_argument("--average-share", type=flags.share, default=None,

@@ -123,7 +123,7 @@ def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None
     return {"step": controller.checkpoint_meta.get("step"), "texts": which, "seconds": seconds, "guidance": controller.guidance,
             "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap,
             "steps": getattr(controller, "steps", None), "last_level": getattr(controller, "last_level", None),
-            "opening": list(getattr(controller, "opening", ())) or None,
+            "onset": list(getattr(controller, "onset", ())) or None,
             "execution": getattr(controller, "execution", None), "temperature": getattr(controller, "temperature", None),
             "follow_share": getattr(controller, "follow_share", None) if getattr(controller, "execution", None) == "blended" else None,
             "text_snap": getattr(controller, "text_snap", False), "guard": getattr(getattr(controller, "planner", None), "guard", None) is not None,

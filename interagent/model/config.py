@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from interagent.features import RS_DIM
-from interagent.rules import DEFAULT_FOLLOW_SHARE, MAX_OPENING_S
+from interagent.rules import DEFAULT_FOLLOW_SHARE, MAX_ONSET_S
 from interagent.sim import constants as C
 
 
@@ -118,15 +118,15 @@ class InterDiTConfig:
     """Beyond the paper: the blended execution's share of the tracker in the legs' PD targets
     this model runs with unless told otherwise (plan_tracking.execution_weights), chosen per
     model on the val texts as the sampling settings are."""
-    opening_s: float = 0.0
-    """Beyond the paper: for the samplings in the first opening_s seconds of a prompt's clock
-    the sampler takes `opening_steps` DDIM steps and guidance `opening_guidance` instead of
-    its own (0: no opening). Two unguided steps from pure noise sample close to the
+    onset_s: float = 0.0
+    """Beyond the paper: for the samplings in the first onset_s seconds of a prompt's clock
+    the sampler takes `onset_steps` DDIM steps and guidance `onset_guidance` instead of
+    its own (0: no onset). Two unguided steps from pure noise sample close to the
     conditional mean, which from the symmetric standing start is the pair standing still;
     a guided sampler of many steps commits to one way of starting the act, and the history
-    carries it on from there (control.opening_settings)."""
-    opening_steps: int = 20
-    opening_guidance: float = 1.0
+    carries it on from there (control.onset_settings)."""
+    onset_steps: int = 20
+    onset_guidance: float = 1.0
     agent_roles: bool = False
     """Beyond the paper: a learned embedding per role added to an agent's condition c,
     role 0 for the agent who acts (in training the more active agent of the clip, moved to
@@ -155,8 +155,8 @@ class InterDiTConfig:
             raise ValueError(f"state must be residual or absolute, not {self.state!r}")
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
         object.__setattr__(self, "sample_last_level", checked_last_level(self.sample_last_level))
-        if not 0.0 <= self.opening_s <= MAX_OPENING_S:
-            raise ValueError(f"opening_s must be in [0, {MAX_OPENING_S:g}] seconds, not {self.opening_s}")
+        if not 0.0 <= self.onset_s <= MAX_ONSET_S:
+            raise ValueError(f"onset_s must be in [0, {MAX_ONSET_S:g}] seconds, not {self.onset_s}")
 
     @property
     def extero_dim(self) -> int:
