@@ -26,14 +26,13 @@ import torch
 
 from interagent.diffusion import CosineSchedule, sample
 from interagent.features import state_features
-from interagent.model.config import checked_interval, checked_last_level
+from interagent.model.config import checked_interval, checked_last_level, checked_onset_s
 from interagent.model.fused import FusedInterDiT, fused_or_model
 from interagent.motion.clip import MotionClip, clip_qvel
 from interagent.motion.rest_pose import rest_qpos
 from interagent.rules import INFERENCE_PATHS as PATHS
 from interagent.rules import (
     MAX_GUIDANCE,
-    MAX_ONSET_S,
     MAX_SAMPLE_STEPS,
     MAX_TEMPERATURE,
     REST_GAP,
@@ -498,13 +497,17 @@ def sampling_settings(cfg, steps=None, guidance=None, execute: int = DEFAULT_EXE
     rescale = cfg.guidance_rescale if rescale is None else rescale
     if not 0.0 <= rescale <= 1.0:
         raise ValueError(f"the guidance rescale must be in [0, 1], got {rescale}")
-    if guidance is not None and not (np.isfinite(guidance) and 0.0 <= guidance <= MAX_GUIDANCE):
-        raise ValueError(f"the guidance scale must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
+    _check_guidance(guidance)
     _check_steps(steps)
     return {"onset": onset_settings(cfg, onset), "steps": steps or cfg.sample_steps, "guidance": cfg.guidance if guidance is None else guidance, "rescale": rescale,
             "guidance_interval": cfg.guidance_interval if guidance_interval is None else checked_interval(guidance_interval),
             "last_level": cfg.sample_last_level if last_level is None else checked_last_level(last_level),
             "execute": max(1, min(execute, cfg.horizon)), "temperature": float(temperature)}  # fmt: skip
+
+
+def _check_guidance(guidance, what: str = "the guidance scale") -> None:
+    if guidance is not None and not (np.isfinite(guidance) and 0.0 <= guidance <= MAX_GUIDANCE):
+        raise ValueError(f"{what} must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
 
 
 def _check_steps(steps, what: str = "the sampler's steps") -> None:
@@ -519,12 +522,9 @@ def onset_settings(cfg, onset=None) -> tuple[float, int, float]:
     the model's own; 0 seconds: no onset."""
     own = (cfg.onset_s, cfg.onset_steps, cfg.onset_guidance)
     seconds, steps, guidance = (o if v is None else v for o, v in zip(own, onset or (None, None, None)))
-    if not (np.isfinite(seconds) and 0.0 <= seconds <= MAX_ONSET_S):
-        raise ValueError(f"the onset must last between 0 and {MAX_ONSET_S:g} s, got {seconds}")
     _check_steps(steps, "the onset's steps")
-    if not (np.isfinite(guidance) and 0.0 <= guidance <= MAX_GUIDANCE):
-        raise ValueError(f"the onset's guidance scale must be a number in [0, {MAX_GUIDANCE:g}], got {guidance}")
-    return float(seconds), int(steps), float(guidance)
+    _check_guidance(guidance, "the onset's guidance scale")
+    return checked_onset_s(seconds), int(steps), float(guidance)
 
 
 def sampler_at(settings, clock_s: float) -> tuple[int, float]:

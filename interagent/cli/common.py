@@ -76,7 +76,12 @@ def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
             "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level,
-            "text_snap": args.text_snap, "guard": args.guard, "onset": (args.onset_s, args.onset_steps, args.onset_guidance)}  # fmt: skip
+            "text_snap": args.text_snap, "guard": args.guard, "onset": onset(args)}  # fmt: skip
+
+
+def onset(args: argparse.Namespace) -> tuple:
+    """The onset sampler's (seconds, steps, guidance) the --onset-* flags give (None: the model's own)."""
+    return args.onset_s, args.onset_steps, args.onset_guidance
 
 
 def build_controller(args: argparse.Namespace, pairs: int | None = None):

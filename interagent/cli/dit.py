@@ -11,6 +11,7 @@ from interagent.cli.common import (
     build_controller,
     control_args,
     dit_checkpoint,
+    onset,
     quiet_log,
     stop_after_s,
 )
@@ -38,7 +39,7 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     return export_inter_dit(args.run, args.out, half=args.half, weights=args.weights, quality=args.quality, guidance=args.guidance,
                             rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps, last_level=args.last_level,
                             follow_share=args.follow_share, average=args.average, average_share=args.average_share,
-                            onset=(args.onset_s, args.onset_steps, args.onset_guidance))  # fmt: skip
+                            onset=onset(args))  # fmt: skip
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:

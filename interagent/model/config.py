@@ -3,6 +3,7 @@ named sizes and ablation variants (every ablation of the paper is one name away)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 from interagent.features import RS_DIM
@@ -17,6 +18,15 @@ def checked_last_level(level) -> float:
     if not 0.0 <= level < 1.0:
         raise ValueError(f"the last step's noise level must be in [0, 1), got {level}")
     return level
+
+
+def checked_onset_s(seconds) -> float:
+    """How long the onset sampler lasts (`InterDiTConfig.onset_s`), a float, refused unless
+    finite and in [0, MAX_ONSET_S] seconds."""
+    seconds = float(seconds)
+    if not (math.isfinite(seconds) and 0.0 <= seconds <= MAX_ONSET_S):
+        raise ValueError(f"the onset must last between 0 and {MAX_ONSET_S:g} s, got {seconds}")
+    return seconds
 
 
 def checked_interval(interval) -> tuple[float, float]:
@@ -155,8 +165,7 @@ class InterDiTConfig:
             raise ValueError(f"state must be residual or absolute, not {self.state!r}")
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
         object.__setattr__(self, "sample_last_level", checked_last_level(self.sample_last_level))
-        if not 0.0 <= self.onset_s <= MAX_ONSET_S:
-            raise ValueError(f"onset_s must be in [0, {MAX_ONSET_S:g}] seconds, not {self.onset_s}")
+        object.__setattr__(self, "onset_s", checked_onset_s(self.onset_s))
 
     @property
     def extero_dim(self) -> int:
