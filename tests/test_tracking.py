@@ -727,6 +727,23 @@ def test_closed_loop_data_labels_every_state_with_the_trackers_action(bank, tmp_
     assert not any(r["driver"].any() for r in plain)
 
 
+def test_a_driver_first_collection_opens_every_rollout_with_the_drivers_turn(bank, tmp_path):
+    """`driver_first`: every attempt starts with Inter-DiT's turn (where the closed loop's onset
+    is); without it some start with the tracker's."""
+    from test_control import save_tiny_checkpoint
+
+    from interagent.tracking.collect import CollectConfig, rollout_clips
+
+    save_tiny_checkpoint(tmp_path / "driver.safetensors")
+    clips = [MotionClip(c.clip_id, c.kind, c.texts, c.root_pos[:12], c.root_quat[:12], c.dof[:12]) for c in _clips(("wave", "bow"))]
+    cfg = CollectConfig(rollouts=3, max_tries=6, noise=(0.0,), noise_rho=0.0, hold_until_s=0.0, envs=6, driver=str(tmp_path / "driver.safetensors"),
+                        drive_s=(0.1, 0.1))  # fmt: skip
+    mixed, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=6, threads=1), clips, cfg, seed=0)
+    first, _ = rollout_clips(_ZeroPolicy(), EnvConfig(num_envs=6, threads=1), clips, replace(cfg, driver_first=True), seed=0)
+    assert first and all(r["driver"][0] for r in first)
+    assert mixed and not all(r["driver"][0] for r in mixed)
+
+
 def test_a_driven_attempt_that_fails_keeps_its_prefix(bank, tmp_path):
     """With failed_prefix_s, a failed driven attempt is kept up to that long before it failed,
     marked failed, labelled like any other; without a driver nothing of a failure is kept."""

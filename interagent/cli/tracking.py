@@ -66,7 +66,7 @@ def cmd_collect(args: argparse.Namespace) -> dict:
                         hold_until_s=args.hold_until, clips_per_shard=args.clips_per_shard, envs=args.envs, seed=args.seed,
                         driver=args.driver or "", drive_s=tuple(args.drive_s), push_share=args.push_share, push_mps=tuple(args.push_mps),
                         failed_prefix_s=args.failed_prefix_s, driver_execution=args.driver_execution, driver_follow_share=args.driver_follow_share,
-                        warp=args.warp)  # fmt: skip
+                        warp=args.warp, driver_first=args.driver_first)  # fmt: skip
     if args.driver and not Path(args.driver).is_file():
         raise CliError(f"no Inter-DiT checkpoint {args.driver} to drive the closed-loop data")
     out = args.out or str(paths.rollouts_dir())
@@ -169,6 +169,8 @@ def add_collect_command(sub) -> None:
     sp.add_argument("--failed-prefix-s", type=flags.non_negative, default=dc.failed_prefix_s,
                     help="with --driver: keep a failed attempt up to this many seconds before it failed (0: drop it)")
     sp.add_argument("--kinds", nargs="+", default=None, metavar="KIND", help="roll out the clips of these kinds only (default: every kind)")
+    sp.add_argument("--driver-first", action="store_true",
+                    help="with --driver: every rollout starts with the driver's turn (its onset sampler's states, not the tracker's start)")
     sp.add_argument("--warp", action="store_true",
                     help="with --driver: the clip's clock waits for a pair that moves slower than it (the tracker takes over from the "
                          "clip's frame nearest where the pair stands, never further back)")

@@ -82,6 +82,10 @@ class CollectConfig:
     drive_s: tuple[float, float] = (0.5, 2.0)
     """With a driver: each turn, Inter-DiT's or the tracker's, lasts a length drawn uniformly
     from this range of seconds; a rollout starts with either."""
+    driver_first: bool = False
+    """With a driver: every rollout starts with Inter-DiT's turn, so its first states are the ones
+    the closed loop opens a prompt with (the onset sampler's, where the driver has one), not the
+    tracker's start of the clip."""
     push_share: float = 0.0
     """Share of rollouts in which one agent is shoved once (perturbed data, as PDP does), at a
     random time 1-6 s in, sideways or any way on the floor plane."""
@@ -186,7 +190,8 @@ class _Collection:
             texts = self.clips[c].texts
             qpos, qvel = env.qpos[i : i + 1, env.qpos_idx], env.qvel[i : i + 1, env.qvel_idx]
             self.planner.reset_rows([i], qpos, qvel, [texts[self.tries[c] % len(texts)]], [self.seed * 1009 + self.tries[c]])
-            self.driving[i], self.turn_left[i] = rng.random() < 0.5, self.turn(1)[0]
+            first = rng.random() < 0.5  # drawn either way, so the other draws stay as they were
+            self.driving[i], self.turn_left[i] = first or self.cfg.driver_first, self.turn(1)[0]
 
     def run(self) -> tuple[list[dict], dict[str, int]]:
         import torch
