@@ -527,6 +527,14 @@ def onset_settings(cfg, onset=None) -> tuple[float, int, float]:
     return checked_onset_s(seconds), int(steps), float(guidance)
 
 
+def onset_with(onset: tuple[float, int, float], seconds=None, guidance=None) -> tuple[float, int, float]:
+    """The onset (seconds, DDIM steps, guidance) with its length or its guidance changed,
+    each checked as `onset_settings` checks it (the studio's onset sliders)."""
+    _check_guidance(guidance, "the onset's guidance scale")
+    old_s, steps, old_g = onset
+    return (old_s if seconds is None else checked_onset_s(seconds)), int(steps), (old_g if guidance is None else float(guidance))
+
+
 def sampler_at(settings, clock_s: float) -> tuple[int, float]:
     """(DDIM steps, guidance) of a sampling at `clock_s` seconds of the prompt's clock: the
     onset's within it, else the sampler's own. `settings` has `steps`, `guidance` and

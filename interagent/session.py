@@ -24,12 +24,14 @@ from pathlib import Path
 
 import numpy as np
 
-from interagent.control import Controller, Episode
+from interagent.control import Controller, Episode, onset_with
 from interagent.metrics import PhysicalMetrics
 from interagent.motion.clip import MotionClip
 from interagent.rules import check_prompt, checked_gap
 from interagent.sim import constants as C
 
+SAMPLER_SETTINGS = ("guidance", "temperature", "onset_s", "onset_guidance")
+"""What `LiveSession.set_sampler` sets: the studio's sampler sliders."""
 MAX_SECONDS = 180.0
 """An episode holds at most this much simulated time (the attention of every step is kept);
 then the run stops and asks to be saved or reset."""
@@ -244,13 +246,18 @@ class LiveSession:
             self._wake.set()
 
     def set_sampler(self, setting: str, value: float, run: int | None = None) -> None:
-        """A sampler setting, the "guidance" scale or the "temperature" of the starting noise,
-        that every run (or run number `run` alone) samples with from its next sampling on; a
-        baseline, which samples nothing, keeps none."""
-        if setting not in ("guidance", "temperature"):
-            raise ValueError(f"unknown sampler setting {setting!r}; settings: guidance, temperature")
+        """A sampler setting (`SAMPLER_SETTINGS`): the "guidance" scale, the "temperature" of the
+        starting noise, or the onset sampler's length "onset_s" (0: none) and "onset_guidance",
+        that every run (or run number `run` alone) samples with from its next sampling on (an
+        onset from its next prompt's clock); a baseline, which samples nothing, keeps none."""
+        if setting not in SAMPLER_SETTINGS:
+            raise ValueError(f"unknown sampler setting {setting!r}; settings: {', '.join(SAMPLER_SETTINGS)}")
         for r in self.runs if run is None else [self.runs[run]]:
-            if getattr(r.controller, setting, None) is not None:
+            if setting.startswith("onset_"):
+                onset = getattr(r.controller, "onset", None)
+                if onset is not None:
+                    r.controller.onset = onset_with(onset, **{"seconds" if setting == "onset_s" else "guidance": float(value)})
+            elif getattr(r.controller, setting, None) is not None:
                 setattr(r.controller, setting, float(value))
 
     def set_start_gap(self, gap: float) -> bool:

@@ -42,7 +42,7 @@ def _portable(err: BaseException) -> BaseException:
 def _describe(c) -> dict:
     """What the parent mirrors of a fresh controller."""
     return {"qpos": c.world.get_qpos(), "zero_attention": no_attention(c), "can_react": bool(c.can_react),
-            "guidance": getattr(c, "guidance", None), "temperature": getattr(c, "temperature", None), "start_gap": float(c.start_gap)}  # fmt: skip
+            "guidance": getattr(c, "guidance", None), "temperature": getattr(c, "temperature", None), "onset": getattr(c, "onset", None), "start_gap": float(c.start_gap)}  # fmt: skip
 
 
 def _step(c) -> dict:
@@ -120,6 +120,7 @@ class RemoteController:
 
     guidance = _setting("guidance")
     temperature = _setting("temperature")
+    onset = _setting("onset")
     start_gap = _setting("start_gap")
     del _setting
 

@@ -190,6 +190,15 @@ def test_the_studio_calls_reach_every_run(session, tmp_path):
     assert [r.controller.temperature for r in s.runs] == [0.0, 1.0]
     with pytest.raises(ValueError, match="unknown sampler setting 'steps'"):
         s.set_sampler("steps", 3)
+    steps = s.runs[0].controller.onset[1]
+    s.set_sampler("onset_s", 0.5)
+    s.set_sampler("onset_guidance", 3.0, run=1)  # the length, then the guidance: the other parts kept
+    assert [r.controller.onset for r in s.runs] == [(0.5, steps, s.runs[0].controller.onset[2]), (0.5, steps, 3.0)]
+    with pytest.raises(ValueError, match="onset must last"):
+        s.set_sampler("onset_s", -1.0)
+    with pytest.raises(ValueError, match="onset's guidance"):
+        s.set_sampler("onset_guidance", float("nan"))
+    assert s.runs[1].controller.onset == (0.5, steps, 3.0)  # a refused value changes nothing
     assert s.set_start_gap(2.0) and not s.set_start_gap(2.0) and s.start_gap == 2.0
     assert [r.controller.start_gap for r in s.runs] == [2.0, 2.0]
     with pytest.raises(ValueError, match="start gap"):
@@ -243,6 +252,8 @@ def test_a_run_in_its_own_process_lives_the_episode_of_one_in_this_process():
         assert remote.figures()["fell"] == local.figures()["fell"] and remote.figures()["jerk"] == local.figures()["jerk"]
         s.set_sampler("guidance", 2.5)
         assert remote.controller.guidance == 2.5 == local.controller.guidance
+        s.set_sampler("onset_guidance", 4.0)  # mirrored, and the child's controller takes it
+        assert remote.controller.onset == local.controller.onset and remote.controller.onset[2] == 4.0
         s.push(0)
         episode = remote.episode()  # the child's whole episode, copied over
         assert episode.events == local.episode().events and episode.prompts == [(0, "two people hug.")]

@@ -329,6 +329,8 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert wait_for(lambda: app.session.runs[0].controller.guidance == 4.5, timeout=5.0)
         app.gui.temperature.value = 0.5  # so does the starting noise's scale
         assert wait_for(lambda: app.session.runs[0].controller.temperature == 0.5, timeout=5.0)
+        app.gui.onset_s.value, app.gui.onset_guidance.value = 0.8, 3.5  # and the onset sampler's length and guidance
+        assert wait_for(lambda: app.session.runs[0].controller.onset[::2] == (0.8, 3.5), timeout=5.0)
         app.gui.start_gap.value = 2.8  # the live episode starts again, 2.8 m apart
         assert wait_for(lambda: app.session.runs[0].controller.start_gap == 2.8 and app.session.head > 10, timeout=60.0)
         qpos0 = app.session.runs[0].controller.episode.qpos[0]
@@ -365,15 +367,17 @@ def test_picking_a_variant_shows_its_own_guidance_and_side_by_side_keeps_each_on
     meta_path = tiny_variants.path("fig3").with_suffix(".json")
     meta = json.loads(meta_path.read_text())
     meta["model_config"]["guidance"] = 1.0  # as `dit export --guidance 1` writes it
+    meta["model_config"].update(onset_s=0.5, onset_guidance=3.0)  # and `--onset-s 0.5 --onset-guidance 3`
     meta_path.write_text(json.dumps(meta))
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, episodes_dir=tmp_path / "eps").start()
     try:
         own = tiny_variants.guidance("sig3")
         assert app.gui.guidance.value == own != 1.0
+        assert (app.gui.onset_s.value, app.gui.onset_guidance.value) == tiny_variants.onset("sig3") == (0.0, 1.0)  # no onset of its own
         app.gui.variant.value = "fig3"
-        assert wait_for(lambda: app.gui.guidance.value == 1.0, timeout=5.0)
+        assert wait_for(lambda: app.gui.guidance.value == 1.0 and (app.gui.onset_s.value, app.gui.onset_guidance.value) == (0.5, 3.0), timeout=5.0)
         app.gui.variant.value = "sig3"
-        assert wait_for(lambda: app.gui.guidance.value == own, timeout=5.0)
+        assert wait_for(lambda: app.gui.guidance.value == own and app.gui.onset_s.value == 0.0, timeout=5.0)
         app.gui.variant_b.value, app.gui.compare.value = "fig3", True
         assert app.run_prompt("two people shake hands.")
         assert wait_for(lambda: app.mode == "live" and app.session.head > 3, timeout=60.0)

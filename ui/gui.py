@@ -27,6 +27,8 @@ class StudioGui:
     prompt: viser.GuiTextHandle
     guidance: viser.GuiSliderHandle
     temperature: viser.GuiSliderHandle
+    onset_s: viser.GuiSliderHandle
+    onset_guidance: viser.GuiSliderHandle
     start_gap: viser.GuiSliderHandle
     run: viser.GuiButtonHandle
     examples: viser.GuiDropdownHandle
@@ -107,6 +109,12 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         temperature = g.add_slider("Temperature", min=0.0, max=1.5, step=0.05, initial_value=1.0,
                                    hint="scale of the sampler's starting noise: 1 samples the model's distribution, 0 its one steadiest window "
                                         "(steadier with the +tracked variants, and livelier at 1)")  # fmt: skip
+        own_onset = variants.onset(names[0]) if names else (0.0, 1.0)
+        onset_s = g.add_slider("Onset (s)", min=0.0, max=2.0, step=0.1, initial_value=own_onset[0],
+                               hint="the prompt's first seconds sample with more DDIM steps and the onset's guidance, so that the pair "
+                                    "commits to the act from a standing start (0: no onset); from the next prompt")  # fmt: skip
+        onset_guidance = g.add_slider("Onset guidance", min=1.0, max=12.0, step=0.5, initial_value=own_onset[1],
+                                      hint="classifier-free guidance within the onset: higher commits harder and falls more often")  # fmt: skip
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
@@ -154,7 +162,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         info = g.add_markdown("")
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
-    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, start_gap, run, examples_dd, recent, status, loading, figures,
+    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, run, examples_dd, recent, status, loading, figures,
                      play, step, reset, replay, frame, speed, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

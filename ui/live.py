@@ -196,8 +196,8 @@ class LivePlayer:
 
     # ---- commands ------------------------------------------------------------------------
     def set_sampler(self, setting: str, value: float) -> None:
-        """A sampler slider (guidance, temperature) is the first variant's; a second one (side
-        by side) samples with its own."""
+        """A sampler slider (guidance, temperature, the onset's length and guidance) is the first
+        variant's; a second one (side by side) samples with its own."""
         if self.session is not None:
             self.session.set_sampler(setting, value, run=0)
 

@@ -26,7 +26,7 @@ import viser
 from interagent import paths
 from interagent.control import Episode
 from interagent.motion.clip import MotionClip
-from interagent.session import LiveSession, english_only_notice
+from interagent.session import SAMPLER_SETTINGS, LiveSession, english_only_notice
 from interagent.sim import constants as C
 from interagent.sim.scene import World, WorldConfig, build_world
 from ui import memory
@@ -109,6 +109,8 @@ class StudioApp:
         gui.speed.on_update(lambda e: self.set_speed(e.target.value))
         gui.guidance.on_update(lambda e: self.live.set_sampler("guidance", e.target.value))
         gui.temperature.on_update(lambda e: self.live.set_sampler("temperature", e.target.value))
+        gui.onset_s.on_update(lambda e: self.live.set_sampler("onset_s", e.target.value))
+        gui.onset_guidance.on_update(lambda e: self.live.set_sampler("onset_guidance", e.target.value))
         gui.variant.on_update(lambda e: self.show_own_guidance(e.target.value))
         gui.start_gap.on_update(lambda e: self.set_start_gap(e.target.value))
         gui.run.on_click(lambda _: self.run_prompt(gui.prompt.value))
@@ -278,7 +280,7 @@ class StudioApp:
         return self.live.run(text, on_ready=self._go_live)
 
     def _go_live(self, text: str) -> None:
-        for setting in ("guidance", "temperature"):
+        for setting in SAMPLER_SETTINGS:
             self.live.set_sampler(setting, getattr(self.gui, setting).value)
         with self._lock:
             self.live.start_prompt(text)
@@ -293,9 +295,11 @@ class StudioApp:
 
     def show_own_guidance(self, variant: str) -> None:
         """A variant picked: the sliders move to the guidance its checkpoint samples with (a
-        main model at 9 and one at 1 are not run at one scale by mistake) and to its temperature."""
+        main model at 9 and one at 1 are not run at one scale by mistake), to its temperature
+        and to its onset sampler's length and guidance."""
         self.gui.guidance.value = self.live.variants.guidance(variant)
         self.gui.temperature.value = self.live.variants.temperature(variant)
+        self.gui.onset_s.value, self.gui.onset_guidance.value = self.live.variants.onset(variant)
 
     def set_start_gap(self, value: float) -> None:
         """Where the live pair starts, metres between the pelvises: the episode starts again

@@ -88,6 +88,18 @@ class VariantStore:
         except (OSError, ValueError, TypeError, AttributeError):
             return default
 
+    def onset(self, variant: str) -> tuple[float, float]:
+        """(seconds, guidance) of the onset sampler the variant's checkpoint opens a prompt with
+        (its metadata; 0 seconds: none), the config's defaults where the metadata says nothing."""
+        from interagent.model.config import InterDiTConfig
+
+        default = InterDiTConfig()
+        try:
+            cfg = self.describe(checkpoint_variant(variant)).get("model_config", {})
+            return float(cfg.get("onset_s", default.onset_s)), float(cfg.get("onset_guidance", default.onset_guidance))
+        except (OSError, ValueError, TypeError, AttributeError):
+            return float(default.onset_s), float(default.onset_guidance)
+
     def temperature(self, variant: str) -> float:
         """The sampler temperature a variant starts at in the studio: 0 (noiseless windows) for a
         tracked one, whose followed windows jitter at 1 and fell the pair in most val episodes
