@@ -1,6 +1,7 @@
 """Inter-DiT training data and trainer: windows, DDP equivalence, resuming."""
 
 import json
+import math
 import os
 from dataclasses import replace
 
@@ -91,6 +92,28 @@ def test_history_noise_perturbs_the_history_only(tmp_path):
         std = delta.std(dim=1)
         assert (std > 0).all() and (std < 0.2 * 1.05).all()  # a std per sample, at most the setting
         assert std.max() / std.min() > 2  # drawn per sample, not one level for the batch
+
+
+def test_text_noise_turns_the_text_embeddings_only_and_keeps_their_norm(tmp_path):
+    """Conditioning augmentation: each embedding turns by about the setting and keeps its
+    norm; everything else in the batch is the same draw as without it."""
+    cfg = replace(named_config("fig3"), **TINY)
+    sampler = _sampler(_rollouts(tmp_path / "roll"), cfg)
+    sched = CosineSchedule(cfg.train_timesteps)
+    clean = global_batch(sampler, TrainConfig(batch=16), cfg, 3, sched)
+    noisy = global_batch(sampler, TrainConfig(batch=16, text_noise=0.5), cfg, 3, sched)
+    for k in clean[0]:
+        torch.testing.assert_close(noisy[0][k], clean[0][k])
+        torch.testing.assert_close(noisy[4][k], clean[4][k])
+    for k in clean[1]:
+        torch.testing.assert_close(noisy[1][k], clean[1][k])
+    torch.testing.assert_close(noisy[3], clean[3])
+    kept = clean[2].norm(dim=-1) > 0  # the rows the condition dropout left: still dropped with noise
+    torch.testing.assert_close(noisy[2][~kept], clean[2][~kept])
+    assert kept.any()
+    torch.testing.assert_close(noisy[2][kept].norm(dim=-1), clean[2][kept].norm(dim=-1))
+    cos = (noisy[2][kept] * clean[2][kept]).sum(-1) / clean[2][kept].norm(dim=-1) ** 2
+    assert (cos < 0.99).all() and cos.mean() == pytest.approx(1 / math.sqrt(1 + 0.5**2), abs=0.08)
 
 
 def _ddp_worker(rank, world, folder, init_file, out):

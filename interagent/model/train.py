@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+import torch.nn.functional as F
 from tqdm import tqdm
 
 from interagent import checkpoint
@@ -61,6 +62,13 @@ class TrainConfig:
     """Largest std (normalised units) of Gaussian noise added to the history and current state;
     each sample draws its std uniformly in [0, history_noise]. It trains the model on states
     a little off the data, as closed-loop drift produces (0: off, the paper's setting)."""
+    text_noise: float = 0.0
+    """Std of Gaussian noise on each text embedding, taken as a unit vector and given its norm
+    back after (conditioning augmentation, as StackGAN's: Zhang et al. 2017): the condition is learnt on a neighbourhood
+    of each training phrasing, where a new wording lands (a held-out paraphrase lies at cosine
+    0.73 from its kind's nearest training phrasing; a kind's phrasings at 0.84 from each other).
+    The noise's norm is about `text_noise`, so the cosine to the phrasing about
+    1/sqrt(1 + text_noise^2). 0: off."""
     hold_weight: float = 1.0
     """Weight of anchor frames in a rollout's hold against the clip's (data.WindowSampler)."""
     start_weight: float = 1.0
@@ -93,6 +101,10 @@ def global_batch(sampler, cfg: TrainConfig, model_cfg: InterDiTConfig, step: int
     if cfg.history_noise > 0:  # drawn after the rest, so the batches with it off stay the same
         std = cfg.history_noise * torch.rand(cfg.batch, 1, 1, 1, generator=g)
         hist = {k: v + std * torch.randn(v.shape, generator=g) if k != "clock" else v for k, v in hist.items()}
+    if cfg.text_noise > 0:  # drawn last, so the batches with it off stay the same
+        norm = text.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        turn = torch.randn(text.shape, generator=g) * (cfg.text_noise / math.sqrt(text.shape[-1]))
+        text = norm * F.normalize(text / norm + turn, dim=-1)
     return x0, hist, text * keep, t, noise
 
 
@@ -174,8 +186,9 @@ class InterDiTTrainer:
             t0 = time.time()
             rec = self.train_step()
             rec["s_per_step"] = round(time.time() - t0, 3)
-            if self.cfg.history_noise:
-                rec["history_noise"] = self.cfg.history_noise
+            for k in ("history_noise", "text_noise"):
+                if getattr(self.cfg, k):
+                    rec[k] = getattr(self.cfg, k)
             self.history.append(rec)
             if self.rank == 0:
                 self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -246,7 +259,7 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     `hold_weight` and `start_weight` left None take its own values; a new run warm-started from `init` takes that
     checkpoint's model config; `roles` gives a new run the agents' role embedding
     (config.agent_roles; a warm start from a model without it begins with `initial_roles`). `settings` are the other TrainConfig fields (batch, iterations,
-    seed, history_noise, snapshot_every, action_weight)."""
+    seed, history_noise, text_noise, snapshot_every, action_weight)."""
     from interagent import paths
     from interagent.model.data import Rollouts, WindowSampler, actor_first, collection_info
     from interagent.model.text import make_text_encoder
