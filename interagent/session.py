@@ -30,7 +30,9 @@ from interagent.motion.clip import MotionClip
 from interagent.rules import check_prompt, checked_gap
 from interagent.sim import constants as C
 
-SAMPLER_SETTINGS = ("guidance", "temperature", "onset_s", "onset_guidance")
+ONSET_PARTS = {"onset_s": "seconds", "onset_guidance": "guidance"}
+"""The sampler settings that change a part of the controller's onset (`control.onset_with`)."""
+SAMPLER_SETTINGS = ("guidance", "temperature", *ONSET_PARTS)
 """What `LiveSession.set_sampler` sets: the studio's sampler sliders."""
 MAX_SECONDS = 180.0
 """An episode holds at most this much simulated time (the attention of every step is kept);
@@ -248,15 +250,15 @@ class LiveSession:
     def set_sampler(self, setting: str, value: float, run: int | None = None) -> None:
         """A sampler setting (`SAMPLER_SETTINGS`): the "guidance" scale, the "temperature" of the
         starting noise, or the onset sampler's length "onset_s" (0: none) and "onset_guidance",
-        that every run (or run number `run` alone) samples with from its next sampling on (an
-        onset from its next prompt's clock); a baseline, which samples nothing, keeps none."""
+        that every run (or run number `run` alone) samples with from its next sampling on (the
+        onset's within a prompt's first seconds); a baseline, which samples nothing, keeps none."""
         if setting not in SAMPLER_SETTINGS:
             raise ValueError(f"unknown sampler setting {setting!r}; settings: {', '.join(SAMPLER_SETTINGS)}")
         for r in self.runs if run is None else [self.runs[run]]:
-            if setting.startswith("onset_"):
+            if setting in ONSET_PARTS:
                 onset = getattr(r.controller, "onset", None)
                 if onset is not None:
-                    r.controller.onset = onset_with(onset, **{"seconds" if setting == "onset_s" else "guidance": float(value)})
+                    r.controller.onset = onset_with(onset, **{ONSET_PARTS[setting]: float(value)})
             elif getattr(r.controller, setting, None) is not None:
                 setattr(r.controller, setting, float(value))
 

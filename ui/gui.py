@@ -112,7 +112,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         own_onset = variants.onset(names[0]) if names else (0.0, 1.0)
         onset_s = g.add_slider("Onset (s)", min=0.0, max=2.0, step=0.1, initial_value=own_onset[0],
                                hint="the prompt's first seconds sample with more DDIM steps and the onset's guidance, so that the pair "
-                                    "commits to the act from a standing start (0: no onset); from the next prompt")  # fmt: skip
+                                    "commits to the act from a standing start (0: no onset); from the run's next sampling")  # fmt: skip
         onset_guidance = g.add_slider("Onset guidance", min=1.0, max=12.0, step=0.5, initial_value=own_onset[1],
                                       hint="classifier-free guidance within the onset: higher commits harder and falls more often")  # fmt: skip
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,

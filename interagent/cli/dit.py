@@ -249,7 +249,7 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--until", type=flags.count, default=None, help="stop at this step of the schedule (resumable)")
     sp.add_argument("--history-noise", type=flags.non_negative, default=0.0, help="largest std of noise on the history, normalised units")
     sp.add_argument("--text-noise", type=flags.non_negative, default=0.0,
-                    help="std of noise on the unit text embeddings in training, renormalised (conditioning augmentation; 0: off)")
+                    help="norm of the noise that turns each text embedding in training, its length kept (conditioning augmentation; 0: off)")
     sp.add_argument("--snapshot-every", type=flags.whole(0), default=0, help="keep step_<N> copies of the run every N steps")
     sp.add_argument("--action-weight", type=flags.non_negative, default=1.0, help="weight of the action loss against the states'")
     sp.add_argument("--start-weight", type=flags.finite_float(1.0, 100.0), default=None,
