@@ -324,6 +324,7 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert app.gui.status.content == ""  # the earlier error went once a run succeeded
         assert not app.run_prompt("   ") and "empty" in app.gui.status.content
         assert app.run_prompt("两个人握手") and "English only" in app.gui.status.content and app.session.prompt == "两个人握手"
+        assert app.gui.recent.value == "两个人握手" and list(app.gui.recent.options) == ["两个人握手", "two people shake hands."]
         assert app.run_prompt("two people shake hands.") and app.gui.status.content == ""
         app.gui.guidance.value = 4.5  # applies to the live run from its next sampling on
         assert wait_for(lambda: app.session.runs[0].controller.guidance == 4.5, timeout=5.0)

@@ -191,6 +191,7 @@ class LivePlayer:
         self.recent.insert(0, text)
         self.recent = self.recent[:10]
         self.gui.recent.options = self.recent
+        self.gui.recent.value = text  # the options keep an earlier pick selected otherwise
         self.gui.info.content = f"**Live:** {' vs '.join(self.session.names)}"
         self._shown = None
 
