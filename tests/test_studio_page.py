@@ -320,11 +320,13 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert app.run_prompt("two people shake hands.")
         assert wait_for(lambda: app.mode == "live" and app.session.head > 10, timeout=60.0)
         assert wait_for(lambda: app.frame > 5, timeout=10.0)  # the display follows the simulation
-        assert app.gui.recent.options[0] == "two people shake hands."
+        assert app.gui.recent.options[1] == "two people shake hands."
         assert app.gui.status.content == ""  # the earlier error went once a run succeeded
         assert not app.run_prompt("   ") and "empty" in app.gui.status.content
         assert app.run_prompt("两个人握手") and "English only" in app.gui.status.content and app.session.prompt == "两个人握手"
-        assert app.gui.recent.value == "两个人握手" and list(app.gui.recent.options) == ["两个人握手", "two people shake hands."]
+        assert app.gui.recent.value == "(pick one)" and list(app.gui.recent.options) == ["(pick one)", "两个人握手", "two people shake hands."]
+        app.gui.recent.value = "two people shake hands."  # a pick puts it back in the prompt field
+        assert app.gui.prompt.value == "two people shake hands."
         assert app.run_prompt("two people shake hands.") and app.gui.status.content == ""
         app.gui.guidance.value = 4.5  # applies to the live run from its next sampling on
         assert wait_for(lambda: app.session.runs[0].controller.guidance == 4.5, timeout=5.0)

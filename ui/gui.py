@@ -68,6 +68,10 @@ class StudioGui:
     frame_pair: viser.GuiButtonHandle
 
 
+PICK = "(pick one)"
+"""The heading the Examples and Recent menus rest on (a pick puts its prompt in the field)."""
+
+
 def kind_of(clip_id: str) -> str:
     """Library ids are <kind>_<index>; anything else is its own kind."""
     head, _, tail = clip_id.rpartition("_")
@@ -119,7 +123,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
         run = g.add_button("Run", icon=viser.Icon.PLAYER_PLAY, color="green")
-        examples_dd = g.add_dropdown("Examples", ["(pick one)"] + examples[:200], initial_value="(pick one)")
+        examples_dd = g.add_dropdown("Examples", [PICK] + examples[:200], initial_value=PICK)
         recent = g.add_dropdown("Recent", ["(none yet)"], initial_value="(none yet)")
         status = g.add_markdown("" if names else no_checkpoint_message(variants))
         loading = g.add_progress_bar(0.0, visible=False, animated=True)

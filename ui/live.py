@@ -16,7 +16,7 @@ from interagent.rules import check_prompt
 from interagent.session import LiveSession
 from interagent.sig_edges import part_shares
 from interagent.sim import constants as C
-from ui.gui import StudioGui, edge_choice, no_checkpoint_message
+from ui.gui import PICK, StudioGui, edge_choice, no_checkpoint_message
 from ui.stage import PAIR_OFFSET
 from ui.variants import VariantStore
 
@@ -190,8 +190,10 @@ class LivePlayer:
             self.recent.remove(text)
         self.recent.insert(0, text)
         self.recent = self.recent[:10]
-        self.gui.recent.options = self.recent
-        self.gui.recent.value = text  # the options keep an earlier pick selected otherwise
+        # a menu, as Examples is: it rests on its heading, so the pick a browser may echo back
+        # while the options change is the heading, not an earlier prompt put back in the field
+        self.gui.recent.options = [PICK] + self.recent
+        self.gui.recent.value = PICK
         self.gui.info.content = f"**Live:** {' vs '.join(self.session.names)}"
         self._shown = None
 
