@@ -411,6 +411,33 @@ def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
         app.close()
 
 
+def test_a_prompt_run_while_the_model_loads_is_the_one_acted_out_and_the_typed_text_stays(tiny_variants):
+    import threading
+
+    gate = threading.Event()
+
+    class Slow(type(tiny_variants)):  # its live runs load once the test lets them
+        def live_run(self, variant, seed=0, start_gap=None):
+            gate.wait(30.0)
+            return super().live_run(variant, seed=seed, start_gap=start_gap)
+
+    app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Slow(tiny_variants.folder)).start()
+    try:
+        app.gui.prompt.value = "two people shake hands."
+        assert app.run_prompt(app.gui.prompt.value) and app.live.loading
+        app.gui.prompt.value = "one person waves at the other."  # typed and run while it loads
+        assert app.run_prompt(app.gui.prompt.value) and "once loaded" in app.gui.status.content
+        app.gui.prompt.value = "two people bow."  # typed, not run yet
+        gate.set()
+        assert wait_for(lambda: app.mode == "live" and app.session.head > 3, timeout=60.0)
+        assert app.session.prompt == "one person waves at the other."  # the last prompt run, not the first
+        assert app.gui.prompt.value == "two people bow."  # what the user typed is not overwritten
+        assert app.gui.recent.options[1] == "one person waves at the other."
+    finally:
+        gate.set()
+        app.close()
+
+
 def test_live_studio_says_which_command_makes_a_missing_checkpoint(tmp_path):
     from ui.variants import VariantStore
 

@@ -61,6 +61,8 @@ class LivePlayer:
         self.session: LiveSession | None = None
         self._key: tuple | None = None
         self.loading = False
+        self._queued: str | None = None  # the last prompt Run was pressed for while the model loaded
+        self._typed: str | None = None  # the Prompt field as it was when Run was last pressed
         self._acc = 0.0
         self._shown: tuple | None = None
         self._last_figures = 0.0
@@ -142,9 +144,11 @@ class LivePlayer:
         if not self.variants.names():
             self.say(no_checkpoint_message(self.variants), error=True)
             return False
-        if self.loading:
-            self.say("Still loading the model; one moment.", error=True)
-            return False
+        self._typed = self.gui.prompt.value
+        if self.loading:  # the newest prompt asked for runs once the model is in
+            self._queued = text
+            self.say(f"Still loading the model; it acts out “{text}” once loaded.")
+            return True
         key = self.wanted_variants()
         if self.session is None or self._key != key or not self.session.alive:
             self.loading = True
@@ -173,6 +177,7 @@ class LivePlayer:
             if self.pinned_agent is not None:
                 self.session.pin(self.pinned_agent, self.pin_clip)
             self.say("")
+            text, self._queued = self._queued or text, None
             on_ready(text)
         except Exception as err:  # noqa: BLE001  a missing or corrupt checkpoint: say so, keep the studio usable
             for run in runs:
@@ -180,12 +185,13 @@ class LivePlayer:
             self.say(f"**Cannot load the model:** {err}", error=True)
         finally:
             bar.visible = False
-            self.loading = False
+            self.loading, self._queued = False, None
 
     def start_prompt(self, text: str) -> None:
         """The loaded session acts `text` out; the prompt joins the recent ones."""
         self.session.set_prompt(text)
-        self.gui.prompt.value = text
+        if self.gui.prompt.value == self._typed:  # what was typed since Run (while loading) stays
+            self.gui.prompt.value = text
         if text in self.recent:
             self.recent.remove(text)
         self.recent.insert(0, text)
