@@ -414,27 +414,42 @@ def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
 def test_a_prompt_run_while_the_model_loads_is_the_one_acted_out_and_the_typed_text_stays(tiny_variants):
     import threading
 
-    gate = threading.Event()
+    loaded, entered, release = threading.Event(), threading.Event(), threading.Event()
 
     class Slow(type(tiny_variants)):  # its live runs load once the test lets them
         def live_run(self, variant, seed=0, start_gap=None):
-            gate.wait(30.0)
+            loaded.wait(30.0)
             return super().live_run(variant, seed=seed, start_gap=start_gap)
 
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Slow(tiny_variants.folder)).start()
+    go_live = app._go_live
+
+    def slow_go_live(text):  # going live with the first prompt waits for the test too
+        if not entered.is_set():
+            entered.set()
+            release.wait(30.0)
+        go_live(text)
+
+    app._go_live = slow_go_live
     try:
         app.gui.prompt.value = "two people shake hands."
         assert app.run_prompt(app.gui.prompt.value) and app.live.loading
         app.gui.prompt.value = "one person waves at the other."  # typed and run while it loads
         assert app.run_prompt(app.gui.prompt.value) and "once loaded" in app.gui.status.content
-        app.gui.prompt.value = "two people bow."  # typed, not run yet
-        gate.set()
-        assert wait_for(lambda: app.mode == "live" and app.session.head > 3, timeout=60.0)
-        assert app.session.prompt == "one person waves at the other."  # the last prompt run, not the first
-        assert app.gui.prompt.value == "two people bow."  # what the user typed is not overwritten
-        assert app.gui.recent.options[1] == "one person waves at the other."
+        loaded.set()
+        assert entered.wait(30.0)  # loaded, and going live with the last prompt run
+        app.gui.prompt.value = "two people bow."  # run while it goes live: it follows
+        assert app.run_prompt(app.gui.prompt.value) and "once loaded" in app.gui.status.content
+        app.gui.prompt.value = "two people clap."  # typed, not run
+        release.set()
+        assert wait_for(lambda: app.session is not None and app.session.prompt == "two people bow." and not app.live.loading, timeout=60.0)
+        assert wait_for(lambda: app.session.head > 3, timeout=60.0)
+        assert app.gui.prompt.value == "two people clap."  # what the user typed is not overwritten
+        assert list(app.gui.recent.options)[1:3] == ["two people bow.", "one person waves at the other."]
+        assert app.run_prompt("two people clap.") and wait_for(lambda: app.session.prompt == "two people clap.", timeout=10.0)
     finally:
-        gate.set()
+        loaded.set()
+        release.set()
         app.close()
 
 

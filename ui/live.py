@@ -62,7 +62,7 @@ class LivePlayer:
         self._key: tuple | None = None
         self.loading = False
         self._queued: str | None = None  # the last prompt Run was pressed for while the model loaded
-        self._typed: str | None = None  # the Prompt field as it was when Run was last pressed
+        self._queue_lock = threading.Lock()  # `loading` and `_queued` change together under it
         self._acc = 0.0
         self._shown: tuple | None = None
         self._last_figures = 0.0
@@ -144,11 +144,11 @@ class LivePlayer:
         if not self.variants.names():
             self.say(no_checkpoint_message(self.variants), error=True)
             return False
-        self._typed = self.gui.prompt.value
-        if self.loading:  # the newest prompt asked for runs once the model is in
-            self._queued = text
-            self.say(f"Still loading the model; it acts out “{text}” once loaded.")
-            return True
+        with self._queue_lock:
+            if self.loading:  # the newest prompt asked for runs once the model is in
+                self._queued = text
+                self.say(f"Still loading the model; it acts out “{text}” once loaded.")
+                return True
         key = self.wanted_variants()
         if self.session is None or self._key != key or not self.session.alive:
             self.loading = True
@@ -177,20 +177,27 @@ class LivePlayer:
             if self.pinned_agent is not None:
                 self.session.pin(self.pinned_agent, self.pin_clip)
             self.say("")
-            text, self._queued = self._queued or text, None
-            on_ready(text)
+            while text is not None:  # going live takes a moment: a prompt run meanwhile follows
+                with self._queue_lock:
+                    text, self._queued = self._queued or text, None
+                on_ready(text)
+                with self._queue_lock:
+                    text, self._queued = self._queued, None
+                    if text is None:
+                        self.loading = False
         except Exception as err:  # noqa: BLE001  a missing or corrupt checkpoint: say so, keep the studio usable
             for run in runs:
                 run.close()
             self.say(f"**Cannot load the model:** {err}", error=True)
         finally:
             bar.visible = False
-            self.loading, self._queued = False, None
+            with self._queue_lock:
+                self.loading, self._queued = False, None
 
     def start_prompt(self, text: str) -> None:
         """The loaded session acts `text` out; the prompt joins the recent ones."""
         self.session.set_prompt(text)
-        if self.gui.prompt.value == self._typed:  # what was typed since Run (while loading) stays
+        if self.gui.prompt.value.strip() == text:  # the prompt as run; another text typed meanwhile stays
             self.gui.prompt.value = text
         if text in self.recent:
             self.recent.remove(text)
