@@ -61,7 +61,7 @@ class LivePlayer:
         self.session: LiveSession | None = None
         self._key: tuple | None = None
         self.loading = False
-        self._queued: str | None = None  # the last prompt Run was pressed for while the model loaded
+        self._queued: str | None = None  # the last prompt Run was pressed for while the model loaded or went live
         self._queue_lock = threading.Lock()  # `loading` and `_queued` change together under it
         self._acc = 0.0
         self._shown: tuple | None = None
@@ -177,14 +177,13 @@ class LivePlayer:
             if self.pinned_agent is not None:
                 self.session.pin(self.pinned_agent, self.pin_clip)
             self.say("")
+            with self._queue_lock:  # the last prompt run while it loaded goes first
+                text, self._queued = self._queued or text, None
             while text is not None:  # going live takes a moment: a prompt run meanwhile follows
-                with self._queue_lock:
-                    text, self._queued = self._queued or text, None
                 on_ready(text)
                 with self._queue_lock:
                     text, self._queued = self._queued, None
-                    if text is None:
-                        self.loading = False
+                    self.loading = text is not None
         except Exception as err:  # noqa: BLE001  a missing or corrupt checkpoint: say so, keep the studio usable
             for run in runs:
                 run.close()
