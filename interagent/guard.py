@@ -26,11 +26,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from interagent.rules import GUARD_CALM_FACTOR, GUARD_CAPTURE_M, GUARD_RELEASE_S
+from interagent.rules import GUARD_CALM_FACTOR, GUARD_CAPTURE_M, GUARD_JOLT_MPS, GUARD_RELEASE_S
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState
 
 G = 9.81
+BALANCE_FILE = "balance.safetensors"
+"""The balance policy's file among the checkpoints (or beside an Inter-DiT checkpoint)."""
 _FEET = [C.BODY_INDEX["right_foot"], C.BODY_INDEX["left_foot"]]
 
 
@@ -41,6 +43,18 @@ def capture_offset(pos, linvel) -> np.ndarray:
     com, vel = pos.mean(-2), linvel.mean(-2)
     capture = com[..., :2] + vel[..., :2] * np.sqrt(np.maximum(com[..., 2:3], 0.1) / G)
     return np.linalg.norm(capture - pos[..., _FEET, :2].mean(-2), axis=-1)
+
+
+def mean_velocity(linvel) -> np.ndarray:
+    """Body linear velocities (..., 15, 3) -> their mean on the floor (..., 2): what `jolted` compares."""
+    return np.asarray(linvel, np.float64)[..., :2].mean(-2)
+
+
+def velocity_change(before, now) -> np.ndarray:
+    """How much (m/s) the mean floor velocity changed between two control steps
+    (`mean_velocity`'s, (..., 2)); 0 where `before` is unknown (NaN)."""
+    change = np.linalg.norm(np.asarray(now, np.float64) - np.asarray(before, np.float64), axis=-1)
+    return np.nan_to_num(change, nan=0.0)
 
 
 def at_risk(offset, factor: float = 1.0):
@@ -54,18 +68,22 @@ class BalanceGuard:
     `update(rows, me, qpos_now, free)` with the rows' body states (k, 2, 15, ·) and qpos
     (k, 2, 35) gives the held mask (k, 2); `targets(me, rows)` the held agents' PD targets
     (k, 2, 28; the others' rows are the policy's too, to be masked). `taken` counts, per
-    agent, how often it was taken since its row's `reset`."""
+    agent, how often it was taken since its row's `reset`; `jolt_max` is the largest change of
+    its mean floor velocity within one step since then (m/s)."""
 
-    def __init__(self, policy, env_cfg, rows: int, release_s: float = GUARD_RELEASE_S):
+    def __init__(self, policy, env_cfg, rows: int, release_s: float = GUARD_RELEASE_S, jolt_limit: float = GUARD_JOLT_MPS):
         from interagent.sim.kinematics import skeleton
 
         self.policy, self.scale = policy, env_cfg.action_scale
         r = skeleton().dof_range
         self.lo, self.hi = r[:, 0], r[:, 1]
         self.release = max(1, int(round(release_s * C.CONTROL_HZ)))
+        self.jolt_limit = float(jolt_limit)  # inf: shoves are taken only once the capture point is out
         self.on = np.zeros((rows, 2), bool)
         self.calm = np.zeros((rows, 2), np.int64)  # control steps calm since taken
         self.taken = np.zeros((rows, 2), np.int64)
+        self.velocity = np.full((rows, 2, 2), np.nan)  # each agent's mean floor velocity at its last update
+        self.jolt_max = np.zeros((rows, 2))
         self.ref_q = np.zeros((rows, 2, C.QPOS_PER_AGENT))  # each agent's held pose, set when taken
         self.ref = BodyState(*(torch.zeros((rows, 2, C.N_BODIES) + s) for s in ((3,), (3, 3), (3,), (3,))))
 
@@ -77,7 +95,7 @@ class BalanceGuard:
         from interagent.tracking.policy import load_tracker
 
         folders = [Path(path).parent, paths.checkpoint_dir()]
-        candidates = [f / name for name in ("balance.safetensors", "tracker.safetensors") for f in folders]
+        candidates = [f / name for name in (BALANCE_FILE, "tracker.safetensors") for f in folders]
         policy_file = next((f for f in candidates if f.is_file()), None)
         if policy_file is None:
             raise FileNotFoundError(f"the balance guard needs a balance policy or the tracker: none of {', '.join(map(str, candidates))} exists")
@@ -88,6 +106,7 @@ class BalanceGuard:
 
     def reset(self, rows) -> None:
         self.on[rows], self.calm[rows], self.taken[rows] = False, 0, 0
+        self.velocity[rows], self.jolt_max[rows] = np.nan, 0.0
 
     def update(self, rows, me: BodyState, qpos_now: np.ndarray, free=None) -> np.ndarray:
         """The held mask (k, 2) of `rows` after reading their body states `me` and qpos
@@ -97,7 +116,10 @@ class BalanceGuard:
 
         rows = np.asarray(rows)
         offset = capture_offset(me.pos.numpy(), me.linvel.numpy())
-        risk = at_risk(offset)
+        velocity = mean_velocity(me.linvel.numpy())
+        change = velocity_change(self.velocity[rows], velocity)
+        self.velocity[rows], self.jolt_max[rows] = velocity, np.maximum(self.jolt_max[rows], change)
+        risk = at_risk(offset) | (change > self.jolt_limit)
         if free is not None:
             risk &= np.asarray(free, bool)
         on = self.on[rows]

@@ -110,7 +110,10 @@ the model's pair drifts and falls (lab notes, "Executing the window")."""
 GUARD_CAPTURE_M = 0.25
 """The balance guard takes an agent once its capture point lies this far (m) from its feet
 (`interagent.guard`; no episode of the main model's val texts without a fall goes past 0.20)."""
+GUARD_JOLT_MPS = 0.3
+"""...or at once, where the mean floor velocity of its bodies changes by more than this (m/s)
+within one control step: a shove (`guard.velocity_change`)."""
 GUARD_CALM_FACTOR = 0.6
 """A held agent is calm while its capture point stays within this share of GUARD_CAPTURE_M..."""
-GUARD_RELEASE_S = 1.0
+GUARD_RELEASE_S = 3.0
 """...and is handed back to the model after this long calm (s)."""

@@ -72,6 +72,8 @@ class LiveRun:
     controller: Controller
     metrics: PhysicalMetrics = field(default_factory=PhysicalMetrics)
     fell_at: list = field(default_factory=lambda: [None, None])
+    caught_at: list = field(default_factory=lambda: [[], []])  # per agent, the frames the balance guard caught it at
+    held: tuple = (False, False)  # the agents the guard held after the last step
     unstable_at: int | None = None
     compute_s: float = 0.0
     timings: dict = field(default_factory=lambda: {"physics_s": 0.0, "features_s": 0.0, "sampling_s": 0.0})
@@ -113,14 +115,14 @@ class LiveRun:
     def end_step(self) -> bool:
         """The step begun: True when it came out unstable (then nothing more is measured)."""
         info, xpos, seconds = self._done
-        return self._record(info.fell, info.unstable, info.timings, xpos, seconds)
+        return self._record(info.fell, info.unstable, info.timings, xpos, seconds, info.guarded)
 
     def step(self) -> bool:
         """One control step; True when it came out unstable."""
         self.begin_step()
         return self.end_step()
 
-    def _record(self, fell, unstable: bool, timings: dict, xpos: np.ndarray | None, seconds: float) -> bool:
+    def _record(self, fell, unstable: bool, timings: dict, xpos: np.ndarray | None, seconds: float, guarded=(False, False)) -> bool:
         self.compute_s += seconds
         for k, v in timings.items():
             self.timings[k] = self.timings.get(k, 0.0) + v
@@ -128,6 +130,9 @@ class LiveRun:
         for a in (0, 1):
             if fell[a] and self.fell_at[a] is None:
                 self.fell_at[a] = k
+            if guarded[a] and not self.held[a]:
+                self.caught_at[a].append(k)
+        self.held = tuple(bool(g) for g in guarded)
         if unstable:
             self.unstable_at = k if self.unstable_at is None else self.unstable_at
             return True
@@ -138,6 +143,7 @@ class LiveRun:
         self.controller.reset()
         self.metrics.reset()
         self.fell_at, self.unstable_at, self.compute_s = [None, None], None, 0.0
+        self.caught_at, self.held = [[], []], (False, False)
         self.timings = {"physics_s": 0.0, "features_s": 0.0, "sampling_s": 0.0}
 
     def close(self) -> None:
@@ -150,6 +156,7 @@ class LiveRun:
             "fell": [f is not None for f in self.fell_at],
             "fell_at_s": [None if f is None else round(f / C.CONTROL_HZ, 2) for f in self.fell_at],
             "unstable": self.unstable_at is not None,
+            "caught_at_s": [[round(f / C.CONTROL_HZ, 2) for f in frames] for frames in self.caught_at],
             "rtf": round(sim_s / self.compute_s, 2) if self.compute_s > 0 else None,
             **{k: round(v, 2) for k, v in self.metrics.summary().items() if k != "frames"},
         }  # fmt: skip

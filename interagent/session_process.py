@@ -53,7 +53,7 @@ def _step(c) -> dict:
     seconds = time.perf_counter() - t0
     xpos = None if info.unstable else body_positions(c)
     return {"qpos": ep.qpos[nq:], "attention": ep.attention[na:], "fell": tuple(info.fell), "unstable": bool(info.unstable),
-            "timings": dict(info.timings), "xpos": xpos, "seconds": seconds}  # fmt: skip
+            "timings": dict(info.timings), "xpos": xpos, "seconds": seconds, "guarded": tuple(info.guarded)}  # fmt: skip
 
 
 def _reset(c) -> np.ndarray:
@@ -248,7 +248,7 @@ class ProcessRun(LiveRun):
             out = self._answer()
         self._qpos.extend(out["qpos"])
         self._attention.extend(out["attention"])
-        return self._record(out["fell"], out["unstable"], out["timings"], out["xpos"], out["seconds"])
+        return self._record(out["fell"], out["unstable"], out["timings"], out["xpos"], out["seconds"], out["guarded"])
 
     def reset_child(self) -> None:
         self.info["qpos"] = self.call("reset")

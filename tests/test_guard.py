@@ -12,7 +12,7 @@ from interagent.control import Controller
 from interagent.guard import BalanceGuard, at_risk, capture_offset
 from interagent.motion.rest_pose import rest_qpos
 from interagent.plan_tracking import reference_states
-from interagent.rules import GUARD_CAPTURE_M, GUARD_RELEASE_S
+from interagent.rules import GUARD_CAPTURE_M, GUARD_JOLT_MPS, GUARD_RELEASE_S
 from interagent.sim import constants as C
 from interagent.sim.kinematics import BodyState
 from interagent.tracking.env import EnvConfig
@@ -65,6 +65,26 @@ def test_an_agent_is_taken_when_at_risk_held_where_it_stood_and_given_back_once_
     assert guard.update([0], moving, q).all() and (guard.taken == [[2, 1]]).all()  # taken again, both free now
     guard.reset([0])
     assert not guard.on.any() and not guard.taken.any()
+
+
+def test_a_shove_under_the_capture_limit_is_taken_at_once_and_a_steady_walk_is_not():
+    gentle = 0.5  # m/s: its capture point stays under GUARD_CAPTURE_M...
+    still, q = _rest_states()
+    shoved, _ = _rest_states((0.0, gentle, 0.0))
+    assert not at_risk(capture_offset(shoved.pos.numpy(), shoved.linvel.numpy())).any() and gentle > GUARD_JOLT_MPS
+    guard = _guard()
+    assert not guard.update([0], shoved, q).any()  # ...so a first reading moving so is not taken: nothing to compare with
+    assert not guard.update([0], shoved, q).any()  # nor moving on at the same speed (a walk)
+    assert guard.update([0], still, q).all()  # stopped within one control step: a jolt
+    np.testing.assert_allclose(guard.jolt_max[0], [gentle, gentle], atol=1e-9)
+    guard = _guard()
+    guard.update([0], still, q)
+    assert guard.update([0], shoved, q).all() and (guard.taken == 1).all()  # shoved within one step: taken at once
+    guard.reset([0])
+    assert not guard.jolt_max.any() and not guard.update([0], shoved, q).any()  # reset forgets the last velocity
+    lax = BalanceGuard(ActorCritic().eval(), EnvConfig(), 1, jolt_limit=np.inf)  # the capture point alone
+    lax.update([0], still, q)
+    assert not lax.update([0], shoved, q).any()
 
 
 def _guarded_single(seed: int) -> Controller:

@@ -286,3 +286,24 @@ def test_a_run_whose_process_fails_or_dies_says_so():
         assert "doomed: its process ended unexpectedly" in s.message and not s.alive
     finally:
         s.close()
+
+
+def test_a_guarded_variant_catches_a_shoved_agent_and_its_figures_say_when(tiny_variants):
+    from ui.live import caught
+
+    assert tiny_variants.has_guard()  # the shipped balance policy (or tracker) serves any folder's variants
+    assert tiny_variants.controller("sig3").guard is None
+    run = LiveRun("sig3", tiny_variants.controller("sig3", guard=True))
+    assert run.controller.guard is not None
+    run.controller.set_prompt("two people shake hands.")
+    for k in range(12):
+        if k == 6:
+            run.controller.push(1, (0.0, 1.2, 0.0))
+        run.step()
+    fig = run.figures()
+    assert fig["caught_at_s"][1] and fig["caught_at_s"][1][0] == 6 / 30  # caught at the shove itself
+    assert caught(fig).startswith("agent 1 at 0.2 s") and caught({"caught_at_s": [[], []]}) == "no"
+    events = [e for _, e in run.controller.episode.events]
+    assert "agent 1 caught by the balance guard" in events and len(fig["caught_at_s"][1]) == events.count("agent 1 caught by the balance guard")
+    run.reset()
+    assert run.figures()["caught_at_s"] == [[], []]

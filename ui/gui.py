@@ -30,6 +30,7 @@ class StudioGui:
     onset_s: viser.GuiSliderHandle
     onset_guidance: viser.GuiSliderHandle
     start_gap: viser.GuiSliderHandle
+    guard: viser.GuiCheckboxHandle
     run: viser.GuiButtonHandle
     examples: viser.GuiDropdownHandle
     recent: viser.GuiDropdownHandle
@@ -122,6 +123,9 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
+        guard = g.add_checkbox("Balance guard", initial_value=variants.has_guard(), disabled=not variants.has_guard(),
+                               hint="an agent shoved, or about to fall, is held standing by the balance policy until it is steady, "
+                                    "then handed back to the model; from the next Run")  # fmt: skip
         run = g.add_button("Run", icon=viser.Icon.PLAYER_PLAY, color="green")
         examples_dd = g.add_dropdown("Examples", [PICK] + examples[:200], initial_value=PICK)
         recent = g.add_dropdown("Recent", ["(none yet)"], initial_value="(none yet)")
@@ -166,7 +170,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         info = g.add_markdown("")
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
-    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, run, examples_dd, recent, status, loading, figures,
+    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, guard, run, examples_dd, recent, status, loading, figures,
                      play, step, reset, replay, frame, speed, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

@@ -50,6 +50,12 @@ def fell(figures: dict) -> str:
     return ", ".join(f"agent {a} at {t} s" for a, t in enumerate(figures["fell_at_s"]) if t is not None) or "no"
 
 
+def caught(figures: dict) -> str:
+    """When the balance guard caught each agent ("no" where it never did)."""
+    times = figures.get("caught_at_s") or [[], []]
+    return ", ".join(f"agent {a} at {', '.join(f'{t} s' for t in ts)}" for a, ts in enumerate(times) if ts) or "no"
+
+
 class LivePlayer:
     """The live session (none until the first Run), its loading and its pin. `say(text, error)`
     puts a message in the page."""
@@ -149,7 +155,7 @@ class LivePlayer:
                 self._queued = text
                 self.say(f"Still loading the model; it acts out “{text}” once loaded.")
                 return True
-        key = self.wanted_variants()
+        key = (self.wanted_variants(), bool(self.gui.guard.value))  # the guard switched on or off loads the runs again
         if self.session is None or self._key != key or not self.session.alive:
             self.loading = True
             threading.Thread(target=self._load_and_run, args=(key, text, on_ready), name="studio-load", daemon=True).start()
@@ -162,12 +168,12 @@ class LivePlayer:
         bar.visible, bar.value = True, 5.0
         runs = []
         try:
-            gap = self.gui.start_gap.value
-            for name in key:  # every run loads at once, each in a process of its own
-                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap))
+            gap, (names, guard) = self.gui.start_gap.value, key
+            for name in names:  # every run loads at once, each in a process of its own
+                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap, guard=guard))
             for i, run in enumerate(runs):
                 def progress(fraction, what, i=i):
-                    bar.value = 100.0 * (i + fraction) / len(key)
+                    bar.value = 100.0 * (i + fraction) / len(names)
                     self.say(f"Loading: {what}…")
                 run.wait_ready(progress)
             old, self.session, runs = self.session, LiveSession(runs), []  # the session's now: it ends them
@@ -243,7 +249,7 @@ class LivePlayer:
         s = self.session
         figs = s.figures()
         rows = ["| | " + " | ".join(s.names) + " |", "|---|" + "---|" * len(s.runs)]
-        for label, fn in (("fallen", fell), *FIGURE_ROWS):
+        for label, fn in (("fallen", fell), ("caught by the guard", caught), *FIGURE_ROWS):
             rows.append(f"| {label} | " + " | ".join(str(fn(f)) for f in figs) + " |")
         self.gui.figures.content = "\n".join(rows)
         message = s.take_message()

@@ -11,6 +11,7 @@ from pathlib import Path
 from interagent import paths
 from interagent.baselines import FILES as BASELINES
 from interagent.baselines import TRACKER_FILE, baseline_names
+from interagent.guard import BALANCE_FILE
 from interagent.rules import EXECUTION_SUFFIXES, INFERENCE_PATHS, split_execution
 
 PREFIX = "inter_dit_"
@@ -106,9 +107,16 @@ class VariantStore:
         (lab notes, "Executing the window"); 1 for the others."""
         return 0.0 if split_variant(variant)[2] == "tracked" else 1.0
 
-    def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None):
+    def has_guard(self) -> bool:
+        """Whether the balance guard has a policy: the balance policy or the tracker here or
+        among the shipped checkpoints (where `guard.BalanceGuard.beside` looks)."""
+        return any((f / name).is_file() for f in (self.folder, paths.checkpoint_dir()) for name in (BALANCE_FILE, TRACKER_FILE))
+
+    def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None, guard: bool = False):
         """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
-        controller's); FileNotFoundError names the command that makes it."""
+        controller's; with `guard`, an Inter-DiT variant's agents are caught by the balance
+        guard, `interagent.guard`, when shoved or about to fall); FileNotFoundError names the
+        command that makes it."""
         from interagent.control import DEFAULT_EXECUTE, Controller
         from interagent.model.checkpoint import LoadedModels
         from interagent.rules import REST_GAP
@@ -121,7 +129,7 @@ class VariantStore:
         loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
         controller = Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
                                                 execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap,
-                                                path=self.inference, execution=execution)  # fmt: skip
+                                                path=self.inference, execution=execution, guard=bool(guard))  # fmt: skip
         if self.inference == "compiled":
             progress(0.95, "compiling the model (the first time on this machine: about a minute)")
             controller.warm_up()
@@ -138,11 +146,11 @@ class VariantStore:
         if not self.path(variant).is_file():
             raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({self.path(variant)}); {make_hint(variant)}")
 
-    def live_factory(self, variant: str, seed: int, start_gap: float) -> Callable:
+    def live_factory(self, variant: str, seed: int, start_gap: float, guard: bool = False) -> Callable:
         """A picklable recipe for `variant`'s controller, built in a live run's own process."""
-        return functools.partial(build_controller, str(self.folder), self.inference, variant, seed, start_gap)
+        return functools.partial(build_controller, str(self.folder), self.inference, variant, seed, start_gap, guard=guard)
 
-    def live_run(self, variant: str, seed: int = 0, start_gap: float | None = None):
+    def live_run(self, variant: str, seed: int = 0, start_gap: float | None = None, guard: bool = False):
         """`variant` live in a process of its own (interagent/session_process.py), loading as
         this returns; the child samples on this store's threads (the caller's torch threads
         by default)."""
@@ -152,7 +160,7 @@ class VariantStore:
         from interagent.session_process import ProcessRun
 
         self.check(variant)
-        factory = self.live_factory(variant, seed, REST_GAP if start_gap is None else float(start_gap))
+        factory = self.live_factory(variant, seed, REST_GAP if start_gap is None else float(start_gap), guard)
         return ProcessRun(variant, factory, threads=self.threads or torch.get_num_threads())
 
     def _baseline(self, name: str, seed: int, progress, start_gap: float):
@@ -172,6 +180,6 @@ class VariantStore:
         return tracked_controller(name, self.folder, parts=parts, seed=seed, start_gap=start_gap)
 
 
-def build_controller(folder: str, inference: str, variant: str, seed: int, start_gap: float, progress=lambda fraction, text: None):
+def build_controller(folder: str, inference: str, variant: str, seed: int, start_gap: float, progress=lambda fraction, text: None, guard: bool = False):
     """`variant`'s controller from the checkpoints in `folder` (what a live run's process builds)."""
-    return VariantStore(folder, inference=inference).controller(variant, seed=seed, progress=progress, start_gap=start_gap)
+    return VariantStore(folder, inference=inference).controller(variant, seed=seed, progress=progress, start_gap=start_gap, guard=guard)
