@@ -171,11 +171,18 @@ class Planner:
 
     def _guarded(self, ids: np.ndarray, me, held: np.ndarray, out: np.ndarray) -> np.ndarray:
         """`out` with the agents the balance guard holds this step given its policy's targets;
-        a replayed agent and a row the tracker already holds are never taken."""
+        a replayed agent is never taken. From a row the tracker holds (`held`: its prompt's
+        clock run out) the guard takes a shoved agent, and the row's hold starts again where
+        the pair stands once the guard hands it back (as `control.Controller._guarded`)."""
         if me is None:
             raise ValueError("the balance guard needs the rows' simulated body states")
-        free = np.array([[self.pins[i] is None or self.pins[i][0] != a for a in (0, 1)] for i in ids]) & ~held[:, None]
-        return self.guard.step(ids, me, self.hist_q[ids, self.slot], free, out)[0]
+        free = np.array([[self.pins[i] is None or self.pins[i][0] != a for a in (0, 1)] for i in ids])
+        before = self.guard.on[ids].copy()
+        out, kept = self.guard.step(ids, me, self.hist_q[ids, self.slot], free, out)
+        again = ids[held & (before & ~kept).any(1)]
+        if len(again):
+            self.follower.hold(again, self.hist_q[again, self.slot], self.n)
+        return out
 
     def _sample(self, rows: np.ndarray, step: int) -> None:
         """Sample the rows' next windows: one model call per denoising step for the rows whose

@@ -382,15 +382,19 @@ class Controller:
 
     def _guarded(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The balance guard's step (`guard.BalanceGuard.step`): the targets (2, 28) with the
-        agents it holds set by its policy, and its mask (2,); a replayed agent and a pair the
-        tracker already holds are never taken. An agent newly taken is an event."""
+        agents it holds set by its policy, and its mask (2,); a replayed agent is never taken.
+        Once the tracker holds the pair (the prompt's clock run out) the guard takes a shoved
+        agent from it, and the hold starts again where the pair stands when the guard hands
+        it back. An agent newly taken is an event."""
         from interagent.plan_tracking import world_body_states
 
-        free = np.array([[not self.holding and (self.pinned is None or self.pinned[0] != a) for a in (0, 1)]])
+        free = np.array([[self.pinned is None or self.pinned[0] != a for a in (0, 1)]])
         before = self.guard.on[0].copy()
         out, kept = self.guard.step(np.array([0]), world_body_states(self.world), self.history[-1][0][None], free, target[None])
         for a in np.flatnonzero(kept[0] & ~before):
             self.episode.events.append((self.step_count, f"agent {a} caught by the balance guard"))
+        if self.holding and (before & ~kept[0]).any():
+            self.follower.hold(np.array([0]), self.history[-1][0][None], 1)
         return out[0], kept[0]
 
     def _blown_up(self, timings: dict, sampled: bool) -> StepInfo:

@@ -129,3 +129,48 @@ def test_a_guard_must_be_built_beside_a_checkpoint_and_fit_the_batch(tmp_path, m
     monkeypatch.setenv("INTERAGENT_CHECKPOINTS", str(tmp_path))
     with pytest.raises(FileNotFoundError, match="needs a balance policy or the tracker"):
         BalanceGuard.beside(tmp_path / "inter_dit_sig3.safetensors", 1)
+
+
+def test_a_pair_the_tracker_holds_is_guarded_too_and_held_again_where_it_stands_once_handed_back():
+    """Past the prompt's clock the tracker holds the pair standing; a shove there is the
+    guard's to catch (the single loop and the batch alike), and the agent it hands back is held
+    by the tracker where the pair stands then, not pulled back to where it stood."""
+    import copy
+    from dataclasses import replace
+
+    from test_plan_tracking import _tracked
+
+    from interagent.plan_tracking import standing_reference
+
+    t = _tracked(0)
+    model = copy.deepcopy(t.model)
+    model.cfg = replace(model.cfg, clock_s=0.2)  # six control steps, then the hold
+    shove = (8, 0, (0.0, 1.5, 0.0))
+
+    def single(guard):
+        c = Controller(model, t.norms, t.text_encoder, execute=2, seed=0, execution="blended", follower=t.follower, guard=guard)
+        c.reset(start_gap=1.0)
+        c.set_prompt("two people shake hands.")
+        infos = []
+        for k in range(12):
+            if k == shove[0]:
+                assert c.holding and not any(infos[-1].guarded)
+                c.push(0, shove[2])
+            infos.append(c.step())
+        return c, infos
+
+    c, infos = single(_guard())
+    assert infos[shove[0]].guarded[0] and any("agent 0 caught by the balance guard" in e for _, e in c.episode.events)
+    b = BatchedController(model, t.norms, t.text_encoder, pairs=1, execute=2, threads=1, execution="blended", follower=t.follower, guard=_guard())
+    res = b.run([Job("two people shake hands.", 1.0, 0, pushes=[shove])], 12 / 30)[0]
+    assert b.planner.holding[0] and res["guard_taken"][0] >= 1
+    np.testing.assert_allclose(res["qpos"], np.asarray(c.episode.qpos), atol=1e-3)
+    # handed back: a guard that lets an agent go after one calm step, the agent marked taken by hand
+    quick = BalanceGuard(ActorCritic().eval(), EnvConfig(), 1, release_s=1 / C.CONTROL_HZ)
+    c, _ = single(quick)
+    quick.on[:] = False
+    c.step()  # the shove's agent is free again
+    c.guard.on[0, 1] = True  # agent 1 taken, and calm: handed back on the next step
+    now = c.history[-1][0].copy()
+    assert not c.step().guarded[1]
+    np.testing.assert_allclose(t.follower.qpos[0, 0], standing_reference(now[None])[0, 0], atol=1e-9)

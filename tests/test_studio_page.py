@@ -338,8 +338,9 @@ def test_live_studio_without_a_browser(tiny_variants, tmp_path):
         assert wait_for(lambda: app.session.runs[0].controller.start_gap == 2.8 and app.session.head > 10, timeout=60.0)
         qpos0 = app.session.runs[0].controller.episode.qpos[0]
         assert np.linalg.norm(qpos0[0, :2] - qpos0[1, :2]) == pytest.approx(2.8, abs=0.05)
+        app.gui.push_mps.value = 0.6  # the push's strength
         app.push(0)
-        assert app.session.runs[0].controller.episode.events
+        assert any(e == "push agent 0 (0.0, 0.6, 0.0) m/s" for _, e in app.session.runs[0].controller.episode.events)
         saved = app.save_episode()
         assert len(saved) == 1 and saved[0].is_file()
 
@@ -395,8 +396,8 @@ def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
     from test_session import nan_once_controller
 
     class Diverging(type(tiny_variants)):  # its live runs' first plan sampled from step 6 on is NaN
-        def live_factory(self, variant, seed, start_gap):
-            return functools.partial(nan_once_controller, super().live_factory(variant, seed, start_gap), 6)
+        def live_factory(self, variant, seed, start_gap, guard=False):
+            return functools.partial(nan_once_controller, super().live_factory(variant, seed, start_gap, guard), 6)
 
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Diverging(tiny_variants.folder)).start()
     try:
@@ -417,9 +418,9 @@ def test_a_prompt_run_while_the_model_loads_is_the_one_acted_out_and_the_typed_t
     loaded, entered, release = threading.Event(), threading.Event(), threading.Event()
 
     class Slow(type(tiny_variants)):  # its live runs load once the test lets them
-        def live_run(self, variant, seed=0, start_gap=None):
+        def live_run(self, variant, seed=0, start_gap=None, guard=False):
             loaded.wait(30.0)
-            return super().live_run(variant, seed=seed, start_gap=start_gap)
+            return super().live_run(variant, seed=seed, start_gap=start_gap, guard=guard)
 
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Slow(tiny_variants.folder)).start()
     go_live = app._go_live

@@ -16,6 +16,8 @@ from ui.variants import VariantStore, make_hint
 
 NO_CHECKPOINT = "(no checkpoint)"
 PIN_CHOICES = {"nobody": None, "agent 0": 0, "agent 1": 1}
+PUSH_MPS = 1.2
+"""The push buttons' shove (m/s, sideways) the studio opens with."""
 
 
 @dataclass
@@ -44,6 +46,7 @@ class StudioGui:
     replay: viser.GuiButtonHandle
     frame: viser.GuiSliderHandle
     speed: viser.GuiSliderHandle
+    push_mps: viser.GuiSliderHandle
     push0: viser.GuiButtonHandle
     push1: viser.GuiButtonHandle
     save: viser.GuiButtonHandle
@@ -139,7 +142,9 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         replay = g.add_button("Replay", icon=viser.Icon.PLAYER_TRACK_PREV, hint="play the recorded episode again from its start")
         frame = g.add_slider("Timeline", min=0, max=max(frames - 1, 1), step=1, initial_value=0)
         speed = g.add_slider("Speed", min=0.1, max=3.0, step=0.05, initial_value=1.0)
-        push0 = g.add_button("Push agent 0", icon=viser.Icon.ARROW_BIG_RIGHT, hint="a 1.2 m/s sideways shove")
+        push_mps = g.add_slider("Push (m/s)", min=0.1, max=2.0, step=0.1, initial_value=PUSH_MPS,
+                                hint="how hard a push shoves the pelvis sideways; the balance policy stands 0.6 m/s sideways")  # fmt: skip
+        push0 = g.add_button("Push agent 0", icon=viser.Icon.ARROW_BIG_RIGHT, hint="a sideways shove of the strength above")
         push1 = g.add_button("Push agent 1", icon=viser.Icon.ARROW_BIG_RIGHT)
         save = g.add_button("Save episode", icon=viser.Icon.DEVICE_FLOPPY)
         episode_file = g.add_dropdown("Saved episodes", files or ["(none saved)"], initial_value=(files or ["(none saved)"])[0])
@@ -171,6 +176,6 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
     return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, guard, run, examples_dd, recent, status, loading, figures,
-                     play, step, reset, replay, frame, speed, push0, push1, save, episode_file, load, record,
+                     play, step, reset, replay, frame, speed, push_mps, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

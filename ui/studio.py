@@ -320,8 +320,9 @@ class StudioApp:
         if self.pinned_agent == agent:
             self.say(f"Agent {agent} is pinned to a clip; push the other one.", error=True)
             return
-        self.session.push(agent)
-        self.say(f"Pushed agent {agent}.")
+        mps = float(self.gui.push_mps.value)
+        self.session.push(agent, (0.0, mps, 0.0))
+        self.say(f"Pushed agent {agent} ({mps:g} m/s).")
 
     def apply_pin(self, who: str, clip_name: str) -> None:
         agent, clip = PIN_CHOICES[who], None
