@@ -46,7 +46,7 @@ def capture_offset(pos, linvel) -> np.ndarray:
 
 
 def mean_velocity(linvel) -> np.ndarray:
-    """Body linear velocities (..., 15, 3) -> their mean on the floor (..., 2): what `jolted` compares."""
+    """Body linear velocities (..., 15, 3) -> their mean on the floor (..., 2): what `velocity_change` compares."""
     return np.asarray(linvel, np.float64)[..., :2].mean(-2)
 
 
