@@ -86,7 +86,9 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     variants = VariantStore(args.checkpoints, threads=args.threads, inference=args.inference)
     print(f"[studio] variants: {', '.join(variants.names()) or 'none (clip playback only)'}")
-    app = create_studio(open_clips(args.motions), host=args.host, port=args.port, variants=variants, examples=example_prompts())
+    app = create_studio(open_clips(args.motions), host=args.host, port=args.port, variants=variants, examples=example_prompts(),
+                        gap_from_prompt=True)  # fmt: skip
+    app.warm_prompt_reading()
     print(f"[studio] open http://{args.host}:{args.port} (Ctrl-C to stop)")
     app.serve_forever()
 

@@ -198,6 +198,7 @@ def test_a_prompt_is_read_as_a_phrasing_of_the_group_nearest_it():
     ((text, cos),) = enc.nearest(["hands shake arms"])
     assert text == "hands arms hug" and abs(cos - 2 / 3) < 1e-3
     assert enc.nearest(["wave hello there"])[0][0] == "wave hello"
+    assert enc.kinds(["hands shake arms", "wave hello there"]) == ["hug", "handshake"]  # the group each is read as
     out = enc.encode(["wave hello there", "shake hands now"])
     torch.testing.assert_close(out, _Axes().encode(["wave hello", "hands shake"]))  # the phrasings' own embeddings, in order
     assert enc.dim == 8 and enc.encode([]).shape == (0, 8)

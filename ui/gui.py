@@ -32,6 +32,7 @@ class StudioGui:
     onset_s: viser.GuiSliderHandle
     onset_guidance: viser.GuiSliderHandle
     start_gap: viser.GuiSliderHandle
+    gap_from_prompt: viser.GuiCheckboxHandle
     guard: viser.GuiCheckboxHandle
     run: viser.GuiButtonHandle
     examples: viser.GuiDropdownHandle
@@ -98,9 +99,11 @@ def edge_choice(gui: StudioGui) -> dict:
     return {"layer": 0 if gui.edges_layer.value == "window" else 1, "head": None if head == "mean" else int(head), "agents": agents}
 
 
-def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: VariantStore, frames: int, files: list[str]) -> StudioGui:
+def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: VariantStore, frames: int, files: list[str],
+              gap_from_prompt: bool = False) -> StudioGui:  # fmt: skip
     """Lay the panel out (one long function: the order of the calls is the order on the page).
-    `frames` is the first clip's length, `files` the saved episodes."""
+    `frames` is the first clip's length, `files` the saved episodes; `gap_from_prompt` the
+    *Start gap from the prompt* switch's first state."""
     g.configure_theme(control_width="large", dark_mode=False)
     names = variants.names()
     none = NO_CHECKPOINT
@@ -126,6 +129,9 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
+        gap_from_prompt = g.add_checkbox("Start gap from the prompt", initial_value=gap_from_prompt,
+                                         hint="an episode's first prompt sets the start gap: where the library's clips of the kind "
+                                              "the prompt reads as start (as the evaluation's episodes do)")  # fmt: skip
         guard = g.add_checkbox("Balance guard", initial_value=variants.has_guard(), disabled=not variants.has_guard(),
                                hint="an agent shoved, or about to fall, is held standing by the balance policy until it is steady, "
                                     "then handed back to the model; from the next Run")  # fmt: skip
@@ -175,7 +181,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         info = g.add_markdown("")
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
-    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, guard, run, examples_dd, recent, status, loading, figures,
+    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, gap_from_prompt, guard, run, examples_dd, recent, status, loading, figures,
                      play, step, reset, replay, frame, speed, push_mps, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

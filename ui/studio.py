@@ -55,7 +55,7 @@ class StudioApp:
 
     def __init__(self, server: viser.ViserServer, source: ClipSource, world: World, *, draw_mode: DrawMode,
                  variants: VariantStore | None = None, examples: list[str] | None = None,
-                 episodes_dir: str | Path | None = None, seed: int = 0):  # fmt: skip
+                 episodes_dir: str | Path | None = None, seed: int = 0, gap_from_prompt: bool = False):  # fmt: skip
         self.server, self.source, self.world = server, source, world
         ids = list(source.clip_ids())
         if not ids:
@@ -68,10 +68,11 @@ class StudioApp:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.playing, self.speed = True, 1.0
+        self._gap_note = ""  # what the last Run's prompt did to the start gap, said once it is live
         self._error_shown = False
         self.stage = Stage(server, world, draw_mode)
         first = source.get(ids[0])
-        self.gui = build_gui(server.gui, ids, examples or [], self.variants, first.num_frames, episode_files(self.episodes_dir))
+        self.gui = build_gui(server.gui, ids, examples or [], self.variants, first.num_frames, episode_files(self.episodes_dir), gap_from_prompt)
         self.clips = ClipPlayer(first)
         self.live = LivePlayer(self.gui, self.variants, seed, lambda text, error=False: self.say(text, error))  # the app's say, however wrapped
         self.player: Player = self.clips
@@ -277,7 +278,40 @@ class StudioApp:
     # -- live ------------------------------------------------------------------------------
     def run_prompt(self, text) -> bool:
         """The Run button: check the prompt, load the variants if needed, and go live."""
+        self._gap_note = self._start_where_the_prompt_does(text)
         return self.live.run(text, on_ready=self._go_live)
+
+    def _start_where_the_prompt_does(self, text) -> str:
+        """With *Start gap from the prompt* on, an episode's first prompt (nothing acted out yet,
+        no agent pinned) moves the start gap to where the library's clips of the kind it reads
+        as start (`VariantStore.prompt_start`); the note that says so ("" where nothing moved)."""
+        s = self.live.session
+        if not self.gui.gap_from_prompt.value or not isinstance(text, str) or not text.strip() or self.pinned_agent is not None:
+            return ""
+        if s is not None and s.prompt is not None:
+            return ""
+        try:
+            found = self.live.variants.prompt_start(text)
+        except (OSError, ValueError, RuntimeError):  # no text encoder or library here: the slider stays
+            return ""
+        if found is None:
+            return ""
+        kind, gap = found
+        self.gui.start_gap.value = gap
+        return f"Read as {kind.replace('_', ' ')}: the pair starts {gap:.2f} m apart, where its clips start."
+
+    def warm_prompt_reading(self) -> threading.Thread:
+        """Load what *Start gap from the prompt* reads a prompt with (the text encoder, the
+        library's start gaps) in the background, so the first Run does not wait for it."""
+        def warm():
+            try:
+                self.live.variants.prompt_start("two people shake hands.")
+            except Exception:  # noqa: BLE001  the first Run says what is missing, if anything
+                pass
+
+        thread = threading.Thread(target=warm, name="studio-warm-prompt-reading", daemon=True)
+        thread.start()
+        return thread
 
     def _go_live(self, text: str) -> None:
         for setting in SAMPLER_SETTINGS:
@@ -290,7 +324,7 @@ class StudioApp:
             if self.live.session.stopped:  # a full episode: it says so until saved or reset
                 self.say(self.live.session.message, error=True)
             else:  # a message from before goes; a prompt the text encoder cannot read is flagged
-                self.say(english_only_notice(text) or "")
+                self.say(english_only_notice(text) or self._gap_note)
         self.frame_all_cameras()
 
     def show_own_guidance(self, variant: str) -> None:
@@ -424,12 +458,14 @@ def create_studio(
     variants: VariantStore | None = None,
     examples: list[str] | None = None,
     episodes_dir: str | Path | None = None,
+    gap_from_prompt: bool = False,
 ) -> StudioApp:
-    """Build the studio (server listening, display thread not yet started)."""
+    """Build the studio (server listening, display thread not yet started); `gap_from_prompt`
+    turns *Start gap from the prompt* on (app.py does)."""
     server = viser.ViserServer(host=host, port=port, label="InterAgent Studio", verbose=verbose)
     try:
         return StudioApp(server, source, build_world(world_config), draw_mode=draw_mode, variants=variants,
-                         examples=examples, episodes_dir=episodes_dir)  # fmt: skip
+                         examples=examples, episodes_dir=episodes_dir, gap_from_prompt=gap_from_prompt)  # fmt: skip
     except Exception:
         server.stop()
         raise

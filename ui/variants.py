@@ -107,6 +107,32 @@ class VariantStore:
         (lab notes, "Executing the window"); 1 for the others."""
         return 0.0 if split_variant(variant)[2] == "tracked" else 1.0
 
+    def prompt_start(self, text: str) -> tuple[str, float] | None:
+        """(kind, gap): the interaction kind the prompt reads as (`model.text.NearestTextEncoder`,
+        the MiniLM encoder) and the median gap (m) the library's training clips of that kind
+        start at, where the pair starts in the evaluation's episodes (`dit eval --start-gap
+        data`); None without a motion library. The encoder and the gaps load once."""
+        from interagent.evaluation.closed_loop import data_reference
+        from interagent.model.text import NearestTextEncoder, make_text_encoder
+        from interagent.motion.library import MotionLibrary
+        from interagent.motion.texts import TRAIN
+
+        with self._lock:
+            if "gaps" not in self._models:
+                try:
+                    lib = MotionLibrary.open_default()
+                except FileNotFoundError:
+                    return None
+                gaps = data_reference(lib, list(TRAIN))[1]
+                self._models["gaps"] = {k: g["start_m"] for k, g in gaps.items() if g["start_m"] is not None}
+            if "minilm" not in self._encoders:
+                self._encoders["minilm"] = make_text_encoder("minilm")
+            if "nearest" not in self._encoders:
+                self._encoders["nearest"] = NearestTextEncoder(self._encoders["minilm"])
+            kind = self._encoders["nearest"].kinds([text])[0]
+            gap = self._models["gaps"].get(kind)
+        return None if gap is None else (kind, float(gap))
+
     def has_guard(self) -> bool:
         """Whether the balance guard has a policy: the balance policy or the tracker here or
         among the shipped checkpoints (where `guard.BalanceGuard.beside` looks)."""

@@ -238,6 +238,7 @@ class NearestTextEncoder:
             raise ValueError("a nearest-text encoder needs at least one vocabulary text")
         self.vocabulary = check_texts([t for _, t in pairs])
         names = list(dict.fromkeys(g for g, _ in pairs))
+        self.groups = names
         self.group_of = torch.tensor([names.index(g) for g, _ in pairs])
         self._emb: torch.Tensor | None = None
         self._centroids: torch.Tensor | None = None
@@ -265,6 +266,10 @@ class NearestTextEncoder:
         """(vocabulary text, cosine) each text is read as."""
         idx, best = self._pick(texts)
         return [(self.vocabulary[i], float(b)) for i, b in zip(idx.tolist(), best)]
+
+    def kinds(self, texts: list[str]) -> list[str]:
+        """The group (the library's interaction kind) each text is read as."""
+        return [self.groups[int(self.group_of[i])] for i in self._pick(check_texts(texts))[0].tolist()]
 
     def encode(self, texts: list[str]) -> torch.Tensor:
         """(N, dim) the embeddings of the vocabulary texts the texts are read as."""
