@@ -60,6 +60,7 @@ class VariantStore:
         self.threads, self.inference = threads, inference
         self._models: dict[str, tuple] = {}
         self._encoders: dict[str, object] = {}
+        self._gaps: dict[str, float] | None = None  # each kind's median start gap (m), read once (`prompt_start`)
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
@@ -118,19 +119,19 @@ class VariantStore:
         from interagent.motion.texts import TRAIN
 
         with self._lock:
-            if "gaps" not in self._models:
+            if self._gaps is None:
                 try:
                     lib = MotionLibrary.open_default()
                 except FileNotFoundError:
                     return None
                 gaps = data_reference(lib, list(TRAIN))[1]
-                self._models["gaps"] = {k: g["start_m"] for k, g in gaps.items() if g["start_m"] is not None}
+                self._gaps = {k: g["start_m"] for k, g in gaps.items() if g["start_m"] is not None}
             if "minilm" not in self._encoders:
                 self._encoders["minilm"] = make_text_encoder("minilm")
             if "nearest" not in self._encoders:
                 self._encoders["nearest"] = NearestTextEncoder(self._encoders["minilm"])
             kind = self._encoders["nearest"].kinds([text])[0]
-            gap = self._models["gaps"].get(kind)
+            gap = self._gaps.get(kind)
         return None if gap is None else (kind, float(gap))
 
     def has_guard(self) -> bool:
