@@ -57,6 +57,15 @@ def velocity_change(before, now) -> np.ndarray:
     return np.nan_to_num(change, nan=0.0)
 
 
+def policy_candidates(folder: str | Path) -> list[Path]:
+    """Where the guard's policy is looked for, in order: balance.safetensors in `folder`, then
+    among the shipped checkpoints, then the tracker there (`control.follower_beside`'s)."""
+    from interagent import paths
+
+    folders = [Path(folder), paths.checkpoint_dir()]
+    return [f / name for name in (BALANCE_FILE, "tracker.safetensors") for f in folders]
+
+
 def at_risk(offset, factor: float = 1.0):
     """Whether a fall is under way: the capture point beyond `factor` GUARD_CAPTURE_M from the
     feet (factor < 1: the calm test of a release)."""
@@ -89,13 +98,11 @@ class BalanceGuard:
 
     @classmethod
     def beside(cls, path: str | Path, rows: int) -> BalanceGuard:
-        """The guard for the Inter-DiT checkpoint at `path`: balance.safetensors beside it or
-        among the shipped checkpoints, else the tracker there (`control.follower_beside`'s)."""
-        from interagent import paths
+        """The guard for the Inter-DiT checkpoint at `path`: the first of `policy_candidates`
+        of its folder that exists."""
         from interagent.tracking.policy import load_tracker
 
-        folders = [Path(path).parent, paths.checkpoint_dir()]
-        candidates = [f / name for name in (BALANCE_FILE, "tracker.safetensors") for f in folders]
+        candidates = policy_candidates(Path(path).parent)
         policy_file = next((f for f in candidates if f.is_file()), None)
         if policy_file is None:
             raise FileNotFoundError(f"the balance guard needs a balance policy or the tracker: none of {', '.join(map(str, candidates))} exists")

@@ -52,8 +52,7 @@ def fell(figures: dict) -> str:
 
 def caught(figures: dict) -> str:
     """When the balance guard caught each agent ("no" where it never did)."""
-    times = figures.get("caught_at_s") or [[], []]
-    return ", ".join(f"agent {a} at {', '.join(f'{t} s' for t in ts)}" for a, ts in enumerate(times) if ts) or "no"
+    return ", ".join(f"agent {a} at {', '.join(f'{t} s' for t in ts)}" for a, ts in enumerate(figures["caught_at_s"]) if ts) or "no"
 
 
 class LivePlayer:

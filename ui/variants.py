@@ -11,7 +11,7 @@ from pathlib import Path
 from interagent import paths
 from interagent.baselines import FILES as BASELINES
 from interagent.baselines import TRACKER_FILE, baseline_names
-from interagent.guard import BALANCE_FILE
+from interagent.guard import policy_candidates
 from interagent.rules import EXECUTION_SUFFIXES, INFERENCE_PATHS, split_execution
 
 PREFIX = "inter_dit_"
@@ -114,7 +114,7 @@ class VariantStore:
         start at, where the pair starts in the evaluation's episodes (`dit eval --start-gap
         data`); None without a motion library. The encoder and the gaps load once."""
         from interagent.evaluation.closed_loop import data_reference
-        from interagent.model.text import NearestTextEncoder, make_text_encoder
+        from interagent.model.text import NearestTextEncoder
         from interagent.motion.library import MotionLibrary
         from interagent.motion.texts import TRAIN
 
@@ -126,18 +126,23 @@ class VariantStore:
                     return None
                 gaps = data_reference(lib, list(TRAIN))[1]
                 self._gaps = {k: g["start_m"] for k, g in gaps.items() if g["start_m"] is not None}
-            if "minilm" not in self._encoders:
-                self._encoders["minilm"] = make_text_encoder("minilm")
             if "nearest" not in self._encoders:
-                self._encoders["nearest"] = NearestTextEncoder(self._encoders["minilm"])
+                self._encoders["nearest"] = NearestTextEncoder(self._minilm())
             kind = self._encoders["nearest"].kinds([text])[0]
             gap = self._gaps.get(kind)
         return None if gap is None else (kind, float(gap))
 
+    def _minilm(self):
+        """The MiniLM text encoder, loaded once (the caller holds the store's lock)."""
+        from interagent.model.text import make_text_encoder
+
+        if "minilm" not in self._encoders:
+            self._encoders["minilm"] = make_text_encoder("minilm")
+        return self._encoders["minilm"]
+
     def has_guard(self) -> bool:
-        """Whether the balance guard has a policy: the balance policy or the tracker here or
-        among the shipped checkpoints (where `guard.BalanceGuard.beside` looks)."""
-        return any((f / name).is_file() for f in (self.folder, paths.checkpoint_dir()) for name in (BALANCE_FILE, TRACKER_FILE))
+        """Whether the balance guard has a policy for this folder's variants (`guard.policy_candidates`)."""
+        return any(f.is_file() for f in policy_candidates(self.folder))
 
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None, guard: bool = False):
         """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
@@ -194,14 +199,11 @@ class VariantStore:
         """A baseline + the tracker; the tracker and the clip source (the library's text
         embeddings, or the kinematic model) loaded once."""
         from interagent.baselines import load_baseline_parts, tracked_controller
-        from interagent.model.text import make_text_encoder
 
         with self._lock:
             if name not in self._models:
                 progress(0.2, f"loading the tracker and {name}")
-                if "minilm" not in self._encoders:
-                    self._encoders["minilm"] = make_text_encoder("minilm")
-                self._models[name] = load_baseline_parts(name, self.folder, encoder=self._encoders["minilm"])
+                self._models[name] = load_baseline_parts(name, self.folder, encoder=self._minilm())
             parts = self._models[name]
         progress(1.0, "ready")
         return tracked_controller(name, self.folder, parts=parts, seed=seed, start_gap=start_gap)
