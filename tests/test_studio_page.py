@@ -603,12 +603,14 @@ def test_an_episodes_first_prompt_starts_the_pair_where_its_kinds_clips_start(ti
         assert app.gui.gap_from_prompt.value and app.gui.start_gap.value == pytest.approx(1.0)
         assert app.run_prompt("two people walk towards each other.")
         assert app.gui.start_gap.value == pytest.approx(2.69, abs=0.01)  # the approach clips' median start
+        assert app.live.loading and app.run_prompt("one person waves at the other.")  # run while it loads: this one goes live
+        assert app.gui.start_gap.value == pytest.approx(2.27, abs=0.01)  # the wave clips' median start
         assert wait_for(lambda: app.session is not None and app.session.head > 3, timeout=60.0)
         qpos0 = app.session.runs[0].controller.episode.qpos[0]
-        assert np.linalg.norm(qpos0[0, :2] - qpos0[1, :2]) == pytest.approx(2.69, abs=0.05)
-        assert "Read as approach" in app.gui.status.content
+        assert np.linalg.norm(qpos0[0, :2] - qpos0[1, :2]) == pytest.approx(2.27, abs=0.05)  # where the slider was when it went live
+        assert "Read as wave" in app.gui.status.content
         assert app.run_prompt("two people shake hands.")  # mid-episode: the pair stays where it is
-        assert app.gui.start_gap.value == pytest.approx(2.69, abs=0.01) and "Read as" not in app.gui.status.content
+        assert app.gui.start_gap.value == pytest.approx(2.27, abs=0.01) and "Read as" not in app.gui.status.content
     finally:
         app.close()
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants).start()  # the switch off

@@ -178,6 +178,8 @@ class LivePlayer:
             old, self.session, runs = self.session, LiveSession(runs), []  # the session's now: it ends them
             if old is not None:
                 old.close()
+            if self.session.set_start_gap(self.gui.start_gap.value):  # the slider moved while it loaded
+                self.session.reset()
             self._key = key
             if self.pinned_agent is not None:
                 self.session.pin(self.pinned_agent, self.pin_clip)
