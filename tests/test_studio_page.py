@@ -597,20 +597,29 @@ def test_record_saves_the_live_episode_and_writes_its_video(tiny_variants, tmp_p
         app.close()
 
 
-def test_an_episodes_first_prompt_starts_the_pair_where_its_kinds_clips_start(tiny_variants):
+def test_an_episodes_first_prompt_starts_the_pair_where_its_kinds_clips_start(tiny_variants, tmp_path, monkeypatch):
+    from interagent.evaluation.closed_loop import data_reference
+    from interagent.motion import generator as G
+    from interagent.motion.library import MotionLibrary, build_dataset
+
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "data"))  # a small library of its own: the suite builds none
+    build_dataset(tmp_path / "data" / "motions" / "v3", n_clips=4 * len(G.KINDS), seed=0, workers=1, progress=False)
+    gaps = data_reference(MotionLibrary.open_default(), ["approach", "wave"])[1]
+    approach, wave = gaps["approach"]["start_m"], gaps["wave"]["start_m"]
+    assert approach > wave + 0.1 > 1.1  # the two prompts below move the slider to two different places
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants, gap_from_prompt=True).start()
     try:
         assert app.gui.gap_from_prompt.value and app.gui.start_gap.value == pytest.approx(1.0)
         assert app.run_prompt("two people walk towards each other.")
-        assert app.gui.start_gap.value == pytest.approx(2.69, abs=0.01)  # the approach clips' median start
+        assert app.gui.start_gap.value == pytest.approx(approach, abs=0.01)  # the approach clips' median start
         assert app.live.loading and app.run_prompt("one person waves at the other.")  # run while it loads: this one goes live
-        assert app.gui.start_gap.value == pytest.approx(2.27, abs=0.01)  # the wave clips' median start
+        assert app.gui.start_gap.value == pytest.approx(wave, abs=0.01)  # the wave clips' median start
         assert wait_for(lambda: app.session is not None and app.session.head > 3, timeout=60.0)
         qpos0 = app.session.runs[0].controller.episode.qpos[0]
-        assert np.linalg.norm(qpos0[0, :2] - qpos0[1, :2]) == pytest.approx(2.27, abs=0.05)  # where the slider was when it went live
+        assert np.linalg.norm(qpos0[0, :2] - qpos0[1, :2]) == pytest.approx(wave, abs=0.05)  # where the slider was when it went live
         assert "Read as wave" in app.gui.status.content
         assert app.run_prompt("two people shake hands.")  # mid-episode: the pair stays where it is
-        assert app.gui.start_gap.value == pytest.approx(2.27, abs=0.01) and "Read as" not in app.gui.status.content
+        assert app.gui.start_gap.value == pytest.approx(wave, abs=0.01) and "Read as" not in app.gui.status.content
     finally:
         app.close()
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=tiny_variants).start()  # the switch off
