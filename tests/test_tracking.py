@@ -206,6 +206,33 @@ def test_a_standing_bank_holds_the_rest_pose_at_the_kinds_start_gaps():
     np.testing.assert_allclose(bank.qvel, 0.0, atol=1e-9)
 
 
+def test_a_settle_clip_leaves_a_pose_of_the_data_for_the_rest_pose_where_the_agents_stand(tiny_lib):
+    from interagent.metrics import pelvis_gap
+    from interagent.motion.library import MotionLibrary
+    from interagent.plan_tracking import standing_reference
+    from interagent.tracking.reference import SETTLE_VERSION, settle_bank, settle_clip
+
+    clip = _clips(("wave",))[0]
+    q = clip.qpos()
+    frame = clip.num_frames // 2
+    out = settle_clip(clip, frame, lead_s=0.5, blend_s=0.5, hold_s=1.0).qpos()
+    assert len(out) == 16 + 15 + 30 and clip.kind == "wave"
+    np.testing.assert_allclose(out[:16], q[frame - 15 : frame + 1], atol=1e-6)  # the clip's own motion up to the cut
+    rest = standing_reference(q[frame][None].astype(np.float64))[0, 0]
+    np.testing.assert_allclose(out[-30:], np.repeat(rest[None], 30, 0), atol=1e-5)  # then the rest pose, where each stood
+    np.testing.assert_allclose(out[16:31, :, :2], np.repeat(q[frame][None, :, :2], 15, 0), atol=1e-6)  # the feet need not walk
+    np.testing.assert_allclose(np.linalg.norm(out[..., 3:7], axis=-1), 1.0, atol=1e-5)
+    steps = np.abs(np.diff(out[15:32, :, 7:], axis=0)).max(axis=0)  # the blend moves each hinge by even steps
+    np.testing.assert_allclose(steps, np.abs(rest[:, 7:] - q[frame][:, 7:]) / 15, atol=1e-5)
+    bank, version = settle_bank(clips=6, path=tiny_lib)
+    lib = MotionLibrary.open(tiny_lib)
+    n = bank.n_clips - 12  # a clip whose pair never stands 0.55 m apart (a hug) gives none
+    assert version == SETTLE_VERSION and 4 <= n <= 6 and set(bank.kinds) == {"standing"}
+    for c, f in (c.rsplit("_settle", 1) for c in bank.clip_ids[:n]):  # train clips only, cut where the pair has room
+        assert c in lib.clip_ids("train") and pelvis_gap(lib.get(c).qpos()[int(f)]) >= 0.55
+    assert bank.clip_ids[n:] == [f"standing_{i:02d}" for i in range(12)]
+
+
 def test_shoves_come_at_their_rate_in_training_and_never_in_evaluation(bank, monkeypatch):
     shoved = []
     orig = TrackingEnv.shove

@@ -21,7 +21,7 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
                               kinds=args.kinds, lr=args.lr, target_kl=args.target_kl, curriculum_floor=args.curriculum_floor,
                               snapshot_every=args.snapshot_every, init=args.init, init_other_library=args.init_other_library,
                               push_rate=args.push_rate, push_mps=args.push_mps, push_drift=args.push_drift,
-                              critic_warmup=args.critic_warmup, standing=args.standing,
+                              critic_warmup=args.critic_warmup, standing=args.standing, settle=args.settle,
                               recovery_reward=True if args.recovery_reward else None, action_std=args.action_std)  # fmt: skip
     result = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), progress=not args.json)
     return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in result.items() if k.startswith("charts/")}}
@@ -87,6 +87,9 @@ def add_track_commands(track) -> None:
                     help="within a shove's grace, reward staying upright and coming to rest instead of tracking the pose (also for a resumed run)")
     sp.add_argument("--standing", action="store_true",
                     help="follow the rest pose held still instead of the library's clips: a balance policy, trained with --push-rate (needs --init-other-library to start from the tracker)")
+    sp.add_argument("--settle", action="store_true",
+                    help="follow library clips cut at a random pose that settle into the rest pose where the pair stands, and the rest pose held still: "
+                         "a balance policy for agents the guard takes mid-act, trained with --push-rate")
     sp.add_argument("--steps", type=flags.count, default=40_000_000, help="total env steps")
     sp.add_argument("--hours", type=flags.hours, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--envs", type=flags.count, default=128, help="simulated pairs")

@@ -323,7 +323,7 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                     motions: str | None = None, kinds: list[str] | None = None, lr: float | None = None, target_kl: float | None = None,
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
                     init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
-                    push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, recovery_reward: bool | None = None,
+                    push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, settle: bool = False, recovery_reward: bool | None = None,
                     action_std: float | None = None, say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
@@ -333,13 +333,18 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
     from the policy `init` if given (`Trainer.warm_start`). The first `critic_warmup`
     iterations from here update the value function only. With `standing` the references are
     the rest pose held still (`reference.standing_bank`) instead of the library's clips: a
-    balance policy, trained with shoves. `action_std` sets the policy's action spread (every
+    balance policy, trained with shoves; with `settle` they are clips of the library cut at a
+    random pose and settling into the rest pose there (`reference.settle_bank`), with the
+    standing ones. `action_std` sets the policy's action spread (every
     hinge alike, in units of the action) from here on, e.g. wider to explore a skill the
     trained spread never tries (stepping out of a shove). `say` reports a warm start or a
     resumption."""
-    from interagent.tracking.reference import library_bank, standing_bank
+    from interagent.tracking.reference import library_bank, settle_bank, standing_bank
 
-    bank, version = standing_bank() if standing else library_bank("train", clips, motions, kinds)
+    if settle:
+        bank, version = settle_bank(path=motions)
+    else:
+        bank, version = standing_bank() if standing else library_bank("train", clips, motions, kinds)
     last = Path(run) / "last.safetensors"
     if last.is_file():  # resuming keeps the run's own settings; only the step budget is new
         _, meta = checkpoint.load(last, KIND)

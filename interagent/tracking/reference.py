@@ -88,7 +88,61 @@ def standing_bank(clips: int = 12, seconds: float = 10.0) -> tuple[ReferenceBank
     """A reference bank of the rest pose held still, `clips` pairs at start gaps spread over
     0.6-2.8 m (where the library's kinds start), each `seconds` long: what a balance policy
     trained with shoves follows (`track train --standing`), the pose the balance guard holds."""
+    return ReferenceBank.from_clips(_standing_clips(clips, seconds)), STANDING_VERSION
+
+
+def _standing_clips(clips: int = 12, seconds: float = 10.0) -> list[MotionClip]:
     from interagent.motion.rest_pose import rest_clip
 
-    out = [rest_clip(float(gap), seconds, f"standing_{i:02d}") for i, gap in enumerate(np.linspace(0.6, 2.8, clips))]
-    return ReferenceBank.from_clips(out), STANDING_VERSION
+    return [rest_clip(float(gap), seconds, f"standing_{i:02d}") for i, gap in enumerate(np.linspace(0.6, 2.8, clips))]
+
+
+SETTLE_VERSION = "settle"
+"""The data version of `settle_bank`, recorded with a policy trained on it."""
+
+
+def settle_clip(clip: MotionClip, frame: int, lead_s: float = 0.5, blend_s: float = 0.5, hold_s: float = 2.0) -> MotionClip:
+    """`lead_s` of `clip` up to `frame`, then its pose blended over `blend_s` into the rest pose
+    where each agent stands at `frame` (`plan_tracking.standing_reference`), held for `hold_s`:
+    what the balance guard asks of an agent it takes mid-act. The joint angles, the pelvis
+    height and its orientation (normalised linear blend of the quaternions) move linearly; the
+    pelvis stays where it was on the floor."""
+    from interagent.plan_tracking import standing_reference
+
+    q = clip.qpos().astype(np.float64)
+    lead = q[max(0, frame - int(round(lead_s * clip.fps))) : frame + 1]
+    rest = standing_reference(q[frame][None])[0, 0]
+    w = np.linspace(0.0, 1.0, max(2, int(round(blend_s * clip.fps))) + 1)[1:, None, None]
+    start = q[frame].copy()
+    start_quat = np.where((start[:, 3:7] * rest[:, 3:7]).sum(-1, keepdims=True) < 0, -start[:, 3:7], start[:, 3:7])
+    blend = (1 - w) * start + w * rest
+    quat = (1 - w) * start_quat + w * rest[:, 3:7]
+    blend[..., 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+    blend[..., :2] = start[:, :2]
+    hold = np.repeat(rest[None], max(2, int(round(hold_s * clip.fps))), 0)
+    out = np.concatenate([lead, blend, hold]).astype(np.float32)
+    return MotionClip(f"{clip.clip_id}_settle{frame}", "standing", ["(standing)"], out[..., :3], out[..., 3:7], out[..., 7:], fps=clip.fps)
+
+
+def settle_bank(clips: int = 240, seed: int = 0, min_gap: float = 0.55, path: str | None = None) -> tuple[ReferenceBank, str]:
+    """A reference bank of `settle_clip`s from `clips` train clips of the motion library spread
+    over its kinds, each cut at a random frame where the pelvises are at least `min_gap` m
+    apart (the rest pose needs the room), together with `standing_bank`'s clips: the
+    references of a balance policy that must come to rest from any pose of the data, shoved
+    (`track train --settle`)."""
+    from interagent.metrics import pelvis_gap
+    from interagent.motion.library import MotionLibrary
+
+    lib = MotionLibrary.open(path) if path else MotionLibrary.open_default()
+    ids = lib.clip_ids("train")
+    ids = [ids[i] for i in np.unique(np.linspace(0, len(ids) - 1, min(clips, len(ids))).round().astype(int))]
+    rng = np.random.default_rng(seed)
+    out = []
+    for c in ids:
+        clip = lib.get(c)
+        q = clip.qpos()
+        room = np.flatnonzero([pelvis_gap(f) >= min_gap for f in q])
+        if len(room):
+            out.append(settle_clip(clip, int(rng.choice(room))))
+    return ReferenceBank.from_clips(out + _standing_clips()), SETTLE_VERSION
+
