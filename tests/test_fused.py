@@ -141,3 +141,23 @@ def test_the_role_embedding_tells_the_agents_apart_and_follows_the_actor():
             torch.testing.assert_close(moved[k].flip(1), out[k], atol=1e-5, rtol=1e-5)
             torch.testing.assert_close(fused[k], moved[k], atol=2e-5, rtol=1e-5)
             assert torch.allclose(swapped[k].flip(1), out[k], atol=1e-5) is (not roles)
+
+
+def test_a_guided_onset_sampling_reads_its_clock_chunks_again_without_computing_them():
+    """A guided sampling of 10 steps (the main model's onset) reads 20 chunks; the next
+    sampling, a frame later, finds every one of them kept, and computes nothing again."""
+    model = _model("fig3")
+    net = FusedInterDiT(model)
+    hist, text, noise = _inputs(model.cfg)
+    hist, text, noise = ({k: v[:1] for k, v in hist.items()}, text[:1], {k: v[:1] for k, v in noise.items()})
+    shapes = window_shapes(model.cfg)
+    kept = []
+    for frame in (3, 5):
+        hist["clock"] = torch.tensor([frame / 30.0])
+        with torch.inference_mode():
+            ref = sample(model, CosineSchedule(), text, hist, shapes, steps=10, guidance=3.0, noise=noise, cache_history=False)
+            fast = sample(net, CosineSchedule(), text, hist, shapes, steps=10, guidance=3.0, noise=noise)
+        for k in ref:
+            torch.testing.assert_close(fast[k], ref[k], atol=2e-5, rtol=1e-5)
+        kept.append({key: id(v) for key, v in net._chunks.items()})
+    assert len(kept[0]) == 10 * 2 and kept[1] == kept[0]

@@ -38,8 +38,11 @@ from interagent.sim import constants as C
 
 CLOCK_CHUNK = 32
 """Clock frames whose condition products `FusedInterDiT` computes in one product."""
-MAX_CHUNKS = 8
-"""Chunks it keeps (a prompt's text and the empty one, a sampling's timesteps, the clock's next chunk)."""
+MAX_CHUNKS = 48
+"""Chunks it keeps, the least recently read dropped first: every (text, timestep) of a sampling
+reads one, so a guided onset of 10 DDIM steps reads 20 per sampling (a 1.5 MB product each for
+the main model). With fewer kept than a sampling reads, each sampling computed them all again:
+the onset's steps took 3.4 times a plain step's time."""
 
 
 def fused_or_model(model: InterDiT):
@@ -65,7 +68,7 @@ class FusedInterDiT:
         self._versions = None
         self._t_embed: dict[int, torch.Tensor] = {}
         self._cond: dict = {}
-        self._chunks: dict = {}  # (text, timestep, first clock frame) -> the chunk's (c, modulations), oldest first
+        self._chunks: dict = {}  # (text, timestep, first clock frame) -> the chunk's (c, modulations), least recently read first
         self._last_frame = int(round(self.cfg.clock_s * C.CONTROL_HZ))
         self.fold()
 
@@ -224,8 +227,10 @@ class FusedInterDiT:
         prompt's clock, one product per chunk, kept for the samplings of the frames after."""
         lo = frame - frame % CLOCK_CHUNK
         key = (text.numpy().tobytes(), step, lo, None if role is None else role.numpy().tobytes())
-        got = self._chunks.get(key)
-        if got is None:
+        got = self._chunks.pop(key, None)
+        if got is not None:
+            self._chunks[key] = got  # read now: the last to go
+        else:
             seconds = (torch.arange(lo, lo + CLOCK_CHUNK, dtype=torch.float64) / C.CONTROL_HZ).float()  # as a history's clock holds them
             c = (text_e + t_e + self.model.clock_condition({"clock": seconds}))[:, None]  # (chunk, 1, d)
             if role is not None:
