@@ -194,6 +194,21 @@ def standing_reference(qpos_now: np.ndarray) -> np.ndarray:
     return out[:, None]
 
 
+def toward_rest(start: np.ndarray, rest: np.ndarray, w) -> np.ndarray:
+    """qpos (..., 35) a share `w` (broadcast against (..., 1)) of the way from `start` to
+    `rest` (`standing_reference`'s, where `start` stands): the joint angles and the pelvis
+    height linearly, its orientation by the normalised linear blend of the quaternions (the
+    nearer sign), the pelvis's place on the floor as it is. How the balance guard's held pose
+    and `tracking.reference.settle_clip` pass from an agent's pose to the rest pose."""
+    start, rest, w = np.asarray(start, np.float64), np.asarray(rest, np.float64), np.asarray(w, np.float64)
+    quat = np.where((start[..., 3:7] * rest[..., 3:7]).sum(-1, keepdims=True) < 0, -start[..., 3:7], start[..., 3:7])
+    out = (1 - w) * start + w * rest
+    quat = (1 - w) * quat + w * rest[..., 3:7]
+    out[..., 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+    out[..., :2] = start[..., :2]
+    return out
+
+
 class StateFollower:
     """The tracker following planned reference frames: `plan(proprio, qpos, qvel)` turns N
     sampled windows into references, `targets(me, rows, k)` gives rows' PD targets for their

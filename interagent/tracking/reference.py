@@ -104,21 +104,14 @@ SETTLE_VERSION = "settle"
 def settle_clip(clip: MotionClip, frame: int, lead_s: float = 0.5, blend_s: float = 0.5, hold_s: float = 2.0) -> MotionClip:
     """`lead_s` of `clip` up to `frame`, then its pose blended over `blend_s` into the rest pose
     where each agent stands at `frame` (`plan_tracking.standing_reference`), held for `hold_s`:
-    what the balance guard asks of an agent it takes mid-act. The joint angles, the pelvis
-    height and its orientation (normalised linear blend of the quaternions) move linearly; the
-    pelvis stays where it was on the floor."""
-    from interagent.plan_tracking import standing_reference
+    what the balance guard asks of an agent it takes mid-act (`plan_tracking.toward_rest`)."""
+    from interagent.plan_tracking import standing_reference, toward_rest
 
     q = clip.qpos().astype(np.float64)
     lead = q[max(0, frame - int(round(lead_s * clip.fps))) : frame + 1]
     rest = standing_reference(q[frame][None])[0, 0]
     w = np.linspace(0.0, 1.0, max(2, int(round(blend_s * clip.fps))) + 1)[1:, None, None]
-    start = q[frame].copy()
-    start_quat = np.where((start[:, 3:7] * rest[:, 3:7]).sum(-1, keepdims=True) < 0, -start[:, 3:7], start[:, 3:7])
-    blend = (1 - w) * start + w * rest
-    quat = (1 - w) * start_quat + w * rest[:, 3:7]
-    blend[..., 3:7] = quat / np.linalg.norm(quat, axis=-1, keepdims=True)
-    blend[..., :2] = start[:, :2]
+    blend = toward_rest(q[frame][None], rest[None], w)
     hold = np.repeat(rest[None], max(2, int(round(hold_s * clip.fps))), 0)
     out = np.concatenate([lead, blend, hold]).astype(np.float32)
     return MotionClip(f"{clip.clip_id}_settle{frame}", "standing", ["(standing)"], out[..., :3], out[..., 3:7], out[..., 7:], fps=clip.fps)
