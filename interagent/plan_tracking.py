@@ -198,8 +198,9 @@ def toward_rest(start: np.ndarray, rest: np.ndarray, w) -> np.ndarray:
     """qpos (..., 35) a share `w` (broadcast against (..., 1)) of the way from `start` to
     `rest` (`standing_reference`'s, where `start` stands): the joint angles and the pelvis
     height linearly, its orientation by the normalised linear blend of the quaternions (the
-    nearer sign), the pelvis's place on the floor as it is. How the balance guard's held pose
-    and `tracking.reference.settle_clip` pass from an agent's pose to the rest pose."""
+    nearer sign), the pelvis's place on the floor as it is: how `tracking.reference.settle_clip`
+    passes from a pose of the data to the rest pose. (The balance guard holds the rest pose at
+    once: passing to it over 0.5 s held fewer shoved pairs up, lab notes "The balance guard".)"""
     start, rest, w = np.asarray(start, np.float64), np.asarray(rest, np.float64), np.asarray(w, np.float64)
     quat = np.where((start[..., 3:7] * rest[..., 3:7]).sum(-1, keepdims=True) < 0, -start[..., 3:7], start[..., 3:7])
     out = (1 - w) * start + w * rest
