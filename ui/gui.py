@@ -149,7 +149,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         frame = g.add_slider("Timeline", min=0, max=max(frames - 1, 1), step=1, initial_value=0)
         speed = g.add_slider("Speed", min=0.1, max=3.0, step=0.05, initial_value=1.0)
         push_mps = g.add_slider("Push (m/s)", min=0.1, max=2.0, step=0.1, initial_value=PUSH_MPS,
-                                hint="how hard a push shoves the pelvis sideways; the balance policy stands 0.6 m/s sideways")  # fmt: skip
+                                hint="how hard a push shoves the pelvis sideways; the balance policy alone stands 0.9 m/s sideways")  # fmt: skip
         push0 = g.add_button("Push agent 0", icon=viser.Icon.ARROW_BIG_RIGHT, hint="a sideways shove of the strength above")
         push1 = g.add_button("Push agent 1", icon=viser.Icon.ARROW_BIG_RIGHT)
         save = g.add_button("Save episode", icon=viser.Icon.DEVICE_FLOPPY)
