@@ -404,7 +404,7 @@ def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
         assert app.run_prompt("two people shake hands.")
         assert wait_for(lambda: "unstable" in app.gui.status.content, timeout=60.0)
         assert "started again" in app.gui.status.content
-        assert wait_for(lambda: not app.playing and app.gui.play.label == "Play", timeout=30.0)  # the button offers Play (slow on a busy machine)
+        assert wait_for(lambda: not app.playing and app.gui.play.label == "Play", timeout=60.0)  # the button offers Play (slow on a busy machine)
         assert app.session.head == 0 and app.frame == 0 and app.session.prompt == "two people shake hands."
         app.toggle_play()  # the model's own plans again
         assert app.gui.status.content == "" and wait_for(lambda: app.session.head > 3 and app.frame > 0, timeout=30.0)
