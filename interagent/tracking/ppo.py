@@ -343,8 +343,10 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
 
     if settle:
         bank, version = settle_bank(path=motions)
+    elif standing:
+        bank, version = standing_bank()
     else:
-        bank, version = standing_bank() if standing else library_bank("train", clips, motions, kinds)
+        bank, version = library_bank("train", clips, motions, kinds)
     last = Path(run) / "last.safetensors"
     if last.is_file():  # resuming keeps the run's own settings; only the step budget is new
         _, meta = checkpoint.load(last, KIND)
