@@ -379,6 +379,48 @@ def test_the_start_weight_draws_a_clips_first_second_more_often(tmp_path):
         WindowSampler(data, cfg, table, start_weight=0.5)
 
 
+def test_phrasings_draw_a_share_of_the_texts_from_the_kinds_phrasings_with_the_clips_hand(tmp_path):
+    from interagent.model.data import phrasing_texts
+    from interagent.motion.texts import MORE_TRAIN, TRAIN, hand_of, phrasing_pool
+    from interagent.tracking.collect import write_shard
+
+    cfg = replace(named_config("fig3"), **TINY)
+    folder = _rollouts(tmp_path / "roll", n=2, frames=40)
+    own = [["two people shake hands with their left hands."], ["two people hug each other."]]
+    with np.load(folder / "shard_0000.npz") as z:
+        rolls = [{"qpos": z["qpos"][a:b], "qvel": z["qvel"][a:b], "target": z["target"][a:b], "clip_id": f"clip_{r}", "kind": kind,
+                  "texts": own[r], "rollout": 0, "try": 1} for r, ((a, b), kind) in enumerate(zip(zip(z["offsets"][:-1], z["offsets"][1:]), ("handshake", "hug")))]  # fmt: skip
+    write_shard(folder / "shard_0000.npz", rolls, {f"clip_{r}": "train" for r in range(2)})
+    data = Rollouts.load(folder)
+    texts = phrasing_texts(data)
+    table = {t: torch.zeros(cfg.text_dim) for t in texts}
+    assert hand_of(own[0]) == "left" and hand_of(own[1]) is None
+    handshakes, hugs = phrasing_pool("handshake", "left"), phrasing_pool("hug", None)
+    assert len(handshakes) == len(TRAIN["handshake"]) + len(MORE_TRAIN["handshake"]) and not any("right" in t.split() for t in handshakes)
+    assert set(handshakes) | set(hugs) == set(texts)
+    plain = WindowSampler(data, cfg, table).batch(64, np.random.default_rng(3))[3]
+    assert WindowSampler(data, cfg, table, phrasings=0.0).batch(64, np.random.default_rng(3))[3] == plain  # off: the same batches as before
+    drawn = WindowSampler(data, cfg, table, phrasings=0.5).batch(2000, np.random.default_rng(0))[3]
+    theirs = [t for t in drawn if t not in own[0] + own[1]]
+    assert 0.4 < len(theirs) / len(drawn) < 0.5  # half drawn from the pools, a few of those the clip's own phrasing again
+    assert all(t in handshakes or t in hugs for t in drawn) and {t for t in drawn if t in hugs} - set(own[1])
+    with pytest.raises(ValueError, match="another phrasing"):
+        WindowSampler(data, cfg, table, phrasings=1.5)
+
+
+def test_more_training_phrasings_keep_away_from_the_held_out_and_val_paraphrases():
+    from interagent.model.text import make_text_encoder
+    from interagent.motion.texts import HELD_OUT, MORE_TRAIN, TRAIN, VAL_PARAPHRASES, filled
+
+    assert set(MORE_TRAIN) == set(TRAIN)
+    more, kept_apart = [t for _, t in filled(MORE_TRAIN)], [t for _, t in filled(HELD_OUT) + filled(VAL_PARAPHRASES)]
+    assert not set(more) & (set(kept_apart) | {t for _, t in filled(TRAIN)})
+    encoder = make_text_encoder("minilm")
+    a = torch.nn.functional.normalize(torch.as_tensor(np.asarray(encoder.encode(more)), dtype=torch.float32), dim=-1)
+    b = torch.nn.functional.normalize(torch.as_tensor(np.asarray(encoder.encode(kept_apart)), dtype=torch.float32), dim=-1)
+    assert float((a @ b.T).max()) < 0.9  # no near copy of a wording kept for evaluation
+
+
 def test_closed_loop_windows_are_anchored_where_the_tracker_acted(tmp_path):
     from interagent.tracking.collect import write_shard
 

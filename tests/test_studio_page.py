@@ -400,11 +400,21 @@ def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
             return functools.partial(nan_once_controller, super().live_factory(variant, seed, start_gap, guard), 6)
 
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Diverging(tiny_variants.folder)).start()
+    name_pairs = app.stage.name_pairs
+
+    def slow_name_pairs(names):  # the session's first steps (and the reset) run before the studio is done going live
+        time.sleep(1.0)
+        name_pairs(names)
+
+    app.stage.name_pairs = slow_name_pairs
     try:
         assert app.run_prompt("two people shake hands.")
         assert wait_for(lambda: "unstable" in app.gui.status.content, timeout=60.0)
         assert "started again" in app.gui.status.content
-        assert wait_for(lambda: not app.playing and app.gui.play.label == "Play", timeout=60.0)  # the button offers Play (slow on a busy machine)
+        s = app.session
+        assert wait_for(lambda: not app.playing and app.gui.play.label == "Play", timeout=60.0), (  # the button offers Play
+            f"playing {app.playing}, label {app.gui.play.label!r}, player {type(app.player).__name__}, session running {s.running}, "
+            f"head {s.head}, cursor {s.cursor}, prompt {s.prompt!r}, status {app.gui.status.content!r}")
         assert app.session.head == 0 and app.frame == 0 and app.session.prompt == "two people shake hands."
         app.toggle_play()  # the model's own plans again
         assert app.gui.status.content == "" and wait_for(lambda: app.session.head > 3 and app.frame > 0, timeout=30.0)

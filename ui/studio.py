@@ -238,10 +238,13 @@ class StudioApp:
             self.player.seek(frame)
             self._show()
 
-    def set_playing(self, playing: bool) -> None:
+    def set_playing(self, playing: bool, tell_player: bool = True) -> None:
+        """The studio plays (or not) and the button says so; with `tell_player` the player
+        (a live session: its simulation) is started or stopped as well."""
         with self._lock:
             self.playing = bool(playing)
-            self.player.set_running(self.playing)
+            if tell_player:
+                self.player.set_running(self.playing)
             self.gui.play.label = "Pause" if self.playing else "Play"
             self.gui.play.icon = viser.Icon.PLAYER_PAUSE if self.playing else viser.Icon.PLAYER_PLAY
 
@@ -320,7 +323,9 @@ class StudioApp:
             self.live.start_prompt(text)
             self.player = self.live
             self.stage.name_pairs(self.live.session.names)
-            self.set_playing(True)
+            # the prompt set the session going; starting it again would undo a stop it has made
+            # since (the first steps unstable: reset and paused), which the display then shows
+            self.set_playing(True, tell_player=False)
             if self.live.session.stopped:  # a full episode: it says so until saved or reset
                 self.say(self.live.session.message, error=True)
             else:  # a message from before goes; a prompt the text encoder cannot read is flagged

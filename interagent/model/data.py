@@ -21,6 +21,7 @@ import torch
 
 from interagent.features import Normalizer, state_features
 from interagent.model.config import InterDiTConfig
+from interagent.motion.texts import hand_of, phrasing_pool
 from interagent.sim import constants as C
 
 
@@ -145,6 +146,12 @@ it does in the closed loop's first sampling, and whether, who and how the intera
 comes from the text and the roles alone; later windows' history already shows it."""
 
 
+def phrasing_texts(data: Rollouts) -> list[str]:
+    """Every text a `WindowSampler` with phrasings may draw for `data`: its own and its kinds'."""
+    pooled = {t for m in data.meta for t in phrasing_pool(m.get("kind", ""), hand_of(m["texts"]))}
+    return sorted(pooled | set(data.texts))
+
+
 class WindowSampler:
     """Draws normalised training batches; `fit_normalizers` makes the statistics once.
 
@@ -152,10 +159,17 @@ class WindowSampler:
     standing; `hold_from_frame` in its meta) against the clip's own frames: 1 draws every frame
     alike, as before; w < 1 makes the interaction dominate under its text (a 4-s clip held to
     10 s is 60 % standing). In closed-loop data (`Rollouts.driver`) only windows whose actions
-    the tracker executed are drawn; their history may hold the states Inter-DiT drove into."""
+    the tracker executed are drawn; their history may hold the states Inter-DiT drove into.
+    `phrasings` p gives a share p of the windows a text drawn from every training phrasing of
+    their kind (`motion.texts.phrasing_pool`, the clip's hand kept) instead of one of their
+    clip's own three; `phrasing_texts` lists what the text table must then hold."""
 
     def __init__(self, data: Rollouts, cfg: InterDiTConfig, text_table: dict[str, torch.Tensor], normalizers: dict | None = None,
-                 hold_weight: float = 1.0, start_weight: float = 1.0):  # fmt: skip
+                 hold_weight: float = 1.0, start_weight: float = 1.0, phrasings: float = 0.0):  # fmt: skip
+        if not 0.0 <= phrasings <= 1.0:
+            raise ValueError(f"the share of windows given another phrasing must be in [0, 1], got {phrasings}")
+        self.phrasings = phrasings
+        self.pools = [phrasing_pool(m.get("kind", ""), hand_of(m["texts"])) for m in data.meta] if phrasings > 0 else []
         if not 0.0 <= hold_weight <= 1.0:
             raise ValueError(f"the hold weight must be in [0, 1], got {hold_weight}")
         if not 1.0 <= start_weight <= 100.0:
@@ -260,5 +274,8 @@ class WindowSampler:
         if self.cfg.clock_s > 0:  # the prompt's clock: the rollout's text holds from its first frame
             hist["clock"] = torch.from_numpy(n / C.CONTROL_HZ).float()
         texts = [d.meta[i]["texts"][rng.integers(len(d.meta[i]["texts"]))] for i in r]
+        if self.phrasings > 0:  # drawn last, so the batches with it off stay the same
+            swap = rng.random(size) < self.phrasings
+            texts = [self.pools[i][rng.integers(len(self.pools[i]))] if s and self.pools[i] else t for i, s, t in zip(r, swap, texts)]
         text = torch.stack([self.text_table[t] for t in texts])
         return x0, hist, text, texts

@@ -69,6 +69,10 @@ class TrainConfig:
     0.73 from its kind's nearest training phrasing; a kind's phrasings at 0.84 from each other).
     The noise's norm is about `text_noise`, so the cosine to the phrasing about
     1/sqrt(1 + text_noise^2). 0: off."""
+    phrasings: float = 0.0
+    """Share of the training windows whose text is drawn from every training phrasing of their
+    kind (`motion.texts.TRAIN` and `MORE_TRAIN`, the clip's hand kept) instead of their clip's
+    own three (data.WindowSampler); 0: off."""
     hold_weight: float = 1.0
     """Weight of anchor frames in a rollout's hold against the clip's (data.WindowSampler)."""
     start_weight: float = 1.0
@@ -186,7 +190,7 @@ class InterDiTTrainer:
             t0 = time.time()
             rec = self.train_step()
             rec["s_per_step"] = round(time.time() - t0, 3)
-            for k in ("history_noise", "text_noise"):
+            for k in ("history_noise", "text_noise", "phrasings"):
                 if getattr(self.cfg, k):
                     rec[k] = getattr(self.cfg, k)
             self.history.append(rec)
@@ -259,9 +263,9 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     `hold_weight` and `start_weight` left None take its own values; a new run warm-started from `init` takes that
     checkpoint's model config; `roles` gives a new run the agents' role embedding
     (config.agent_roles; a warm start from a model without it begins with `initial_roles`). `settings` are the other TrainConfig fields (batch, iterations,
-    seed, history_noise, text_noise, snapshot_every, action_weight)."""
+    seed, history_noise, text_noise, phrasings, snapshot_every, action_weight)."""
     from interagent import paths
-    from interagent.model.data import Rollouts, WindowSampler, actor_first, collection_info
+    from interagent.model.data import Rollouts, WindowSampler, actor_first, collection_info, phrasing_texts
     from interagent.model.text import make_text_encoder
 
     folders = rollouts or [str(paths.rollouts_dir())]
@@ -279,10 +283,11 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
 
         data = actor_first(data, MotionLibrary.open_default())
     encoder = make_text_encoder(model_cfg.text_encoder, cache_path=paths.data_dir() / f"text_cache_{model_cfg.text_encoder}.safetensors")
-    table = dict(zip(data.texts, encoder.encode(data.texts)))
-    model_cfg = replace(model_cfg, text_dim=encoder.dim)
     cfg = TrainConfig(**settings, **dict(own, init=str(own["init"])))
-    sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"], start_weight=cfg.start_weight)
+    texts = phrasing_texts(data) if cfg.phrasings > 0 else data.texts
+    table = dict(zip(texts, encoder.encode(texts)))
+    model_cfg = replace(model_cfg, text_dim=encoder.dim)
+    sampler = WindowSampler(data, model_cfg, table, hold_weight=own["hold_weight"], start_weight=cfg.start_weight, phrasings=cfg.phrasings)
     shown = [paths.shown(f) for f in folders]
     data_info = {"rollouts": shown[0] if len(shown) == 1 else shown, "rollouts_count": len(data.meta), "hold_share": round(sampler.hold_share(), 3),
                  "collection": collection_info(folders[0]) if len(folders) == 1 else [collection_info(f) for f in folders]}  # fmt: skip
