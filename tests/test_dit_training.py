@@ -408,6 +408,25 @@ def test_phrasings_draw_a_share_of_the_texts_from_the_kinds_phrasings_with_the_c
         WindowSampler(data, cfg, table, phrasings=1.5)
 
 
+def test_training_the_text_embedder_only_keeps_every_other_weight(tmp_path):
+    cfg = replace(named_config("fig3"), **TINY)
+    sampler = _sampler(_rollouts(tmp_path / "roll"), cfg)
+    trainer = InterDiTTrainer(sampler, TrainConfig(batch=8, iterations=3, warmup=1, train_only="text"), tmp_path / "run", model_cfg=cfg)
+    with torch.no_grad():  # as after training: adaLN-Zero's modulations and final layers start at zero, passing no gradient back
+        for p in trainer.model.parameters():
+            if not p.any():
+                p.normal_(0.0, 0.05)
+    before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    for _ in range(3):
+        trainer.train_step()
+    after = trainer.model.state_dict()
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    assert moved and all(k.startswith("text_embed.") for k in moved)
+    assert {k for k in before if k.startswith("text_embed.") and k.endswith("weight")} <= moved
+    with pytest.raises(ValueError, match="train_only"):
+        InterDiTTrainer(sampler, TrainConfig(batch=8, train_only="blocks"), tmp_path / "other", model_cfg=cfg)
+
+
 def test_more_training_phrasings_keep_away_from_the_held_out_and_val_paraphrases():
     from interagent.model.text import make_text_encoder
     from interagent.motion.texts import HELD_OUT, MORE_TRAIN, TRAIN, VAL_PARAPHRASES, filled

@@ -27,7 +27,7 @@ def cmd_dit_train(args: argparse.Namespace) -> dict:
     torch.set_num_threads(args.threads)
     trainer = training_run(args.variant, args.base, args.rollouts, args.run, action=args.action, lr=args.lr, warmup=args.warmup, init=args.init,
                            hold_weight=args.hold_weight, start_weight=args.start_weight, roles=args.roles, batch=args.batch, iterations=args.iterations, seed=args.seed,
-                           history_noise=args.history_noise, text_noise=args.text_noise, phrasings=args.phrasings, snapshot_every=args.snapshot_every, action_weight=args.action_weight)  # fmt: skip
+                           history_noise=args.history_noise, text_noise=args.text_noise, phrasings=args.phrasings, train_only=args.train_only, snapshot_every=args.snapshot_every, action_weight=args.action_weight)  # fmt: skip
     last = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), until=args.until, progress=not args.json)
     return {"variant": trainer.cfg.model, "step": trainer.step, **{k: v for k, v in last.items() if k.startswith("loss")}}
 
@@ -253,6 +253,8 @@ def _train_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--phrasings", type=flags.share, default=0.0,
                     help="share of the windows whose text is drawn from every training phrasing of their kind (motion.texts.TRAIN and "
                     "MORE_TRAIN) instead of their clip's own (0: off)")
+    sp.add_argument("--train-only", choices=("text",), default="",
+                    help="text: only the text embedder learns, every other weight kept (a fine-tune that teaches the condition more wordings)")
     sp.add_argument("--snapshot-every", type=flags.whole(0), default=0, help="keep step_<N> copies of the run every N steps")
     sp.add_argument("--action-weight", type=flags.non_negative, default=1.0, help="weight of the action loss against the states'")
     sp.add_argument("--start-weight", type=flags.finite_float(1.0, 100.0), default=None,

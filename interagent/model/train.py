@@ -73,6 +73,10 @@ class TrainConfig:
     """Share of the training windows whose text is drawn from every training phrasing of their
     kind (`motion.texts.TRAIN` and `MORE_TRAIN`, the clip's hand kept) instead of their clip's
     own three (data.WindowSampler); 0: off."""
+    train_only: str = ""
+    """"text": only the text embedder (`InterDiT.text_embed`) learns, every other weight stays
+    as it is, so a fine-tune teaches the condition more wordings without moving what the model
+    does with it; "": every weight learns."""
     hold_weight: float = 1.0
     """Weight of anchor frames in a rollout's hold against the clip's (data.WindowSampler)."""
     start_weight: float = 1.0
@@ -143,6 +147,12 @@ class InterDiTTrainer:
         self.model_cfg = model_cfg or replace(named_config(cfg.model), text_dim=next(iter(sampler.text_table.values())).shape[-1])
         torch.manual_seed(cfg.seed)
         self.model = InterDiT(self.model_cfg)
+        if cfg.train_only not in ("", "text"):
+            raise ValueError(f"train_only must be '' (every weight) or 'text', got {cfg.train_only!r}")
+        if cfg.train_only == "text":  # the rest gets no gradient, so AdamW leaves it (and its decay) alone
+            learnt = {id(p) for p in self.model.text_embed.parameters()}
+            for p in self.model.parameters():
+                p.requires_grad_(id(p) in learnt)
         self.rank, self.world = _rank_world()
         self.ddp = torch.nn.parallel.DistributedDataParallel(self.model) if self.world > 1 else None
         self.opt = torch.optim.AdamW(param_groups(self.model), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
@@ -190,7 +200,7 @@ class InterDiTTrainer:
             t0 = time.time()
             rec = self.train_step()
             rec["s_per_step"] = round(time.time() - t0, 3)
-            for k in ("history_noise", "text_noise", "phrasings"):
+            for k in ("history_noise", "text_noise", "phrasings", "train_only"):
                 if getattr(self.cfg, k):
                     rec[k] = getattr(self.cfg, k)
             self.history.append(rec)
@@ -263,7 +273,7 @@ def training_run(variant: str, base: str = "cpu", rollouts: list[str] | None = N
     `hold_weight` and `start_weight` left None take its own values; a new run warm-started from `init` takes that
     checkpoint's model config; `roles` gives a new run the agents' role embedding
     (config.agent_roles; a warm start from a model without it begins with `initial_roles`). `settings` are the other TrainConfig fields (batch, iterations,
-    seed, history_noise, text_noise, phrasings, snapshot_every, action_weight)."""
+    seed, history_noise, text_noise, phrasings, train_only, snapshot_every, action_weight)."""
     from interagent import paths
     from interagent.model.data import Rollouts, WindowSampler, actor_first, collection_info, phrasing_texts
     from interagent.model.text import make_text_encoder
