@@ -12,6 +12,7 @@ def test_the_report_measures_memory_after_the_warm_up_and_its_slope():
     stats = [{"connections": 2, "frames": 300, "seconds": 10.0, "slowest_fps": 12.0}, {"connections": 0, "frames": 0, "seconds": 0.0, "slowest_fps": float("inf")}]
     r = report(rss, stats, ["x"], {"good": 1}, 2.0, 2, 10.0)
     assert r["rss_start_mb"] == pytest.approx(500.0 + 0.5 * 20 / 60, abs=0.05) and r["rss_peak_mb"] == pytest.approx(550.0, abs=0.2)
+    assert r["rss_peak_after_warmup_mb"] == pytest.approx(500.0 + 0.5 * 119 / 60, abs=0.05)  # the load spike is the warm-up's
     assert r["rss_slope_mb_per_min"] == pytest.approx(0.5, abs=0.01)
     assert r["clients"][0]["fps"] == 30.0 and r["clients"][1]["slowest_fps"] is None
     assert not r["every_client_received"] and r["error_count"] == 1
@@ -25,7 +26,7 @@ def test_a_short_soak_with_three_clients(tiny_variants):
     assert r["errors"] == [] and r["every_client_received"], r
     assert sum(r["actions"].values()) >= 10 and r["actions"]["bad"] >= 1
     assert all(c["connections"] >= 1 and c["slowest_fps"] > 0 for c in r["clients"])
-    assert r["rss_peak_mb"] - r["rss_start_mb"] < 300  # an episode of at most a minute, no leak on top
+    assert r["rss_peak_after_warmup_mb"] - r["rss_start_mb"] < 300  # an episode of at most a minute, no leak on top (loading is the warm-up's)
 
 
 def test_a_wire_client_is_a_tab_to_the_server_and_its_leaving_frees_memory():

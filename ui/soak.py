@@ -153,7 +153,7 @@ def report(rss: list[tuple[float, float]], stats: list[dict], errors: list[str],
     per_client = [{"connections": s["connections"], "frames": s["frames"], "fps": round(s["frames"] / max(s["seconds"], 1e-9), 1),
                    "slowest_fps": round(s["slowest_fps"], 1) if s["connections"] else None} for s in stats]  # fmt: skip
     return {"minutes": minutes, "tabs": tabs, "rss_start_mb": round(float(warm[0]), 1), "rss_end_mb": round(float(m[-1]), 1),
-            "rss_peak_mb": round(float(m.max()), 1), "rss_slope_mb_per_min": round(slope, 2),
+            "rss_peak_mb": round(float(m.max()), 1), "rss_peak_after_warmup_mb": round(float(warm.max()), 1), "rss_slope_mb_per_min": round(slope, 2),
             "frames": sum(s["frames"] for s in stats), "clients": per_client,
             "every_client_received": all(s["connections"] > 0 and s["frames"] > 0 for s in stats),
             "actions": counts, "last_episode_s": round(episode_s, 1), "errors": errors[:20], "error_count": len(errors)}  # fmt: skip
