@@ -146,9 +146,14 @@ it does in the closed loop's first sampling, and whether, who and how the intera
 comes from the text and the roles alone; later windows' history already shows it."""
 
 
+def rollout_phrasings(meta: dict) -> list[str]:
+    """The training phrasings a rollout's windows may be given: its kind's, in its clip's hand."""
+    return phrasing_pool(meta.get("kind", ""), hand_of(meta["texts"]))
+
+
 def phrasing_texts(data: Rollouts) -> list[str]:
     """Every text a `WindowSampler` with phrasings may draw for `data`: its own and its kinds'."""
-    pooled = {t for m in data.meta for t in phrasing_pool(m.get("kind", ""), hand_of(m["texts"]))}
+    pooled = {t for m in data.meta for t in rollout_phrasings(m)}
     return sorted(pooled | set(data.texts))
 
 
@@ -169,7 +174,7 @@ class WindowSampler:
         if not 0.0 <= phrasings <= 1.0:
             raise ValueError(f"the share of windows given another phrasing must be in [0, 1], got {phrasings}")
         self.phrasings = phrasings
-        self.pools = [phrasing_pool(m.get("kind", ""), hand_of(m["texts"])) for m in data.meta] if phrasings > 0 else []
+        self.pools = [rollout_phrasings(m) for m in data.meta] if phrasings > 0 else []
         if not 0.0 <= hold_weight <= 1.0:
             raise ValueError(f"the hold weight must be in [0, 1], got {hold_weight}")
         if not 1.0 <= start_weight <= 100.0:

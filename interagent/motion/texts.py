@@ -430,7 +430,7 @@ MORE_TRAIN = {
     ],
 }
 """More training phrasings per kind, written apart from `HELD_OUT` and `VAL_PARAPHRASES`
-(none is either's text). The library's clips carry `TRAIN`'s only; `dit train --phrasings S`
+(none is either's text, nor within cosine 0.9 of one in MiniLM's space). The library's clips carry `TRAIN`'s only; `dit train --phrasings S`
 draws a window's text from both tables (`phrasing_pool`) in a share S of the windows, so
 the condition is learnt on more ways of saying each kind."""
 
