@@ -28,6 +28,7 @@ from interagent.control import (
     _limits,
     actor_slot,
     checked_guard,
+    checked_lead_in,
     checkpoint_parts,
     decode_actions,
     decode_states,
@@ -41,6 +42,7 @@ from interagent.control import (
     window_shapes,
     with_follower,
     with_guard,
+    with_lead_in,
 )
 from interagent.diffusion import CosineSchedule, sample
 from interagent.model.fused import fused_or_model
@@ -82,7 +84,7 @@ class Planner:
     def __init__(self, model, norms: dict, text_encoder, rows: int, steps: int | None = None, guidance: float | None = None,
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  follower=None, temperature: float = 1.0, weights: np.ndarray | None = None, last_level: float | None = None,
-                 guard=None, onset: tuple | None = None):  # fmt: skip
+                 guard=None, onset: tuple | None = None, lead_in=None):  # fmt: skip
         cfg = model.cfg
         self.follower = follower  # plan_tracking.StateFollower: the tracked or blended execution (targets need the rows' body states)
         # per hinge, the tracker's share of the executed target (plan_tracking.execution_weights); none given: the actions alone
@@ -90,6 +92,7 @@ class Planner:
         if self.weights.any() and follower is None:
             raise ValueError("the tracker's share of the targets needs the tracker (a plan_tracking.StateFollower)")
         self.guard = guard  # guard.BalanceGuard of `rows` rows: an agent about to fall is held standing by the balance policy
+        self.lead_in = checked_lead_in(lead_in, rows)  # lead_in.LeadIn of `rows` rows: a prompt's first seconds tracked from a training clip
         self.model, self.norms, self.text_encoder, self.cfg, self.n = model, norms, text_encoder, cfg, rows
         self.net = fused_or_model(model)  # the fast inference path (model/fused.py)
         self.settings = sampling_settings(cfg, steps, guidance, execute, rescale, guidance_interval, temperature, last_level, onset)
@@ -114,9 +117,11 @@ class Planner:
         self.actors = np.zeros(rows, np.int64)  # per row, the agent who acts (config.agent_roles; control.actor_slot)
         self.timing = {"features_s": 0.0, "sampling_s": 0.0}
 
-    def reset_rows(self, ids, qpos: np.ndarray, qvel: np.ndarray, texts: list[str], seeds: list[int], pins: list | None = None) -> None:
+    def reset_rows(self, ids, qpos: np.ndarray, qvel: np.ndarray, texts: list[str], seeds: list[int], pins: list | None = None,
+                   leads: list | None = None) -> None:  # fmt: skip
         """Rows `ids` start afresh from states qpos (k, 2, 35) / qvel (k, 2, 34) with these
-        prompts and seeds; pins: per row None or (agent, clip, clip qvel)."""
+        prompts and seeds; pins: per row None or (agent, clip, clip qvel); leads: per row None
+        or the clip its lead-in follows, the pair standing at its first frame."""
         ids = np.asarray(ids)
         self.hist_q[ids] = np.asarray(qpos)[:, None]
         self.hist_v[ids] = np.asarray(qvel)[:, None]
@@ -134,6 +139,12 @@ class Planner:
         self.holding[ids] = False
         if self.guard is not None:
             self.guard.reset(ids)
+        if self.lead_in is not None:
+            leads = leads or [None] * len(ids)
+            self.lead_in.stop(ids)
+            led = [k for k, c in enumerate(leads) if c is not None]
+            if led:
+                self.lead_in.start(ids[led], [leads[k] for k in led])
 
     def remember(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
         """Every row's newest state, (N, 2, 35) / (N, 2, 34)."""
@@ -146,8 +157,22 @@ class Planner:
         """The next PD targets (k, 2, 28) of rows `ids` (unclipped); rows whose plan is spent
         are sampled anew, all in one model call. `step` is the control step (a pinned
         agent's replay is read from it); `me`, the rows' simulated body states (k, 2, 15, ·),
-        is what the tracked execution's tracker and the balance guard read."""
+        is what the tracked execution's tracker, the balance guard and the lead-in read. Rows in
+        their lead-in follow its clip (nothing sampled, the guard not watching)."""
         ids = np.asarray(ids)
+        leading = self.lead_in.active(ids, self.frames[ids]) if self.lead_in is not None else np.zeros(len(ids), bool)
+        if not leading.any():
+            return self._model_targets(ids, step, me)
+        if me is None:
+            raise ValueError("the lead-in needs the rows' simulated body states")
+        out = np.zeros((len(ids), 2, C.N_DOF))
+        out[leading] = self.lead_in.targets(body_rows(me, leading), ids[leading], self.frames[ids[leading]])
+        if (~leading).any():
+            out[~leading] = self._model_targets(ids[~leading], step, body_rows(me, ~leading))
+        return out
+
+    def _model_targets(self, ids: np.ndarray, step: int, me=None) -> np.ndarray:
+        """`targets` of rows the model drives."""
         if self.hold_from is not None:  # rows whose prompt's clock ran out: the tracker holds them standing
             late = ids[(self.frames[ids] >= self.hold_from) & ~self.holding[ids]]
             if len(late):
@@ -245,7 +270,7 @@ class BatchedController:
                  execute: int = DEFAULT_EXECUTE, rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  threads: int = 2, world_config: WorldConfig | None = None, execution: str = "actions", follower=None, temperature: float = 1.0,
                  follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False, guard=None,
-                 onset: tuple | None = None):  # fmt: skip
+                 onset: tuple | None = None, lead_in=None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights
 
         if pairs < 1:
@@ -255,7 +280,7 @@ class BatchedController:
         self.follow_share = float(follow_share)
         self.planner = Planner(model, norms, reading(text_encoder, text_snap), pairs, steps, guidance, execute, rescale, guidance_interval,
                                follower if execution != "actions" else None, temperature, execution_weights(execution, follow_share), last_level,
-                               checked_guard(guard, pairs), onset)  # fmt: skip
+                               checked_guard(guard, pairs), onset, lead_in)  # fmt: skip
         self.model, self.cfg, self.n = model, model.cfg, pairs
         for k, v in self.planner.settings.items():  # the same sampler settings, read by dit eval and the bench
             setattr(self, k, v)
@@ -277,6 +302,11 @@ class BatchedController:
         self.checkpoint_meta: dict = {}  # the metadata of the checkpoint it was built from
 
     @property
+    def lead_in(self):
+        """The planner's `lead_in.LeadIn` (None: none)."""
+        return self.planner.lead_in
+
+    @property
     def text_snap(self) -> bool:
         """Whether prompts are read as the nearest training phrasing (its planner's encoder says so)."""
         return is_snapping(self.planner.text_encoder)
@@ -286,7 +316,8 @@ class BatchedController:
         """`pairs` pairs driven by the Inter-DiT checkpoint at `path`, with the constructor's
         `settings` (steps, guidance, execute, threads, ...), as `Controller.from_checkpoint`."""
         model, norms, meta, encoder = checkpoint_parts(path, cache=cache)
-        controller = cls(model, norms, encoder, pairs=pairs, **with_guard(path, with_follower(path, settings), rows=pairs))
+        settings = with_lead_in(path, with_guard(path, with_follower(path, settings), rows=pairs), model.cfg, encoder, rows=pairs)
+        controller = cls(model, norms, encoder, pairs=pairs, **settings)
         controller.checkpoint_meta = meta
         return controller
 
@@ -296,7 +327,12 @@ class BatchedController:
             raise ValueError(f"this batch runs {self.n} pairs, got {len(jobs)} jobs")
         self.jobs = jobs
         self.pins = [(j.pin[0], j.pin[1], clip_qvel(j.pin[1])) if j.pin is not None else None for j in jobs]
-        start = np.stack([p[1].qpos()[0] if p is not None else rest_qpos(checked_gap(j.start_gap)) for j, p in zip(jobs, self.pins)])
+        lead = self.planner.lead_in
+        chosen = [lead.choose(j.text, j.seed) if lead is not None and lead.seconds > 0 and j.pin is None else None for j in jobs]
+        self.leads = [c[1] if c is not None else None for c in chosen]  # per job, the record of its lead-in's clip
+        # where each pair starts: a pinned clip's first frame, its lead-in clip's, else the rest pose at the job's gap
+        start = np.stack([p[1].qpos()[0] if p is not None else c[0].qpos()[0] if c is not None else rest_qpos(checked_gap(j.start_gap))
+                          for j, p, c in zip(jobs, self.pins, chosen)])  # fmt: skip
         self.batch.reset(stage=mujoco.mjtStage.mjSTAGE_NONE)
         qpos, ctrl = self.qpos.copy(), self.ctrl.copy()
         qpos[:, self.qpos_idx] = start
@@ -312,7 +348,7 @@ class BatchedController:
         self.length = np.full(self.n, -1)  # control steps recorded by a pair that blew up
         self._apply_pins()
         q, v = self._state()
-        self.planner.reset_rows(np.arange(self.n), q, v, [j.text for j in jobs], [j.seed for j in jobs], self.pins)
+        self.planner.reset_rows(np.arange(self.n), q, v, [j.text for j in jobs], [j.seed for j in jobs], self.pins, [c and c[0] for c in chosen])
         self.record = {"qpos": [], "qvel": [], "actions": []}
         self.physics_s = 0.0
 
@@ -345,7 +381,7 @@ class BatchedController:
     def step(self) -> None:
         """One control step of every pair."""
         shoved = self._push()  # a shove lands before this step's targets, as the single controller's push() between steps
-        reads = self.planner.weights.any() or self.planner.guard is not None
+        reads = self.planner.weights.any() or self.planner.guard is not None or self.planner.lead_in is not None
         if reads and len(shoved):
             self.batch.forward(shoved)  # the shoved pairs' body velocities, for the tracker and the guard to read
         target = self.planner.targets(np.arange(self.n), self.step_count, self._body_states() if reads else None)  # (N, 2, 28)
@@ -418,8 +454,15 @@ class BatchedController:
             out.append({"qpos": rec["qpos"][i, :length], "qvel": rec["qvel"][i, :length], "actions": rec["actions"][i, :length],
                         "fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": bool(self.unstable[i]),
                         "steps": length, "rtf": round(steps / C.CONTROL_HZ / wall, 3), "batch_rtf": round(self.n * steps / C.CONTROL_HZ / wall, 3),
-                        "wall_s": round(wall, 3), "guard_taken": self.planner.guard.taken[i].tolist() if self.planner.guard is not None else None})  # fmt: skip
+                        "wall_s": round(wall, 3), "guard_taken": self.planner.guard.taken[i].tolist() if self.planner.guard is not None else None,
+                        "lead_in": self.leads[i]})  # fmt: skip
         return out
+
+
+def body_rows(me: BodyState, mask: np.ndarray) -> BodyState:
+    """The rows of body states `me` (k, 2, 15, ·) that `mask` (k,) keeps."""
+    m = torch.from_numpy(np.asarray(mask, bool))
+    return BodyState(me.pos[m], me.rot[m], me.linvel[m], me.angvel[m])
 
 
 def run_jobs(controller: BatchedController, jobs: list[Job], seconds: float, on_done=None, progress: bool = False, desc: str = "episodes") -> list[dict]:

@@ -138,7 +138,7 @@ class Controller:
                  rescale: float | None = None, guidance_interval: tuple[float, float] | None = None,
                  start_gap: float = REST_GAP, path: str = "fast", execution: str = "actions", follower=None, temperature: float = 1.0,
                  follow_share: float | None = None, last_level: float | None = None, text_snap: bool = False, guard=None,
-                 onset: tuple | None = None):  # fmt: skip
+                 onset: tuple | None = None, lead_in=None):  # fmt: skip
         from interagent.plan_tracking import checked_execution, execution_weights, hold_step
 
         self.execution, self.follower = checked_execution(execution, follower), follower
@@ -164,6 +164,8 @@ class Controller:
         self.hold_from = hold_step(cfg, self.weights.any())
         self.holding = False
         self.guard = checked_guard(guard, 1)  # guard.BalanceGuard of one row: an agent about to fall is held standing by the balance policy
+        self.lead_in = checked_lead_in(lead_in, 1)  # lead_in.LeadIn of one row: a prompt's first seconds tracked from a training clip
+        self.lead: dict | None = None  # the record of the lead-in the current prompt opened with (None: none)
         for sig in model.sig_modules():
             sig.record = True
         self.text = torch.zeros(1, cfg.text_dim)
@@ -182,7 +184,8 @@ class Controller:
         edges SIG keeps per query at inference (on a copy of the weights); `progress(fraction,
         text)` hears how far it got. The checkpoint's metadata is kept as `checkpoint_meta`."""
         model, norms, meta, encoder = checkpoint_parts(path, sig_ratio, cache, progress)
-        controller = cls(model, norms, encoder, **with_guard(path, with_follower(path, settings), rows=1))
+        settings = with_lead_in(path, with_guard(path, with_follower(path, settings), rows=1), model.cfg, encoder, rows=1)
+        controller = cls(model, norms, encoder, **settings)
         controller.checkpoint_meta = meta
         return controller
 
@@ -205,8 +208,11 @@ class Controller:
         self.step_count = 0
         self.prompt_step = 0  # the control step the prompt began at (the prompt's clock)
         self.holding = False
+        self.lead = None
         if self.guard is not None:
             self.guard.reset([0])
+        if self.lead_in is not None:
+            self.lead_in.stop([0])
         if self.pinned is not None:
             self._apply_pin(0)
         self._remember()
@@ -217,12 +223,26 @@ class Controller:
         return is_snapping(self.text_encoder)
 
     def set_prompt(self, text: str) -> None:
+        """The prompt the model is conditioned on from the next control step, its clock from 0.
+        With a lead-in (and no pinned agent) the tracker first follows the prompt's training clip
+        (`lead_in.LeadIn`): a prompt that opens the episode starts it again where the clip starts."""
         text = check_prompt(text)
+        lead = None
+        if self.lead_in is not None and self.lead_in.seconds > 0 and self.pinned is None:
+            clip, record = self.lead_in.choose(text, self.seed)
+            fresh = self.step_count == 0
+            if fresh:
+                self.reset(clip.qpos()[0])
+            self.lead_in.start([0], [clip], None if fresh else self.history[-1][0][None])
+            lead = dict(record, step=self.step_count)
+            self.episode.meta.setdefault("lead_in", []).append(lead)
+            self.episode.events.append((self.step_count, f"lead-in: the tracker follows {record['kind']} clip {record['clip']} for {record['seconds']:g} s"))
         self.text = self.text_encoder.encode([text])[:1].float()
         self.read_as = self.text_encoder.nearest([text])[0] if self.text_snap else None
         self.plan = []  # the new prompt takes over at the next control step, its clock from 0
         self.prompt_step = self.step_count
         self.holding = False
+        self.lead = lead  # the lead-in this prompt opens with (None: none)
         self.episode.prompts.append((self.step_count, text))
 
     def pin(self, agent: int | None, clip: MotionClip | None = None) -> None:
@@ -234,6 +254,8 @@ class Controller:
             raise ValueError("pin needs agent 0 or 1 and a clip")
         self.pinned = (agent, clip, clip_qvel(clip))
         self.actor = actor_slot(self.pinned, self.cfg)
+        if self.lead_in is not None:
+            self.lead_in.stop([0])
         self._apply_pin(self.step_count)
 
     # ---- the loop --------------------------------------------------------------------------
@@ -337,10 +359,16 @@ class Controller:
         if self.hold_from is not None and not self.holding and self.step_count - self.prompt_step >= self.hold_from:
             self.follower.hold(np.array([0]), self.history[-1][0][None], 1)  # the prompt's clock ran out: the tracker holds the pair
             self.holding, self.plan = True, []
+        clock = self.step_count - self.prompt_step
+        leading = self.lead_in is not None and bool(self.lead_in.active([0], [clock])[0])
         if self.holding:
             from interagent.plan_tracking import world_body_states
 
             target = self.follower.targets(world_body_states(self.world), np.array([0]), np.array([0]))[0]
+        elif leading:  # the lead-in: the tracker follows the prompt's clip, nothing is sampled
+            from interagent.plan_tracking import world_body_states
+
+            target = self.lead_in.targets(world_body_states(self.world), [0], [clock])[0]
         else:
             if not self.plan:
                 timings = self.plan_actions()
@@ -355,7 +383,7 @@ class Controller:
         if not np.isfinite(target).all():  # a sampled window gone bad (NaN / inf): report it, do not execute it
             return self._blown_up(timings, sampled)
         guarded = np.zeros(2, bool)
-        if self.guard is not None:
+        if self.guard is not None and not leading:  # the guard watches the model, from the lead-in's hand-over
             target, guarded = self._guarded(target)
         target = np.clip(target, *_limits())
         t0 = time.perf_counter()
@@ -376,8 +404,8 @@ class Controller:
         ep.qpos.append(qpos)
         ep.qvel.append(qvel)
         ep.actions.append(target)
-        att = self.attention()  # held by the tracker, the model attends to nothing: no edges to draw
-        ep.attention.append((np.zeros_like(att) if self.holding else att).astype(np.float16))
+        att = self.attention()  # held by the tracker, or in the lead-in, the model attends to nothing: no edges to draw
+        ep.attention.append((np.zeros_like(att) if self.holding or leading else att).astype(np.float16))
         return StepInfo(time=d.time, fell=fell, unstable=unstable, sampled=sampled, timings=timings, guarded=tuple(bool(g) for g in guarded))
 
     def _guarded(self, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -470,6 +498,32 @@ def with_guard(path: str | Path, settings: dict, rows: int) -> dict:
 
         return {**settings, "guard": BalanceGuard.beside(path, rows)}
     return {**settings, "guard": guard or None}
+
+
+def checked_lead_in(lead_in, rows: int):
+    """A controller's lead-in: None (or 0 seconds) for none, else a `lead_in.LeadIn` of `rows`
+    rows; a number of seconds is refused here (`from_checkpoint(..., lead_in=S)` builds it beside
+    the checkpoint)."""
+    if lead_in is None or (isinstance(lead_in, (int, float)) and lead_in == 0):
+        return None
+    if isinstance(lead_in, (int, float)):
+        raise ValueError("lead_in=S needs the checkpoint to find the tracker: build the controller with from_checkpoint, or pass a lead_in.LeadIn")
+    if lead_in.rows != rows:
+        raise ValueError(f"the lead-in has {lead_in.rows} rows, the controller drives {rows}")
+    return lead_in
+
+
+def with_lead_in(path: str | Path, settings: dict, cfg, encoder, rows: int) -> dict:
+    """A controller's `settings` for the checkpoint at `path` (model config `cfg`): `lead_in`
+    seconds (None: the model's own, `cfg.lead_in_s`) become the `lead_in.LeadIn` of `rows` rows
+    beside it, with the model's text encoder; 0 seconds: none."""
+    lead_in = settings.get("lead_in")
+    if lead_in is None or isinstance(lead_in, (int, float)):
+        from interagent.lead_in import LeadIn, checked_lead_in_s
+
+        seconds = checked_lead_in_s(cfg.lead_in_s if lead_in is None else lead_in)
+        return {**settings, "lead_in": LeadIn.beside(path, seconds, encoder, rows) if seconds > 0 else None}
+    return settings
 
 
 def follower_beside(path: str | Path):

@@ -233,6 +233,10 @@ class StateFollower:
         m = 1 if self.qpos is None else self.qpos.shape[1]
         self._store(rows, np.repeat(standing_reference(qpos_now), m, axis=1), total)
 
+    def follow(self, rows: np.ndarray, ref_qpos: np.ndarray, total: int) -> None:
+        """Rows' references become the frames ref_qpos (k, m, 2, 35), e.g. a clip's (the lead-in)."""
+        self._store(rows, np.asarray(ref_qpos, np.float64), total)
+
     def _store(self, rows: np.ndarray, q: np.ndarray, total: int) -> None:
         body, _ = reference_states(q)
         if self.qpos is None or self.qpos.shape[0] != total or self.qpos.shape[1] != q.shape[1]:

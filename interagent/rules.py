@@ -65,6 +65,8 @@ MAX_SAMPLE_STEPS = 1000
 """The most DDIM steps a sampling may take (the models train on 1000 noise levels)."""
 MAX_ONSET_S = 10.0
 """The longest onset a sampler may have (`control.onset_settings`): a prompt's clock."""
+MAX_LEAD_IN_S = 2.0
+"""The longest lead-in (`lead_in.LeadIn`): the library's shortest clips last 2.5 s."""
 
 
 INFERENCE_PATHS = ("reference", "fast", "compiled")

@@ -50,6 +50,8 @@ REFUSED = [
     (["dit", "eval", "--start-gap", "9"], "--start-gap", "or 'data'"),
     (["dit", "eval", "--start-gap", "far"], "--start-gap", "or 'data'"),
     (["dit", "eval", "--pairs", "0"], "--pairs", ">= 1"),
+    (["dit", "eval", "--lead-in", "2.5"], "--lead-in", "lead-in's first seconds"),
+    (["dit", "export", "--run", "r", "--out", "o", "--lead-in", "-1"], "--lead-in", "[0, 2]"),
     (["bench", "control", "--pairs", "-2"], "--pairs", ">= 0"),
     (["bench", "physics", "--seconds", "0"], "--seconds", "(0, 86400]"),
     (["track", "train", "--lr", "nan"], "--lr", "(0, 1]"),

@@ -165,7 +165,7 @@ def test_training_lowers_the_loss_and_resumes(tmp_path):
     assert meta["step"] == 60 and set(norms) == {"p", "e", "a"}
 
 
-def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, capsys):
+def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, capsys, monkeypatch):
     from interagent.cli import main
 
     folder = _rollouts(tmp_path / "roll", n=2)
@@ -227,6 +227,16 @@ def test_export_ships_half_precision_weights_without_the_optimiser(tmp_path, cap
     for make in (lambda **kw: Controller.from_checkpoint(again, **kw), lambda **kw: BatchedController.from_checkpoint(again, pairs=1, **kw)):
         assert make().onset == (0.5, 12, 2.5)
         assert make(onset=(0.0, None, None)).onset == (0.0, 12, 2.5)
+    # And the lead-in: its seconds ship in the config; 0 runs without one, the model's own needs the library.
+    led = tmp_path / "led.safetensors"
+    assert main(["dit", "export", "--run", str(again), "--out", str(led), "--lead-in", "1.0", "--json"]) == 0
+    capsys.readouterr()
+    assert load_inter_dit(led)[0].cfg.lead_in_s == 1.0 and load_inter_dit(led)[0].cfg.onset_s == 0.5  # the other defaults kept
+    for make in (lambda **kw: Controller.from_checkpoint(led, **kw), lambda **kw: BatchedController.from_checkpoint(led, pairs=1, **kw)):
+        assert make(lead_in=0.0).lead_in is None and make(lead_in=0.0).onset == (0.5, 12, 2.5)
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "no_data"))
+    with pytest.raises(FileNotFoundError, match="lead-in follows training clips"):
+        Controller.from_checkpoint(led)
     for (name, a), b in zip(model_a.state_dict().items(), model_o.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
 

@@ -301,6 +301,10 @@ class StudioApp:
             return ""
         kind, gap = found
         self.gui.start_gap.value = gap
+        lead = self.live.variants.lead_in(self.gui.variant.value)
+        if lead > 0:  # the lead-in starts the pair where its clip starts (lead_in.LeadIn)
+            return (f"Read as {kind.replace('_', ' ')}: for its first {lead:g} s the tracker follows one of its clips from where it starts "
+                    f"(about {gap:.2f} m apart), then the model drives.")  # fmt: skip
         return f"Read as {kind.replace('_', ' ')}: the pair starts {gap:.2f} m apart, where its clips start."
 
     def warm_prompt_reading(self) -> threading.Thread:

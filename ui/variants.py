@@ -102,6 +102,16 @@ class VariantStore:
         except (OSError, ValueError, TypeError, AttributeError):
             return float(default.onset_s), float(default.onset_guidance)
 
+    def lead_in(self, variant: str) -> float:
+        """Seconds of the lead-in the variant's checkpoint opens a prompt with (its metadata; 0:
+        none, and for a baseline or a checkpoint whose metadata says nothing)."""
+        if variant in BASELINES:
+            return 0.0
+        try:
+            return float(self.describe(checkpoint_variant(variant)).get("model_config", {}).get("lead_in_s", 0.0))
+        except (OSError, ValueError, TypeError, AttributeError):
+            return 0.0
+
     def temperature(self, variant: str) -> float:
         """The sampler temperature a variant starts at in the studio: 0 (noiseless windows) for a
         tracked one, whose followed windows jitter at 1 and fell the pair in most val episodes

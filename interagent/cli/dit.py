@@ -39,7 +39,7 @@ def cmd_dit_export(args: argparse.Namespace) -> dict:
     return export_inter_dit(args.run, args.out, half=args.half, weights=args.weights, quality=args.quality, guidance=args.guidance,
                             rescale=args.rescale, guidance_interval=args.guidance_interval, steps=args.steps, last_level=args.last_level,
                             follow_share=args.follow_share, average=args.average, average_share=args.average_share,
-                            onset=onset(args))  # fmt: skip
+                            onset=onset(args), lead_in=args.lead_in)  # fmt: skip
 
 
 def cmd_dit_eval(args: argparse.Namespace) -> dict:
@@ -230,6 +230,8 @@ def add_dit_commands(dit) -> None:
                     help="seconds of a prompt's start whose samplings take the onset's steps and guidance by default (else the run's, 0: none)")
     sp.add_argument("--onset-steps", type=flags.sample_steps, default=None, help="the DDIM steps of a sampling in the onset by default (else the run's)")
     sp.add_argument("--onset-guidance", type=flags.guidance, default=None, help="the guidance of a sampling in the onset by default (else the run's)")
+    sp.add_argument("--lead-in", type=flags.lead_in_seconds, default=None,
+                    help="seconds of each prompt's start the tracker follows the training clip it reads as, by default (else the run's, 0: none)")
     sp.add_argument("--average", nargs="+", default=None, metavar="CHECKPOINT",
                     help="average the weights with these checkpoints of the same model and normalisers (snapshots, or fine-tunes of one start)")
     sp.add_argument("--average-share", type=flags.share, default=None,

@@ -7,7 +7,15 @@ from __future__ import annotations
 import argparse
 import math
 
-from interagent.rules import GAP_RANGE, MAX_EPISODE_S, MAX_GUIDANCE, MAX_ONSET_S, MAX_SAMPLE_STEPS, MAX_TEMPERATURE
+from interagent.rules import (
+    GAP_RANGE,
+    MAX_EPISODE_S,
+    MAX_GUIDANCE,
+    MAX_LEAD_IN_S,
+    MAX_ONSET_S,
+    MAX_SAMPLE_STEPS,
+    MAX_TEMPERATURE,
+)
 
 MAX_SEED = 2**32 - 1
 """The largest seed a flag takes (32 bits)."""
@@ -68,6 +76,7 @@ guidance = finite_float(0.0, MAX_GUIDANCE)
 temperature = finite_float(0.0, MAX_TEMPERATURE)
 sample_steps = whole(1, MAX_SAMPLE_STEPS)
 onset_seconds = finite_float(0.0, MAX_ONSET_S, unit="seconds", note="the onset sampler's first seconds of a prompt (0: none)")
+lead_in_seconds = finite_float(0.0, MAX_LEAD_IN_S, unit="seconds", note="the lead-in's first seconds of a prompt (0: none)")
 last_level = finite_float(0.0, 0.99, note="the noise level t/T of the last DDIM step; 1 is pure noise")
 count = whole(1)
 """How many of something (at least one)."""

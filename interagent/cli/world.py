@@ -39,14 +39,16 @@ def cmd_bench_attention(args: argparse.Namespace) -> dict:
 def cmd_bench_control(args: argparse.Namespace) -> dict:
     """Closed-loop real-time factor and ms per denoising step on each inference path, and the
     batched loop's throughput; without the checkpoint (or with --width), an untrained model of
-    the variant's size (or of that width)."""
+    the variant's size (or of that width). It measures the model's sampling, so it runs without
+    the model's lead-in (whose seconds sample nothing) unless --lead-in is given."""
     import torch
 
     from interagent.bench import bench_checkpoint_control
 
     torch.set_num_threads(args.threads)
+    settings = dict(sampling(args), lead_in=args.lead_in or 0.0)
     return bench_checkpoint_control(dit_checkpoint(args), args.variant, width=args.width, seed=args.seed, threads=args.threads, compile=args.compile,
-                                    seconds=args.seconds, rounds=args.rounds, pairs=args.pairs, **sampling(args))  # fmt: skip
+                                    seconds=args.seconds, rounds=args.rounds, pairs=args.pairs, **settings)  # fmt: skip
 
 
 def add_world_command(sub) -> None:

@@ -77,6 +77,7 @@ def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: floa
             "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent, 3),
             "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
             **({"guard_taken": int(sum(result["guard_taken"]))} if result.get("guard_taken") is not None else {}),
+            **({"lead_in": result["lead_in"]} if result.get("lead_in") is not None else {}),
             **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
 
 
@@ -126,7 +127,8 @@ def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None
             "onset": list(getattr(controller, "onset", ())) or None,
             "execution": getattr(controller, "execution", None), "temperature": getattr(controller, "temperature", None),
             "follow_share": getattr(controller, "follow_share", None) if getattr(controller, "execution", None) == "blended" else None,
-            "text_snap": getattr(controller, "text_snap", False), "guard": getattr(getattr(controller, "planner", None), "guard", None) is not None,
+            "text_snap": getattr(controller, "text_snap", False),
+            "lead_in_s": lead.seconds if (lead := getattr(controller, "lead_in", None)) is not None else 0.0, "guard": getattr(getattr(controller, "planner", None), "guard", None) is not None,
             "push": {"mps": push_mps, "at_s": push_at_s, "agent": 0} if push_mps > 0 else None, **res}  # fmt: skip
 
 

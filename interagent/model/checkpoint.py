@@ -30,7 +30,7 @@ MODALITIES = ("p", "e", "a")
 """The normalised streams: proprioception, exteroception, actions."""
 OPTIONAL_NORMS = ("dp",)
 """Normalisers only some configs have: "dp", the window's residual states (config `state`)."""
-SAMPLING = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps", "sample_last_level", "onset_s", "onset_steps", "onset_guidance")
+SAMPLING = ("guidance", "guidance_rescale", "guidance_interval", "sample_steps", "sample_last_level", "onset_s", "onset_steps", "onset_guidance", "lead_in_s")
 """The model config's sampling defaults: a warm start may differ in these, not in the model."""
 
 
@@ -130,12 +130,12 @@ def run_settings(run_dir: str | Path, model_cfg: InterDiTConfig, given: dict, de
 def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weights: str = "ema", quality: str | Path | None = None,
                      guidance: float | None = None, rescale: float | None = None, guidance_interval=None, steps: int | None = None,
                      last_level: float | None = None, follow_share: float | None = None, average: list | None = None,
-                     average_share: float | None = None, onset: tuple | None = None) -> dict:  # fmt: skip
+                     average_share: float | None = None, onset: tuple | None = None, lead_in: float | None = None) -> dict:  # fmt: skip
     """Ship a run: the model's weights (`weights` "ema": their moving average, "raw": the last
     ones; float16 with `half`) and normalisers, no optimiser, with the run's metadata, the
     measured figures of the JSON file `quality` if given, and the sampling defaults the model
     ships with (guidance scale, rescale, interval, DDIM steps and the last one's noise level,
-    the blended execution's follow share, the onset's (seconds, steps, guidance), any of
+    the blended execution's follow share, the onset's (seconds, steps, guidance), the lead-in's seconds, any of
     them None; else the run's). `run` is a run folder (its last state), one of its checkpoint files, or a
     shipped checkpoint (exported again with other sampling defaults or figures: the same
     weights, its source run kept). With `average` (checkpoints of the same model and
@@ -160,7 +160,7 @@ def export_inter_dit(run: str | Path, out: str | Path, half: bool = False, weigh
     if data.get("rollouts") and "collection" not in data:  # runs started before the data info held it
         meta = dict(meta, data=dict(data, collection=collection_info(data["rollouts"])))
     sampling = {"guidance": guidance, "guidance_rescale": rescale, "guidance_interval": guidance_interval, "sample_steps": steps,
-                "sample_last_level": last_level, "follow_share": follow_share,
+                "sample_last_level": last_level, "follow_share": follow_share, "lead_in_s": lead_in,
                 **dict(zip(("onset_s", "onset_steps", "onset_guidance"), onset or (None, None, None)))}
     meta = dict(meta, model_config=dict(meta["model_config"], **{k: v for k, v in sampling.items() if v is not None}))
     provenance = {k: meta[k] for k in ("source_run", "weights")} if shipped else {"source_run": str(run), "weights": weights}

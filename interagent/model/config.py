@@ -137,6 +137,10 @@ class InterDiTConfig:
     carries it on from there (control.onset_settings)."""
     onset_steps: int = 20
     onset_guidance: float = 1.0
+    lead_in_s: float = 0.0
+    """Beyond the paper: the first lead_in_s seconds of each prompt the tracker follows the
+    training clip the prompt reads as, and the model drives from there with that start in its
+    history (`lead_in.LeadIn`; 0: none): the closed loop's setting this model ships with."""
     agent_roles: bool = False
     """Beyond the paper: a learned embedding per role added to an agent's condition c,
     role 0 for the agent who acts (in training the more active agent of the clip, moved to
@@ -166,6 +170,9 @@ class InterDiTConfig:
         object.__setattr__(self, "guidance_interval", checked_interval(self.guidance_interval))
         object.__setattr__(self, "sample_last_level", checked_last_level(self.sample_last_level))
         object.__setattr__(self, "onset_s", checked_onset_s(self.onset_s))
+        from interagent.lead_in import checked_lead_in_s
+
+        object.__setattr__(self, "lead_in_s", checked_lead_in_s(self.lead_in_s))
 
     @property
     def extero_dim(self) -> int:
