@@ -155,3 +155,32 @@ def test_the_onset_sampler_keeps_the_prompts_clock_so_a_lead_in_may_cover_it(lib
     b = BatchedController(t.model, t.norms, t.text_encoder, pairs=1, execute=2, threads=1, lead_in=_lead(lib, tracker=c.lead_in.follower.tracker))
     res = b.run([Job("two people shake hands.", 1.0, 0)], 12 / 30)[0]
     np.testing.assert_allclose(res["qpos"], np.asarray(c.episode.qpos), atol=1e-3)
+
+
+def test_an_episode_says_whether_its_lead_in_alone_acted_the_kind_out(lib):
+    from interagent.evaluation.closed_loop import episode_figures, summarise
+    from interagent.evaluation.interaction import acted_out
+    from interagent.metrics import body_positions_from_qpos
+
+    t = tiny_controller()
+    b = BatchedController(t.model, t.norms, t.text_encoder, pairs=1, execute=2, threads=1, lead_in=_lead(lib))
+    res = b.run([Job("one person waves at the other.", 1.0, 0)], 12 / 30)[0]
+    fig = episode_figures("wave", res["qpos"].astype(np.float64), res, 1.0)
+    pos = body_positions_from_qpos(res["qpos"][:6].astype(np.float64))
+    assert fig["lead_in"]["clip"] == "wave_0" and fig["acted_out_in_lead_in"] == acted_out("wave", pos)
+    assert summarise([fig])["acted_out_in_lead_in"] == float(fig["acted_out_in_lead_in"])
+    plain = BatchedController(t.model, t.norms, t.text_encoder, pairs=1, execute=2, threads=1).run([Job("one person waves at the other.", 1.0, 0)], 0.2)[0]
+    assert "lead_in" not in episode_figures("wave", plain["qpos"].astype(np.float64), plain, 1.0) and plain["lead_in"] is None
+
+
+def test_the_studio_reads_a_variants_own_lead_in_from_its_metadata(tiny_variants):
+    import json
+
+    assert tiny_variants.lead_in("sig3") == 0.0 and tiny_variants.lead_in("retrieval") == 0.0
+    meta = tiny_variants.path("sig3").with_suffix(".json")
+    info = json.loads(meta.read_text())
+    info["model_config"]["lead_in_s"] = 1.5
+    meta.write_text(json.dumps(info))
+    assert tiny_variants.lead_in("sig3") == 1.5 and tiny_variants.lead_in("sig3+blended") == 1.5
+    meta.write_text("{broken")
+    assert tiny_variants.lead_in("sig3") == 0.0

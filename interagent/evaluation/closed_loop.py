@@ -77,8 +77,16 @@ def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: floa
             "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent, 3),
             "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
             **({"guard_taken": int(sum(result["guard_taken"]))} if result.get("guard_taken") is not None else {}),
-            **({"lead_in": result["lead_in"]} if result.get("lead_in") is not None else {}),
+            **(lead_in_figures(kind, pos, result["lead_in"]) if result.get("lead_in") is not None else {}),
             **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
+
+
+def lead_in_figures(kind: str, pos: np.ndarray, lead: dict) -> dict:
+    """An episode's lead-in (`lead_in.LeadIn`'s record of its clip) and whether the kind's test
+    already passes on its frames alone (`acted_out_in_lead_in`): what the tracker's start of the
+    clip did, before the model drove."""
+    frames = int(round(lead["seconds"] * C.CONTROL_HZ))
+    return {"lead_in": lead, "acted_out_in_lead_in": bool(acted_out(kind, pos[:frames]))}
 
 
 def push_of(mps: float, at_s: float, agent: int = 0) -> list[tuple]:
@@ -152,6 +160,7 @@ def summarise(per: list[dict]) -> dict:
         "mean_fell_at_s": round(float(np.mean(fall_times)), 2) if fall_times else None,
         **{f"mean_{k}": mean(k) for k in ("extent_vs_data", "extent_rad", "rtf", "floating_mm", "skating_mm", "jerk", "penetration_mm")},
         **({"guarded_share": round(float(np.mean([r["guard_taken"] > 0 for r in per])), 3)} if all("guard_taken" in r for r in per) else {}),
+        **({"acted_out_in_lead_in": rate(per, "acted_out_in_lead_in")} if all("acted_out_in_lead_in" in r for r in per) else {}),
         "per_kind": {k: {"episodes": len(v), "acted_out_and_standing": rate(v, "acted_out_and_standing"), "acted_out": rate(v, "acted_out"),
                          "no_fall_rate": round(1 - float(np.mean([bool(r["fell"] or r["unstable"]) for r in v])), 3)}
                      for k, v in sorted(kinds.items())},  # fmt: skip
