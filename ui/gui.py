@@ -47,6 +47,7 @@ class StudioGui:
     replay: viser.GuiButtonHandle
     frame: viser.GuiSliderHandle
     speed: viser.GuiSliderHandle
+    follow: viser.GuiCheckboxHandle
     push_mps: viser.GuiSliderHandle
     push0: viser.GuiButtonHandle
     push1: viser.GuiButtonHandle
@@ -148,6 +149,8 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         replay = g.add_button("Replay", icon=viser.Icon.PLAYER_TRACK_PREV, hint="play the recorded episode again from its start")
         frame = g.add_slider("Timeline", min=0, max=max(frames - 1, 1), step=1, initial_value=0)
         speed = g.add_slider("Speed", min=0.1, max=3.0, step=0.05, initial_value=1.0)
+        follow = g.add_checkbox("Follow the pair", initial_value=True,
+                                hint="the camera moves along the floor with a live pair that walks or falls out of the middle of the view (its angle and zoom kept)")  # fmt: skip
         push_mps = g.add_slider("Push (m/s)", min=0.1, max=2.0, step=0.1, initial_value=PUSH_MPS,
                                 hint="how hard a push shoves the pelvis sideways; the balance policy alone stands 0.9 m/s sideways")  # fmt: skip
         push0 = g.add_button("Push agent 0", icon=viser.Icon.ARROW_BIG_RIGHT, hint="a sideways shove of the strength above")
@@ -182,6 +185,6 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
     return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, gap_from_prompt, guard, run, examples_dd, recent, status, loading, figures,
-                     play, step, reset, replay, frame, speed, push_mps, push0, push1, save, episode_file, load, record,
+                     play, step, reset, replay, frame, speed, follow, push_mps, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

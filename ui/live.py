@@ -99,6 +99,10 @@ class LivePlayer:
         s = self.session
         return np.stack([s.frame(r, 0)[0][:, :2] + PAIR_OFFSET[:2] * r for r in range(len(s.runs))])
 
+    def now_xy(self) -> np.ndarray:
+        """Every pair's root positions (pairs * 2, 2) at the shown frame, pair b at its offset."""
+        return np.concatenate([q[:, :2] + PAIR_OFFSET[:2] * r for r, (q, _) in enumerate(self.pairs())])
+
     def tick(self, dt: float, playing: bool, speed: float) -> bool:
         s = self.session
         if s is None:

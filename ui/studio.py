@@ -411,6 +411,8 @@ class StudioApp:
     def _tick(self, dt: float) -> None:
         if self.player.tick(dt, self.playing, self.speed):
             self._show()
+            if self.mode == "live" and self.gui.follow.value:
+                self.cameras.follow(self.player.now_xy())
         if self.playing and self.player.halted:  # the live session stopped by itself: the button offers Play
             self.set_playing(False)
 
