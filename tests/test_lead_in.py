@@ -184,3 +184,19 @@ def test_the_studio_reads_a_variants_own_lead_in_from_its_metadata(tiny_variants
     assert tiny_variants.lead_in("sig3") == 1.5 and tiny_variants.lead_in("sig3+blended") == 1.5
     meta.write_text("{broken")
     assert tiny_variants.lead_in("sig3") == 0.0
+
+
+def test_a_studio_run_takes_the_lead_in_its_slider_asks_for(tiny_variants, tmp_path, monkeypatch):
+    from interagent.motion import generator as G
+    from interagent.motion.library import build_dataset
+
+    monkeypatch.setenv("INTERAGENT_DATA", str(tmp_path / "data"))
+    assert tiny_variants.controller("sig3", lead_in=0.0).lead_in is None
+    with pytest.raises(FileNotFoundError, match="lead-in follows training clips"):
+        tiny_variants.controller("sig3", lead_in=1.0)
+    build_dataset(tmp_path / "data" / "motions" / "v1", n_clips=3 * len(G.KINDS), seed=0, workers=1, progress=False)
+    c = tiny_variants.controller("sig3", lead_in=0.5)
+    assert c.lead_in.seconds == 0.5 and c.lead_in.steps == 15
+    c.set_prompt("two people shake hands.")
+    assert c.lead["kind"] == "handshake" and not c.step().sampled
+    assert tiny_variants.controller("sig3").lead_in is None  # the variant's own: none

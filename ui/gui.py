@@ -31,6 +31,7 @@ class StudioGui:
     temperature: viser.GuiSliderHandle
     onset_s: viser.GuiSliderHandle
     onset_guidance: viser.GuiSliderHandle
+    lead_in: viser.GuiSliderHandle
     start_gap: viser.GuiSliderHandle
     gap_from_prompt: viser.GuiCheckboxHandle
     guard: viser.GuiCheckboxHandle
@@ -127,6 +128,10 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
                                     "commits to the act from a standing start (0: no onset); from the run's next sampling")  # fmt: skip
         onset_guidance = g.add_slider("Onset guidance", min=1.0, max=12.0, step=0.5, initial_value=own_onset[1],
                                       hint="classifier-free guidance within the onset: higher commits harder and falls more often")  # fmt: skip
+        lead_in = g.add_slider("Lead-in (s)", min=0.0, max=2.0, step=0.25, initial_value=variants.lead_in(names[0]) if names else 0.0,
+                               hint="each prompt's first seconds the tracker follows a training clip of its kind, then the model drives "
+                                    "(0: none); within 1.5 s the clip alone acts out half of the kinds, so the acting is then the data's; "
+                                    "from the next Run")  # fmt: skip
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
@@ -184,7 +189,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         info = g.add_markdown("")
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
-    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, start_gap, gap_from_prompt, guard, run, examples_dd, recent, status, loading, figures,
+    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, lead_in, start_gap, gap_from_prompt, guard, run, examples_dd, recent, status, loading, figures,
                      play, step, reset, replay, frame, speed, follow, push_mps, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

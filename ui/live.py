@@ -158,7 +158,7 @@ class LivePlayer:
                 self._queued = text
                 self.say(f"Still loading the model; it acts out “{text}” once loaded.")
                 return True
-        key = (self.wanted_variants(), bool(self.gui.guard.value))  # the guard switched on or off loads the runs again
+        key = (self.wanted_variants(), bool(self.gui.guard.value), float(self.gui.lead_in.value))  # the guard or the lead-in changed loads the runs again
         if self.session is None or self._key != key or not self.session.alive:
             self.loading = True
             threading.Thread(target=self._load_and_run, args=(key, text, on_ready), name="studio-load", daemon=True).start()
@@ -171,9 +171,9 @@ class LivePlayer:
         bar.visible, bar.value = True, 5.0
         runs = []
         try:
-            gap, (names, guard) = self.gui.start_gap.value, key
+            gap, (names, guard, lead_in) = self.gui.start_gap.value, key
             for name in names:  # every run loads at once, each in a process of its own
-                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap, guard=guard))
+                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap, guard=guard, lead_in=lead_in))
             for i, run in enumerate(runs):
                 def progress(fraction, what, i=i):
                     bar.value = 100.0 * (i + fraction) / len(names)

@@ -301,7 +301,7 @@ class StudioApp:
             return ""
         kind, gap = found
         self.gui.start_gap.value = gap
-        lead = self.live.variants.lead_in(self.gui.variant.value)
+        lead = float(self.gui.lead_in.value)
         if lead > 0:  # the lead-in starts the pair where its clip starts (lead_in.LeadIn)
             return (f"Read as {kind.replace('_', ' ')}: for its first {lead:g} s the tracker follows one of its clips from where it starts "
                     f"(about {gap:.2f} m apart), then the model drives.")  # fmt: skip
@@ -339,10 +339,11 @@ class StudioApp:
     def show_own_guidance(self, variant: str) -> None:
         """A variant picked: the sliders move to the guidance its checkpoint samples with (a
         main model at 9 and one at 1 are not run at one scale by mistake), to its temperature
-        and to its onset sampler's length and guidance."""
+        to its onset sampler's length and guidance, and to its lead-in (none for the shipped ones)."""
         self.gui.guidance.value = self.live.variants.guidance(variant)
         self.gui.temperature.value = self.live.variants.temperature(variant)
         self.gui.onset_s.value, self.gui.onset_guidance.value = self.live.variants.onset(variant)
+        self.gui.lead_in.value = self.live.variants.lead_in(variant)
 
     def set_start_gap(self, value: float) -> None:
         """Where the live pair starts, metres between the pelvises: the episode starts again
