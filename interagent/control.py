@@ -237,6 +237,8 @@ class Controller:
             lead = dict(record, step=self.step_count)
             self.episode.meta.setdefault("lead_in", []).append(lead)
             self.episode.events.append((self.step_count, f"lead-in: the tracker follows {record['kind']} clip {record['clip']} for {record['seconds']:g} s"))
+        elif self.lead_in is not None:
+            self.lead_in.stop([0])  # no lead-in for this prompt: none left from the last one
         self.text = self.text_encoder.encode([text])[:1].float()
         self.read_as = self.text_encoder.nearest([text])[0] if self.text_snap else None
         self.plan = []  # the new prompt takes over at the next control step, its clock from 0
