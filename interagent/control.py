@@ -518,13 +518,15 @@ def checked_lead_in(lead_in, rows: int):
 def with_lead_in(path: str | Path, settings: dict, cfg, encoder, rows: int) -> dict:
     """A controller's `settings` for the checkpoint at `path` (model config `cfg`): `lead_in`
     seconds (None: the model's own, `cfg.lead_in_s`) become the `lead_in.LeadIn` of `rows` rows
-    beside it, with the model's text encoder; 0 seconds: none."""
-    lead_in = settings.get("lead_in")
+    beside it, with the model's text encoder (and `lead_in_before_act` seconds, its margin before
+    each clip's act, where given); 0 seconds: none."""
+    settings = dict(settings)
+    lead_in, before_act = settings.get("lead_in"), settings.pop("lead_in_before_act", None)
     if lead_in is None or isinstance(lead_in, (int, float)):
         from interagent.lead_in import LeadIn, checked_lead_in_s
 
         seconds = checked_lead_in_s(cfg.lead_in_s if lead_in is None else lead_in)
-        return {**settings, "lead_in": LeadIn.beside(path, seconds, encoder, rows) if seconds > 0 else None}
+        return {**settings, "lead_in": LeadIn.beside(path, seconds, encoder, rows, before_act_s=before_act) if seconds > 0 else None}
     return settings
 
 

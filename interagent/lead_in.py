@@ -17,7 +17,9 @@ the episode's seed picks one of them (`baselines.retrieval.ClipRetriever` holds 
 Where: a prompt that opens an episode starts the pair where its clip starts (the rest pose at
 the clip's own gap), as retrieval + tracker does; a later prompt turns and shifts the clip onto
 the pair where it stands (`baselines.retrieval.anchored`). An episode with a pinned agent has no
-lead-in (the tracker follows both agents of a clip). The balance guard watches from the
+lead-in (the tracker follows both agents of a clip). With `before_act_s` each lead-in also ends
+that long before its clip's act first passes the kind's test (`act_frame`), so the act itself is
+always the model's. The balance guard watches from the
 hand-over: the tracker follows clips of the data, 95 % of which it tracks without a fall.
 
 Rows: the lead-in keeps one reference per row of a batched closed loop (`batched_control`), one
@@ -39,11 +41,16 @@ class LeadIn:
     clock_steps)` says which are in theirs, and `targets(me, rows, clock_steps)` gives their PD
     targets: the tracker following the clip's next frame (`plan_tracking.StateFollower`)."""
 
-    def __init__(self, seconds: float, follower, retriever, rows: int = 1):
+    def __init__(self, seconds: float, follower, retriever, rows: int = 1, before_act_s: float | None = None):
         from interagent.model.text import NearestTextEncoder
 
         self.seconds = checked_lead_in_s(seconds)
+        if before_act_s is not None and not (np.isfinite(before_act_s) and 0.0 <= before_act_s <= self.seconds + 10.0):
+            raise ValueError(f"the lead-in's margin before the act must be a number of seconds >= 0, got {before_act_s}")
+        self.before_act_s = before_act_s
         self.follower, self.retriever, self.rows = follower, retriever, rows
+        self.row_steps = np.full(rows, self.steps)  # per row, its lead-in's length (control steps)
+        self._act_frames: dict[str, int] = {}
         self.kind_of_text = np.array([retriever.lib.get(retriever.ids[o]).kind for o in retriever.owners])
         groups: dict[str, list[str]] = {}
         for kind, text in zip(self.kind_of_text, retriever.texts):
@@ -52,7 +59,7 @@ class LeadIn:
         self.on = np.zeros(rows, bool)
 
     @classmethod
-    def beside(cls, path, seconds: float, encoder, rows: int = 1, lib=None) -> LeadIn:
+    def beside(cls, path, seconds: float, encoder, rows: int = 1, lib=None, before_act_s: float | None = None) -> LeadIn:
         """The lead-in of the Inter-DiT checkpoint at `path`: the tracker beside it (else the
         shipped one, `control.follower_beside`) and the motion library's training clips
         (the default library unless `lib`); FileNotFoundError names what is missing."""
@@ -64,7 +71,7 @@ class LeadIn:
             lib = lib or MotionLibrary.open_default()
         except FileNotFoundError as err:
             raise FileNotFoundError(f"the lead-in follows training clips: {err} (or run with --lead-in 0)") from None
-        return cls(seconds, follower_beside(path), ClipRetriever(lib, encoder), rows)
+        return cls(seconds, follower_beside(path), ClipRetriever(lib, encoder), rows, before_act_s)
 
     @property
     def steps(self) -> int:
@@ -86,7 +93,8 @@ class LeadIn:
         owner = owners[int(seed) % len(owners)]
         k = int(np.flatnonzero((r.owners == owner) & (sims >= best - 1e-6))[0])
         clip = r.lib.get(r.ids[owner])
-        return clip, {"clip": clip.clip_id, "kind": clip.kind, "text": r.texts[k], "similarity": round(float(best), 3), "seconds": self.seconds}
+        return clip, {"clip": clip.clip_id, "kind": clip.kind, "text": r.texts[k], "similarity": round(float(best), 3),
+                      "seconds": round(self._length(clip) / C.CONTROL_HZ, 3)}
 
     def start(self, rows, clips: list, qpos_now: np.ndarray | None = None) -> None:
         """Rows `rows` begin their lead-ins on `clips`: as they are where the episode opens
@@ -104,6 +112,31 @@ class LeadIn:
             refs.append(np.concatenate([q, np.repeat(q[-1:], frames - len(q), 0)]) if len(q) < frames else q)
         self.follower.follow(rows, np.stack(refs), self.rows)
         self.on[rows] = True
+        self.row_steps[rows] = [self._length(clip) for clip in clips]
+
+    def _length(self, clip) -> int:
+        """A lead-in's length on `clip` (control steps): the lead-in's, or with `before_act_s`
+        that long before the clip's act first passes its kind's test, if sooner."""
+        if self.before_act_s is None:
+            return self.steps
+        return max(0, min(self.steps, self.act_frame(clip) - int(round(self.before_act_s * C.CONTROL_HZ))))
+
+    def act_frame(self, clip) -> int:
+        """The first frame count at which `clip`'s prefix passes its kind's interaction test
+        (`evaluation.interaction.acted_out`; the clip's length where it never does)."""
+        from interagent.evaluation.interaction import acted_out
+        from interagent.metrics import body_positions_from_qpos
+
+        if clip.clip_id not in self._act_frames:
+            pos = body_positions_from_qpos(clip.qpos().astype(np.float64))
+            lo, hi = 1, len(pos)
+            if not acted_out(clip.kind, pos):
+                lo = len(pos)
+            while lo < hi:  # a prefix that passes stays passing when it grows: the first one, by halving
+                mid = (lo + hi) // 2
+                lo, hi = (lo, mid) if acted_out(clip.kind, pos[:mid]) else (mid + 1, hi)
+            self._act_frames[clip.clip_id] = lo
+        return self._act_frames[clip.clip_id]
 
     def stop(self, rows) -> None:
         """Rows `rows` have no lead-in (a pinned agent, a prompt without one)."""
@@ -112,7 +145,7 @@ class LeadIn:
     def active(self, rows, clock_steps) -> np.ndarray:
         """Which of `rows` are within their lead-in at their prompt's clock (control steps)."""
         rows = np.asarray(rows)
-        return self.on[rows] & (np.asarray(clock_steps) < self.steps)
+        return self.on[rows] & (np.asarray(clock_steps) < self.row_steps[rows])
 
     def targets(self, me, rows, clock_steps) -> np.ndarray:
         """PD targets (k, 2, 28) of `rows`, in their lead-ins, at their prompt's clock

@@ -200,3 +200,23 @@ def test_a_studio_run_takes_the_lead_in_its_slider_asks_for(tiny_variants, tmp_p
     c.set_prompt("two people shake hands.")
     assert c.lead["kind"] == "handshake" and not c.step().sampled
     assert tiny_variants.controller("sig3").lead_in is None  # the variant's own: none
+
+
+def test_a_lead_in_before_the_act_ends_before_its_clip_acts_the_kind_out(lib):
+    from interagent.evaluation.interaction import acted_out
+    from interagent.metrics import body_positions_from_qpos
+
+    lead = LeadIn(2.0, StateFollower(_tracker(), EnvConfig()), ClipRetriever(lib, _Text()), 1, before_act_s=0.3)
+    clip = lib.get("handshake_0")
+    pos = body_positions_from_qpos(clip.qpos().astype(np.float64))
+    act = lead.act_frame(clip)
+    assert acted_out("handshake", pos[:act]) and not acted_out("handshake", pos[: act - 1])  # the first prefix that passes
+    steps = min(60, act - 9)
+    assert lead.choose("two people shake hands.")[1]["seconds"] == round(steps / 30, 3)
+    t = tiny_controller()
+    c = Controller(t.model, t.norms, t.text_encoder, execute=2, seed=0, lead_in=lead)
+    c.set_prompt("two people shake hands.")
+    sampled = [c.step().sampled for _ in range(steps + 1)]
+    assert not any(sampled[:steps]) and sampled[steps]
+    with pytest.raises(ValueError, match="margin before the act"):
+        LeadIn(1.0, lead.follower, lead.retriever, 1, before_act_s=-1.0)

@@ -52,6 +52,8 @@ def control_args(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--onset-guidance", type=flags.guidance, default=None, help="guidance scale of a sampling in the onset (default: the model's own)")
     sp.add_argument("--lead-in", type=flags.lead_in_seconds, default=None,
                     help="seconds of each prompt's start in which the tracker follows the training clip the prompt reads as (its kind, then the nearest text), Inter-DiT driving from there (default: the model's own; 0: none)")
+    sp.add_argument("--lead-in-before-act", type=flags.lead_in_seconds, default=None, metavar="S",
+                    help="with a lead-in: each one also ends S seconds before its clip's act first passes the kind's interaction test, so that the act is the model's")
     sp.add_argument("--execute", type=flags.count, default=2, help="predicted actions executed per sampling (1..m; the studio uses 2)")
     sp.add_argument("--temperature", type=flags.temperature, default=1.0,
                     help="scale of the sampler's starting noise (1: the model's distribution; 0: one deterministic window per history, whatever the seed)")
@@ -78,7 +80,8 @@ def sampling(args: argparse.Namespace) -> dict:
     """The sampler's settings the flags give (None: the model's own)."""
     return {"steps": args.steps, "guidance": args.guidance, "execute": args.execute, "rescale": args.rescale, "guidance_interval": args.guidance_interval,
             "execution": args.execution, "temperature": args.temperature, "follow_share": args.follow_share, "last_level": args.last_level,
-            "text_snap": args.text_snap, "guard": args.guard, "onset": onset(args), "lead_in": args.lead_in}  # fmt: skip
+            "text_snap": args.text_snap, "guard": args.guard, "onset": onset(args), "lead_in": args.lead_in,
+            "lead_in_before_act": args.lead_in_before_act}  # fmt: skip
 
 
 def onset(args: argparse.Namespace) -> tuple:
