@@ -37,15 +37,16 @@ from interagent.sim import constants as C
 
 class LeadIn:
     """The lead-in of `seconds` for `rows` rows: `choose(prompt, seed)` picks a prompt's clip,
-    `start(rows, clips, qpos_now, fresh)` begins rows' lead-ins on their clips, `active(rows,
+    `start(rows, clips, qpos_now)` begins rows' lead-ins on their clips, `active(rows,
     clock_steps)` says which are in theirs, and `targets(me, rows, clock_steps)` gives their PD
-    targets: the tracker following the clip's next frame (`plan_tracking.StateFollower`)."""
+    targets: the tracker following the clip's next frame (`plan_tracking.StateFollower`). With
+    `before_act_s` each row's lead-in is as long as its clip allows (`row_steps`)."""
 
     def __init__(self, seconds: float, follower, retriever, rows: int = 1, before_act_s: float | None = None):
         from interagent.model.text import NearestTextEncoder
 
         self.seconds = checked_lead_in_s(seconds)
-        if before_act_s is not None and not (np.isfinite(before_act_s) and 0.0 <= before_act_s <= self.seconds + 10.0):
+        if before_act_s is not None and not (np.isfinite(before_act_s) and before_act_s >= 0.0):
             raise ValueError(f"the lead-in's margin before the act must be a number of seconds >= 0, got {before_act_s}")
         self.before_act_s = before_act_s
         self.follower, self.retriever, self.rows = follower, retriever, rows
