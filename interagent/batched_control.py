@@ -166,9 +166,9 @@ class Planner:
         if me is None:
             raise ValueError("the lead-in needs the rows' simulated body states")
         out = np.zeros((len(ids), 2, C.N_DOF))
-        out[leading] = self.lead_in.targets(body_rows(me, leading), ids[leading], self.frames[ids[leading]])
+        out[leading] = self.lead_in.targets(me.rows(leading), ids[leading], self.frames[ids[leading]])
         if (~leading).any():
-            out[~leading] = self._model_targets(ids[~leading], step, body_rows(me, ~leading))
+            out[~leading] = self._model_targets(ids[~leading], step, me.rows(~leading))
         return out
 
     def _model_targets(self, ids: np.ndarray, step: int, me=None) -> np.ndarray:
@@ -457,12 +457,6 @@ class BatchedController:
                         "wall_s": round(wall, 3), "guard_taken": self.planner.guard.taken[i].tolist() if self.planner.guard is not None else None,
                         "lead_in": self.leads[i]})  # fmt: skip
         return out
-
-
-def body_rows(me: BodyState, mask: np.ndarray) -> BodyState:
-    """The rows of body states `me` (k, 2, 15, ·) that `mask` (k,) keeps."""
-    m = torch.from_numpy(np.asarray(mask, bool))
-    return BodyState(me.pos[m], me.rot[m], me.linvel[m], me.angvel[m])
 
 
 def run_jobs(controller: BatchedController, jobs: list[Job], seconds: float, on_done=None, progress: bool = False, desc: str = "episodes") -> list[dict]:

@@ -221,6 +221,7 @@ def bench_checkpoint_control(checkpoint: str, variant: str = "sig3", width: int 
         from interagent.model.text import make_text_encoder
 
         model, norms = untrained_inter_dit(variant, width)
+        sampling = {k: v for k, v in sampling.items() if k != "lead_in_before_act"}  # read beside a checkpoint only (control.with_lead_in)
         encoder = make_text_encoder(model.cfg.text_encoder)
         make = lambda p: Controller(model, norms, encoder, seed=seed, path=p, **sampling)
         make_batched = lambda n: BatchedController(model, norms, encoder, pairs=n, threads=threads, **sampling)

@@ -153,9 +153,8 @@ class BalanceGuard:
         held = self.update(rows, me, qpos_now, free)
         if held.any():
             j = np.flatnonzero(held.any(1))
-            mine = BodyState(me.pos[j], me.rot[j], me.linvel[j], me.angvel[j])
             targets = targets.copy()
-            targets[j] = np.where(held[j][..., None], self.targets(mine, rows[j], held[j]), targets[j])
+            targets[j] = np.where(held[j][..., None], self.targets(me.rows(j), rows[j], held[j]), targets[j])
         return targets, held
 
     def targets(self, me: BodyState, rows, held: np.ndarray) -> np.ndarray:

@@ -52,7 +52,7 @@ class LeadIn:
         self.follower, self.retriever, self.rows = follower, retriever, rows
         self.row_steps = np.full(rows, self.steps)  # per row, its lead-in's length (control steps)
         self._act_frames: dict[str, int] = {}
-        self.kind_of_text = np.array([retriever.lib.get(retriever.ids[o]).kind for o in retriever.owners])
+        self.kind_of_text = retriever.kinds[retriever.owners]
         groups: dict[str, list[str]] = {}
         for kind, text in zip(self.kind_of_text, retriever.texts):
             groups.setdefault(str(kind), []).append(text)

@@ -45,12 +45,14 @@ class ClipRetriever:
         self.ids = lib.clip_ids(split)
         if not self.ids:
             raise ValueError(f"the motion library has no {split} clips to retrieve from")
-        owners, texts = [], []
+        owners, texts, kinds = [], [], []
         for i, cid in enumerate(self.ids):
-            for t in lib.get(cid).texts:
+            clip = lib.get(cid)
+            kinds.append(clip.kind)
+            for t in clip.texts:
                 owners.append(i)
                 texts.append(t)
-        self.owners, self.texts = np.array(owners), texts
+        self.owners, self.texts, self.kinds = np.array(owners), texts, np.array(kinds)  # kinds: per clip
         emb = torch.cat([encoder.encode(texts[k : k + 256]).float() for k in range(0, len(texts), 256)])
         self.emb = torch.nn.functional.normalize(emb, dim=-1)
 

@@ -47,8 +47,6 @@ def cmd_bench_control(args: argparse.Namespace) -> dict:
 
     torch.set_num_threads(args.threads)
     settings = dict(sampling(args), lead_in=args.lead_in or 0.0)
-    if not settings["lead_in"]:
-        settings.pop("lead_in_before_act")  # no lead-in: nothing to end before the act (an untrained model takes no such setting)
     return bench_checkpoint_control(dit_checkpoint(args), args.variant, width=args.width, seed=args.seed, threads=args.threads, compile=args.compile,
                                     seconds=args.seconds, rounds=args.rounds, pairs=args.pairs, **settings)  # fmt: skip
 

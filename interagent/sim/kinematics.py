@@ -31,6 +31,11 @@ class BodyState:
     linvel: torch.Tensor
     angvel: torch.Tensor
 
+    def rows(self, index) -> BodyState:
+        """The leading-axis rows `index` keeps (indices or a boolean mask, NumPy or torch)."""
+        i = torch.as_tensor(np.asarray(index))
+        return BodyState(self.pos[i], self.rot[i], self.linvel[i], self.angvel[i])
+
 
 @dataclass(frozen=True)
 class Skeleton:
