@@ -82,13 +82,17 @@ class VariantStore:
         meta = self.path(variant).with_suffix(".json")
         return json.loads(meta.read_text()) if meta.is_file() else {}
 
-    def guidance(self, variant: str, default: float = 7.0) -> float:
-        """The guidance scale the variant's checkpoint samples with (its metadata), or `default`
-        where the metadata is missing or unreadable (loading the model then says why)."""
+    def _own(self, variant: str, key: str, default: float) -> float:
+        """The setting `key` of the variant's checkpoint config (its metadata's `model_config`),
+        or `default` where the metadata is missing or unreadable (loading the model then says why)."""
         try:
-            return float(self.describe(checkpoint_variant(variant)).get("model_config", {}).get("guidance", default))
+            return float(self.describe(checkpoint_variant(variant)).get("model_config", {}).get(key, default))
         except (OSError, ValueError, TypeError, AttributeError):
             return default
+
+    def guidance(self, variant: str, default: float = 7.0) -> float:
+        """The guidance scale the variant's checkpoint samples with, or `default` (`_own`)."""
+        return self._own(variant, "guidance", default)
 
     def onset(self, variant: str) -> tuple[float, float]:
         """(seconds, guidance) of the onset sampler the variant's checkpoint opens a prompt with
@@ -103,14 +107,9 @@ class VariantStore:
             return float(default.onset_s), float(default.onset_guidance)
 
     def lead_in(self, variant: str) -> float:
-        """Seconds of the lead-in the variant's checkpoint opens a prompt with (its metadata; 0:
-        none, and for a baseline or a checkpoint whose metadata says nothing)."""
-        if variant in BASELINES:
-            return 0.0
-        try:
-            return float(self.describe(checkpoint_variant(variant)).get("model_config", {}).get("lead_in_s", 0.0))
-        except (OSError, ValueError, TypeError, AttributeError):
-            return 0.0
+        """Seconds of the lead-in the variant's checkpoint opens a prompt with (0: none, and for
+        a baseline or a checkpoint whose metadata says nothing; `_own`)."""
+        return self._own(variant, "lead_in_s", 0.0)
 
     def temperature(self, variant: str) -> float:
         """The sampler temperature a variant starts at in the studio: 0 (noiseless windows) for a
