@@ -67,6 +67,9 @@ MAX_ONSET_S = 10.0
 """The longest onset a sampler may have (`control.onset_settings`): a prompt's clock."""
 MAX_LEAD_IN_S = 2.0
 """The longest lead-in (`lead_in.LeadIn`): the library's shortest clips last 2.5 s."""
+LEAD_BEFORE_ACT_S = 0.3
+"""The studio's lead-in ending before the act stops this long before its clip's act first passes the
+kind's test (`lead_in.LeadIn`, `--lead-in-before-act`; the margin the lab notes measured)."""
 
 
 INFERENCE_PATHS = ("reference", "fast", "compiled")

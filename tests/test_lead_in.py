@@ -196,7 +196,8 @@ def test_a_studio_run_takes_the_lead_in_its_slider_asks_for(tiny_variants, tmp_p
         tiny_variants.controller("sig3", lead_in=1.0)
     build_dataset(tmp_path / "data" / "motions" / "v1", n_clips=3 * len(G.KINDS), seed=0, workers=1, progress=False)
     c = tiny_variants.controller("sig3", lead_in=0.5)
-    assert c.lead_in.seconds == 0.5 and c.lead_in.steps == 15
+    assert c.lead_in.seconds == 0.5 and c.lead_in.steps == 15 and c.lead_in.before_act_s is None
+    assert tiny_variants.controller("sig3", lead_in=0.5, lead_in_before_act=0.3).lead_in.before_act_s == 0.3  # the studio's checkbox
     c.set_prompt("two people shake hands.")
     assert c.lead["kind"] == "handshake" and not c.step().sampled
     assert tiny_variants.controller("sig3").lead_in is None  # the variant's own: none

@@ -396,8 +396,8 @@ def test_live_studio_starts_an_unstable_episode_over_and_says_so(tiny_variants):
     from test_session import nan_once_controller
 
     class Diverging(type(tiny_variants)):  # its live runs' first plan sampled from step 6 on is NaN
-        def live_factory(self, variant, seed, start_gap, guard=False, lead_in=None):
-            return functools.partial(nan_once_controller, super().live_factory(variant, seed, start_gap, guard, lead_in), 6)
+        def live_factory(self, variant, seed, start_gap, guard=False, lead_in=None, lead_in_before_act=None):
+            return functools.partial(nan_once_controller, super().live_factory(variant, seed, start_gap, guard, lead_in, lead_in_before_act), 6)
 
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Diverging(tiny_variants.folder)).start()
     name_pairs = app.stage.name_pairs
@@ -428,9 +428,9 @@ def test_a_prompt_run_while_the_model_loads_is_the_one_acted_out_and_the_typed_t
     loaded, entered, release = threading.Event(), threading.Event(), threading.Event()
 
     class Slow(type(tiny_variants)):  # its live runs load once the test lets them
-        def live_run(self, variant, seed=0, start_gap=None, guard=False, lead_in=None):
+        def live_run(self, variant, seed=0, start_gap=None, guard=False, lead_in=None, lead_in_before_act=None):
             loaded.wait(30.0)
-            return super().live_run(variant, seed=seed, start_gap=start_gap, guard=guard, lead_in=lead_in)
+            return super().live_run(variant, seed=seed, start_gap=start_gap, guard=guard, lead_in=lead_in, lead_in_before_act=lead_in_before_act)
 
     app = create_studio(HandClips(), port=free_port(), verbose=False, variants=Slow(tiny_variants.folder)).start()
     go_live = app._go_live

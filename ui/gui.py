@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from interagent.rules import GAP_RANGE, REST_GAP
+from interagent.rules import GAP_RANGE, LEAD_BEFORE_ACT_S, REST_GAP
 from interagent.sig_edges import BODY_PARTS
 from ui.variants import VariantStore, make_hint
 
@@ -32,6 +32,7 @@ class StudioGui:
     onset_s: viser.GuiSliderHandle
     onset_guidance: viser.GuiSliderHandle
     lead_in: viser.GuiSliderHandle
+    lead_before_act: viser.GuiCheckboxHandle
     start_gap: viser.GuiSliderHandle
     gap_from_prompt: viser.GuiCheckboxHandle
     guard: viser.GuiCheckboxHandle
@@ -132,6 +133,9 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
                                hint="each prompt's first seconds the tracker follows a training clip of its kind, then the model drives "
                                     "(0: none); within 1.5 s the clip alone acts out half of the kinds, so the acting is then the data's; "
                                     "from the next Run")  # fmt: skip
+        lead_before_act = g.add_checkbox("Lead-in ends before the act", initial_value=False,
+                                         hint=f"each lead-in also stops {LEAD_BEFORE_ACT_S:g} s before its clip first acts the kind out "
+                                              "(its interaction test), so that the act itself is the model's; from the next Run")  # fmt: skip
         start_gap = g.add_slider("Start gap (m)", min=GAP_RANGE[0], max=GAP_RANGE[1], step=0.05, initial_value=REST_GAP,
                                  hint="metres between the two at the start; the live episode starts again there. "
                                       "An approach walk's clips start 2.5-3.2 m apart, a pat on the shoulder 0.5 m")  # fmt: skip
@@ -189,7 +193,7 @@ def build_gui(g: viser.GuiApi, ids: list[str], examples: list[str], variants: Va
         info = g.add_markdown("")
         texts = g.add_markdown("")
         frame_pair = g.add_button("Frame the pair", icon=viser.Icon.FOCUS_CENTERED)
-    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, lead_in, start_gap, gap_from_prompt, guard, run, examples_dd, recent, status, loading, figures,
+    return StudioGui(variant, compare, variant_b, prompt, guidance, temperature, onset_s, onset_guidance, lead_in, lead_before_act, start_gap, gap_from_prompt, guard, run, examples_dd, recent, status, loading, figures,
                      play, step, reset, replay, frame, speed, follow, push_mps, push0, push1, save, episode_file, load, record,
                      pin_agent, pin_clip, pin_apply, edges_shown, edges_top_k, edges_agent, edges_layer, edges_head, mass_plot,
                      kind, clip, info, texts, frame_pair)  # fmt: skip

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from interagent.motion.clip import MotionClip
-from interagent.rules import check_prompt
+from interagent.rules import LEAD_BEFORE_ACT_S, check_prompt
 from interagent.session import LiveSession
 from interagent.sig_edges import part_shares
 from interagent.sim import constants as C
@@ -158,7 +158,8 @@ class LivePlayer:
                 self._queued = text
                 self.say(f"Still loading the model; it acts out “{text}” once loaded.")
                 return True
-        key = (self.wanted_variants(), bool(self.gui.guard.value), float(self.gui.lead_in.value))  # the guard or the lead-in changed loads the runs again
+        key = (self.wanted_variants(), bool(self.gui.guard.value), float(self.gui.lead_in.value),
+               bool(self.gui.lead_before_act.value))  # the guard or the lead-in changed loads the runs again
         if self.session is None or self._key != key or not self.session.alive:
             self.loading = True
             threading.Thread(target=self._load_and_run, args=(key, text, on_ready), name="studio-load", daemon=True).start()
@@ -171,9 +172,10 @@ class LivePlayer:
         bar.visible, bar.value = True, 5.0
         runs = []
         try:
-            gap, (names, guard, lead_in) = self.gui.start_gap.value, key
+            gap, (names, guard, lead_in, before_act) = self.gui.start_gap.value, key
+            margin = LEAD_BEFORE_ACT_S if before_act else None
             for name in names:  # every run loads at once, each in a process of its own
-                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap, guard=guard, lead_in=lead_in))
+                runs.append(self.variants.live_run(name, seed=self.seed, start_gap=gap, guard=guard, lead_in=lead_in, lead_in_before_act=margin))
             for i, run in enumerate(runs):
                 def progress(fraction, what, i=i):
                     bar.value = 100.0 * (i + fraction) / len(names)

@@ -26,6 +26,7 @@ import viser
 from interagent import paths
 from interagent.control import Episode
 from interagent.motion.clip import MotionClip
+from interagent.rules import LEAD_BEFORE_ACT_S
 from interagent.session import SAMPLER_SETTINGS, LiveSession, english_only_notice
 from interagent.sim import constants as C
 from interagent.sim.scene import World, WorldConfig, build_world
@@ -303,8 +304,9 @@ class StudioApp:
         self.gui.start_gap.value = gap
         lead = float(self.gui.lead_in.value)
         if lead > 0:  # the lead-in starts the pair where its clip starts (lead_in.LeadIn)
-            return (f"Read as {kind.replace('_', ' ')}: for its first {lead:g} s the tracker follows one of its clips from where it starts "
-                    f"(about {gap:.2f} m apart), then the model drives.")  # fmt: skip
+            until = f" (or until {LEAD_BEFORE_ACT_S:g} s before the clip acts it out, if sooner)" if self.gui.lead_before_act.value else ""
+            return (f"Read as {kind.replace('_', ' ')}: for its first {lead:g} s{until} the tracker follows one of its clips from where it "
+                    f"starts (about {gap:.2f} m apart), then the model drives.")  # fmt: skip
         return f"Read as {kind.replace('_', ' ')}: the pair starts {gap:.2f} m apart, where its clips start."
 
     def warm_prompt_reading(self) -> threading.Thread:

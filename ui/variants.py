@@ -154,11 +154,12 @@ class VariantStore:
         return any(f.is_file() for f in policy_candidates(self.folder))
 
     def controller(self, variant: str, seed: int = 0, progress=lambda fraction, text: None, start_gap: float | None = None, guard: bool = False,
-                   lead_in: float | None = None):  # fmt: skip
+                   lead_in: float | None = None, lead_in_before_act: float | None = None):  # fmt: skip
         """A fresh Controller for `variant` (the pair `start_gap` m apart, by default the
         controller's; with `guard`, an Inter-DiT variant's agents are caught by the balance
         guard, `interagent.guard`, when shoved or about to fall; `lead_in` seconds of each
-        prompt tracked from a training clip, `interagent.lead_in`, None: the variant's own);
+        prompt tracked from a training clip, `interagent.lead_in`, None: the variant's own, each
+        ending `lead_in_before_act` seconds before its clip's act where given);
         FileNotFoundError names the command that makes it."""
         from interagent.control import DEFAULT_EXECUTE, Controller
         from interagent.model.checkpoint import LoadedModels
@@ -172,7 +173,8 @@ class VariantStore:
         loaded = LoadedModels(self._models, self._encoders, self._lock)  # weights once per variant, the text encoder once for all
         controller = Controller.from_checkpoint(path, sig_ratio=RATIOS[ratio] if ratio else None, cache=loaded, progress=progress, seed=seed,
                                                 execute=DEFAULT_EXECUTE, start_gap=REST_GAP if start_gap is None else start_gap,
-                                                path=self.inference, execution=execution, guard=bool(guard), lead_in=lead_in)  # fmt: skip
+                                                path=self.inference, execution=execution, guard=bool(guard), lead_in=lead_in,
+                                                lead_in_before_act=lead_in_before_act)  # fmt: skip
         if self.inference == "compiled":
             progress(0.95, "compiling the model (the first time on this machine: about a minute)")
             controller.warm_up()
@@ -189,11 +191,14 @@ class VariantStore:
         if not self.path(variant).is_file():
             raise FileNotFoundError(f"no checkpoint for variant {variant!r} ({self.path(variant)}); {make_hint(variant)}")
 
-    def live_factory(self, variant: str, seed: int, start_gap: float, guard: bool = False, lead_in: float | None = None) -> Callable:
+    def live_factory(self, variant: str, seed: int, start_gap: float, guard: bool = False, lead_in: float | None = None,
+                     lead_in_before_act: float | None = None) -> Callable:  # fmt: skip
         """A picklable recipe for `variant`'s controller, built in a live run's own process."""
-        return functools.partial(build_controller, str(self.folder), self.inference, variant, seed, start_gap, guard=guard, lead_in=lead_in)
+        return functools.partial(build_controller, str(self.folder), self.inference, variant, seed, start_gap, guard=guard, lead_in=lead_in,
+                                 lead_in_before_act=lead_in_before_act)  # fmt: skip
 
-    def live_run(self, variant: str, seed: int = 0, start_gap: float | None = None, guard: bool = False, lead_in: float | None = None):
+    def live_run(self, variant: str, seed: int = 0, start_gap: float | None = None, guard: bool = False, lead_in: float | None = None,
+                 lead_in_before_act: float | None = None):  # fmt: skip
         """`variant` live in a process of its own (interagent/session_process.py), loading as
         this returns; the child samples on this store's threads (the caller's torch threads
         by default)."""
@@ -203,7 +208,7 @@ class VariantStore:
         from interagent.session_process import ProcessRun
 
         self.check(variant)
-        factory = self.live_factory(variant, seed, REST_GAP if start_gap is None else float(start_gap), guard, lead_in)
+        factory = self.live_factory(variant, seed, REST_GAP if start_gap is None else float(start_gap), guard, lead_in, lead_in_before_act)
         return ProcessRun(variant, factory, threads=self.threads or torch.get_num_threads())
 
     def _baseline(self, name: str, seed: int, progress, start_gap: float):
@@ -221,6 +226,7 @@ class VariantStore:
 
 
 def build_controller(folder: str, inference: str, variant: str, seed: int, start_gap: float, progress=lambda fraction, text: None, guard: bool = False,
-                     lead_in: float | None = None):  # fmt: skip
+                     lead_in: float | None = None, lead_in_before_act: float | None = None):  # fmt: skip
     """`variant`'s controller from the checkpoints in `folder` (what a live run's process builds)."""
-    return VariantStore(folder, inference=inference).controller(variant, seed=seed, progress=progress, start_gap=start_gap, guard=guard, lead_in=lead_in)
+    return VariantStore(folder, inference=inference).controller(variant, seed=seed, progress=progress, start_gap=start_gap, guard=guard, lead_in=lead_in,
+                                                                lead_in_before_act=lead_in_before_act)  # fmt: skip
