@@ -115,6 +115,7 @@ class Planner:
         self.holding = np.zeros(rows, bool)
         self.pins: list = [None] * rows
         self.actors = np.zeros(rows, np.int64)  # per row, the agent who acts (config.agent_roles; control.actor_slot)
+        self.caught: list[list[tuple[int, int]]] = [[] for _ in range(rows)]  # per row, (agent, control step) of each take by the guard
         self.timing = {"features_s": 0.0, "sampling_s": 0.0}
 
     def reset_rows(self, ids, qpos: np.ndarray, qvel: np.ndarray, texts: list[str], seeds: list[int], pins: list | None = None,
@@ -139,6 +140,8 @@ class Planner:
         self.holding[ids] = False
         if self.guard is not None:
             self.guard.reset(ids)
+            for i in ids:
+                self.caught[i] = []
         if self.lead_in is not None:
             leads = leads or [None] * len(ids)
             self.lead_in.stop(ids)
@@ -190,20 +193,23 @@ class Planner:
             tracker = self.follower.targets(me, ids, k)
             out = np.where(held[:, None, None], tracker, blend_targets(out, tracker, self.weights))
         if self.guard is not None:
-            out = self._guarded(ids, me, held, out)
+            out = self._guarded(ids, me, held, out, step)
         self.plan_pos[ids] = np.where(held, self.plan_pos[ids], self.plan_pos[ids] + 1)
         return out
 
-    def _guarded(self, ids: np.ndarray, me, held: np.ndarray, out: np.ndarray) -> np.ndarray:
+    def _guarded(self, ids: np.ndarray, me, held: np.ndarray, out: np.ndarray, step: int) -> np.ndarray:
         """`out` with the agents the balance guard holds this step given its policy's targets;
         a replayed agent is never taken. From a row the tracker holds (`held`: its prompt's
         clock run out) the guard takes a shoved agent, and the row's hold starts again where
-        the pair stands once the guard hands it back (as `control.Controller._guarded`)."""
+        the pair stands once the guard hands it back (as `control.Controller._guarded`). Each
+        take is kept in `caught` with the control `step` it was decided at."""
         if me is None:
             raise ValueError("the balance guard needs the rows' simulated body states")
         free = np.array([[self.pins[i] is None or self.pins[i][0] != a for a in (0, 1)] for i in ids])
         before = self.guard.on[ids].copy()
         out, kept = self.guard.step(ids, me, self.hist_q[ids, self.slot], free, out)
+        for r, agent in zip(*np.nonzero(kept & ~before)):
+            self.caught[ids[r]].append((int(agent), int(step)))
         again = ids[held & (before & ~kept).any(1)]
         if len(again):
             self.follower.hold(again, self.hist_q[again, self.slot], self.n)
@@ -439,7 +445,8 @@ class BatchedController:
         (T, 2, 28) up to where it blew up (if it did), `fell`, `fell_at_step` per agent,
         `unstable`, `rtf` (an episode's simulated seconds per wall second) and `batch_rtf`
         (all pairs' simulated seconds per wall second) and, with the balance guard, `guard_taken`
-        (per agent, how often the guard took it)."""
+        (per agent, how often the guard took it) and `guard_caught`: (agent, control step) of each
+        take, decided on the state qpos[step - 1] (the start's for step 0)."""
         self.reset(jobs)
         steps = max(1, int(round(seconds * C.CONTROL_HZ)))
         start = time.perf_counter()
@@ -455,6 +462,7 @@ class BatchedController:
                         "fell": any(f is not None for f in fell_at), "fell_at_step": fell_at, "unstable": bool(self.unstable[i]),
                         "steps": length, "rtf": round(steps / C.CONTROL_HZ / wall, 3), "batch_rtf": round(self.n * steps / C.CONTROL_HZ / wall, 3),
                         "wall_s": round(wall, 3), "guard_taken": self.planner.guard.taken[i].tolist() if self.planner.guard is not None else None,
+                        "guard_caught": list(self.planner.caught[i]) if self.planner.guard is not None else None,
                         "lead_in": self.leads[i]})  # fmt: skip
         return out
 

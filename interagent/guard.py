@@ -57,6 +57,19 @@ def velocity_change(before, now) -> np.ndarray:
     return np.nan_to_num(change, nan=0.0)
 
 
+CAUGHT_FRAMES = 16
+"""Frames of a take's segment (`caught_segments`): the half second the guard's policy settles from."""
+
+
+def caught_segments(qpos: np.ndarray, caught, frames: int = CAUGHT_FRAMES) -> list[np.ndarray]:
+    """Both agents' states (frames, 2, 35) up to each take of an episode (qpos (T, 2, 35),
+    `caught` its (agent, control step) pairs, `BatchedController.run`'s `guard_caught`): the
+    last `frames` states the guard read before it took the agent, what a balance policy is
+    trained to settle from (`tracking.reference.caught_settle_clips`). Takes too early in the
+    episode for `frames` states are left out."""
+    return [np.asarray(qpos[step - frames : step], np.float32) for _, step in caught if frames <= step <= len(qpos)]
+
+
 def policy_candidates(folder: str | Path) -> list[Path]:
     """Where the guard's policy is looked for, in order: balance.safetensors in `folder`, then
     among the shipped checkpoints, then the tracker there (`control.follower_beside`'s)."""

@@ -254,6 +254,15 @@ def test_dit_eval_starts_each_kind_where_its_clips_start(tmp_path, monkeypatch, 
     guarded = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert guarded["guard"] is True and still["guard"] is False and "guarded_share" not in still
     assert guarded["guarded_share"] == 1.0 and all(e["guard_taken"] >= 1 for e in guarded["episodes_detail"])
+    # the guard's takes saved for a balance policy to settle from: the half second before each
+    takes = tmp_path / "takes.npz"
+    assert main([*common, "--kinds", "hug", "--seconds", "1.0", "--push", "1.5", "--push-at", "0.7", "--guard", "--catches", str(takes)]) == 0
+    caught = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    saved = np.load(takes)
+    assert caught["catches"]["takes"] == len(saved["segments"]) >= 1 and saved["segments"].shape[1:] == (16, 2, 35)
+    assert set(saved["kinds"]) == {"hug"} and all(s >= 21 for s in saved["steps"]) and "qpos" not in caught["episodes_detail"][0]
+    assert main([*common, "--kinds", "hug", "--catches", str(takes)]) != 0
+    assert "--catches saves where the balance guard took an agent: it needs --guard" in capsys.readouterr().err
     # several sampling seeds pooled, two worker processes: each seed's episodes are its own run's
     assert main([*common, "--kinds", "hug", "--seconds", "0.3", "--seed", "3"]) == 0
     three = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -9,7 +9,7 @@ from test_control import tiny_controller
 from interagent import paths
 from interagent.batched_control import BatchedController, Job
 from interagent.control import Controller
-from interagent.guard import BalanceGuard, at_risk, capture_offset
+from interagent.guard import BalanceGuard, at_risk, capture_offset, caught_segments
 from interagent.motion.rest_pose import rest_qpos
 from interagent.plan_tracking import reference_states
 from interagent.rules import GUARD_CAPTURE_M, GUARD_JOLT_MPS, GUARD_RELEASE_S
@@ -113,7 +113,11 @@ def test_the_guarded_loops_agree_and_a_shoved_agent_is_caught():
     b = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1, guard=_guard(2))
     for res, (single, _, _) in zip(b.run(jobs, 20 / 30), singles):
         np.testing.assert_allclose(res["qpos"], single, atol=1e-3)  # a batch of 2 rounds otherwise than one
-    assert b.run(jobs, 20 / 30)[0]["guard_taken"][0] >= 1
+    res = b.run(jobs, 20 / 30)[0]
+    assert res["guard_taken"][0] >= 1
+    first = next(k for k, g in enumerate(caught) if g[0])
+    assert res["guard_caught"][0] == (0, first)  # each take with the control step the single loop took it at
+    assert len(res["guard_caught"]) == sum(res["guard_taken"])
     plain = BatchedController(t.model, t.norms, t.text_encoder, pairs=2, execute=2, threads=1).run(jobs, 20 / 30)
     assert np.abs(plain[0]["qpos"][12:] - singles[0][0][12:]).max() > 1e-3  # the guard changed the shoved episode
 
@@ -174,3 +178,37 @@ def test_a_pair_the_tracker_holds_is_guarded_too_and_held_again_where_it_stands_
     now = c.history[-1][0].copy()
     assert not c.step().guarded[1]
     np.testing.assert_allclose(t.follower.qpos[0, 0], standing_reference(now[None])[0, 0], atol=1e-9)
+
+
+def test_a_takes_segment_is_the_half_second_the_guard_read_before_it():
+    qpos = np.arange(30 * 2 * C.QPOS_PER_AGENT, dtype=np.float64).reshape(30, 2, C.QPOS_PER_AGENT)
+    segments = caught_segments(qpos, [(0, 20), (1, 5), (1, 30)])  # a take 5 steps in has no half second before it
+    assert len(segments) == 2 and segments[0].dtype == np.float32
+    np.testing.assert_array_equal(segments[0], qpos[4:20])  # step 20 was decided on qpos[19]
+    np.testing.assert_array_equal(segments[1], qpos[14:30])
+
+
+def test_the_balance_policy_settles_from_the_guards_takes(tmp_path):
+    from interagent.metrics import pelvis_gap
+    from interagent.plan_tracking import standing_reference
+    from interagent.tracking.reference import caught_settle_clips
+
+    far, near = rest_qpos(1.0), rest_qpos(0.45)
+    lean = np.repeat(far[None], 16, 0).astype(np.float32)
+    lean[:, 0, 0] += np.linspace(0.0, 0.1, 16, dtype=np.float32)  # agent 0 drifting towards its partner
+    segments = np.stack([lean, np.repeat(near[None], 16, 0).astype(np.float32)])
+    np.savez(tmp_path / "takes.npz", segments=segments)
+    clips = caught_settle_clips([str(tmp_path / "takes.npz")] * 2)
+    assert len(clips) == 2 and len({c.clip_id for c in clips}) == 2  # the pair 0.45 m apart has no room to settle; a file twice counts twice
+    out = clips[0].qpos()
+    np.testing.assert_allclose(out[:16], lean, atol=1e-6)  # the states up to the take, then the rest pose where each stands
+    rest = standing_reference(lean[-1][None].astype(np.float64))[0, 0]
+    np.testing.assert_allclose(out[-1], rest, atol=1e-5)
+    assert pelvis_gap(out[-1]) == pytest.approx(pelvis_gap(lean[-1]), abs=1e-4)
+    (tmp_path / "bad.npz").write_bytes(b"not a file of takes")
+    with pytest.raises(ValueError, match="bad.npz is not a file of the guard's takes"):
+        caught_settle_clips([str(tmp_path / "bad.npz")])
+    from interagent.tracking.ppo import tracker_trainer
+
+    with pytest.raises(ValueError, match="they need --settle"):
+        tracker_trainer(tmp_path / "run", 1000, settle_caught=[str(tmp_path / "takes.npz")])

@@ -46,8 +46,38 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
     """Episodes from the standing start for each held-out (or training) text: acted out and
     standing (the kind's interaction test passes and nobody falls), overall and per kind, the
     fall rate, physical metrics and how much the pair moves against the library's clips."""
+    if args.catches and not args.guard:
+        raise ValueError("--catches saves where the balance guard took an agent: it needs --guard")
     res = _eval_seeds(args) if args.seeds else _eval_one_seed(args, args.seed, progress=not args.json)
+    if args.catches:
+        res["catches"] = save_catches(args.catches, res["episodes_detail"])
     return {"variant": None if args.checkpoint else args.variant, "checkpoint": dit_checkpoint(args), **res}
+
+
+def save_catches(path: str, episodes: list[dict]) -> dict:
+    """Write the guard's takes of `episodes` (each with its qpos, which is dropped from them
+    here) to `path` (.npz): `segments` (n, 16, 2, 35), the states up to each take
+    (`guard.caught_segments`), and `kinds`, `texts`, `agents`, `steps` of each; what `track
+    train --settle-caught` trains a balance policy on."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from interagent.guard import CAUGHT_FRAMES, caught_segments
+    from interagent.sim import constants as C
+
+    segments, rows = [], []
+    for e in episodes:
+        qpos = e.pop("qpos")
+        kept = [(a, s) for a, s in e.get("guard_caught", []) if CAUGHT_FRAMES <= s <= len(qpos)]
+        segments += caught_segments(qpos, kept)
+        rows += [(e["kind"], e["text"], a, s) for a, s in kept]
+    out = Path(path).with_suffix(".npz")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    seg = np.stack(segments) if segments else np.zeros((0, CAUGHT_FRAMES, 2, C.QPOS_PER_AGENT), np.float32)
+    np.savez(out, segments=seg, kinds=np.array([r[0] for r in rows]), texts=np.array([r[1] for r in rows]),
+             agents=np.array([r[2] for r in rows], np.int64), steps=np.array([r[3] for r in rows], np.int64))  # fmt: skip
+    return {"file": str(out), "takes": len(rows)}
 
 
 def _eval_one_seed(args: argparse.Namespace, seed: int, progress: bool = False) -> dict:
@@ -58,7 +88,7 @@ def _eval_one_seed(args: argparse.Namespace, seed: int, progress: bool = False) 
 
     torch.set_num_threads(args.threads)
     return evaluate_closed_loop(lambda pairs: build_controller(args, pairs=pairs), args.texts, args.kinds, args.limit, args.seconds, args.start_gap,
-                                args.pairs, seed=seed, progress=progress, push_mps=args.push, push_at_s=args.push_at)  # fmt: skip
+                                args.pairs, seed=seed, progress=progress, push_mps=args.push, push_at_s=args.push_at, keep_qpos=bool(args.catches))  # fmt: skip
 
 
 def _eval_seeds(args: argparse.Namespace) -> dict:
@@ -190,6 +220,9 @@ def add_dit_commands(dit) -> None:
     sp.add_argument("--seeds", type=flags.seed, nargs="+", default=None,
                     help="run the episodes once per sampling seed and pool them (the mean, the spread and the pooled per-kind rates; instead of --seed)")
     sp.add_argument("--workers", type=flags.count, default=1, help="with --seeds: processes, a seed each at a time")
+    sp.add_argument("--catches", default=None, metavar="FILE",
+                    help="with --guard: save the half second before each take of the balance guard to FILE (.npz), "
+                         "what `track train --settle-caught` settles from")
 
     sp = add_command(dit, "attention", cmd_dit_attention,
                      "where the IG attention goes in closed-loop episodes: the share on the partner's torso, arms and legs, per kind")

@@ -22,7 +22,7 @@ def cmd_track_train(args: argparse.Namespace) -> dict:
                               snapshot_every=args.snapshot_every, init=args.init, init_other_library=args.init_other_library,
                               push_rate=args.push_rate, push_mps=args.push_mps, push_drift=args.push_drift,
                               critic_warmup=args.critic_warmup, standing=args.standing, settle=args.settle,
-                              recovery_reward=True if args.recovery_reward else None, action_std=args.action_std)  # fmt: skip
+                              recovery_reward=True if args.recovery_reward else None, action_std=args.action_std, settle_caught=args.settle_caught)  # fmt: skip
     result = trainer.run(log=quiet_log(args), stop_after_s=stop_after_s(args), progress=not args.json)
     return {"run": args.run, "iteration": trainer.iteration, "env_steps": trainer.env_steps, **{k: v for k, v in result.items() if k.startswith("charts/")}}
 
@@ -90,6 +90,9 @@ def add_track_commands(track) -> None:
     sp.add_argument("--settle", action="store_true",
                     help="follow library clips cut at a random pose that settle into the rest pose where the pair stands, and the rest pose held still: "
                          "a balance policy for agents the guard takes mid-act, trained with --push-rate")
+    sp.add_argument("--settle-caught", nargs="+", default=None, metavar="FILE",
+                    help="with --settle: also settle from the states where the guard took an agent in a model's closed loop "
+                         "(`dit eval --guard --catches FILE`; a file given twice counts twice)")
     sp.add_argument("--steps", type=flags.count, default=40_000_000, help="total env steps")
     sp.add_argument("--hours", type=flags.hours, default=None, help="stop after this wall time (resumable)")
     sp.add_argument("--envs", type=flags.count, default=128, help="simulated pairs")

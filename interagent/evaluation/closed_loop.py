@@ -77,6 +77,7 @@ def episode_figures(kind: str, qpos: np.ndarray, result: dict, data_extent: floa
             "extent_rad": round(extent, 3), "extent_vs_data": round(extent / data_extent, 3),
             "start_gap_m": round(pelvis_gap(qpos[0]), 2), "end_gap_m": round(pelvis_gap(qpos[-1]), 2),
             **({"guard_taken": int(sum(result["guard_taken"]))} if result.get("guard_taken") is not None else {}),
+            **({"guard_caught": [list(c) for c in result["guard_caught"]]} if result.get("guard_caught") is not None else {}),
             **(lead_in_figures(kind, pos, result["lead_in"]) if result.get("lead_in") is not None else {}),
             **{k: round(v, 2) for k, v in phys.items() if k != "frames"}}  # fmt: skip
 
@@ -118,17 +119,18 @@ def run_episodes(controller, texts: list[tuple[str, str]], seconds: float, start
 
 def evaluate_closed_loop(build, which: str = "held_out", kinds: list[str] | None = None, limit: int | None = None, seconds: float = 10.0,
                          start_gap: float | str = REST_GAP, pairs: int = 32, seed: int = 0, progress: bool = True, push_mps: float = 0.0,
-                         push_at_s: float = 2.0) -> dict:  # fmt: skip
+                         push_at_s: float = 2.0, keep_qpos: bool = False) -> dict:  # fmt: skip
     """What `dit eval` prints: one episode from the standing start per text of `eval_texts`,
     run `pairs` at a time by the `BatchedController` `build(pairs)` makes (its checkpoint's
-    step and its sampler's settings are reported), with the figures of `run_episodes`; with
-    `push_mps`, agent 0 is shoved sideways at `push_at_s` in every episode."""
+    step and its sampler's settings are reported), with the figures of `run_episodes` (each
+    episode's qpos too with `keep_qpos`); with `push_mps`, agent 0 is shoved sideways at
+    `push_at_s` in every episode."""
     from interagent.motion.library import MotionLibrary
 
     lib = MotionLibrary.open_default()
     texts = eval_texts(which, kinds, limit, lib)
     controller = build(min(pairs, len(texts)))
-    res = run_episodes(controller, texts, seconds, start_gap, lib, seed=seed, progress=progress, pushes=push_of(push_mps, push_at_s))
+    res = run_episodes(controller, texts, seconds, start_gap, lib, seed=seed, progress=progress, keep_qpos=keep_qpos, pushes=push_of(push_mps, push_at_s))
     return {"step": controller.checkpoint_meta.get("step"), "texts": which, "seconds": seconds, "guidance": controller.guidance,
             "rescale": controller.rescale, "guidance_interval": list(controller.guidance_interval), "start_gap": start_gap,
             "steps": getattr(controller, "steps", None), "last_level": getattr(controller, "last_level", None),

@@ -324,7 +324,7 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
                     curriculum_floor: float | None = None, snapshot_every: int | None = None, init: str | None = None,
                     init_other_library: bool = False, push_rate: float | None = None, push_mps: tuple[float, float] | None = None,
                     push_drift: float | None = None, critic_warmup: int = 0, standing: bool = False, settle: bool = False, recovery_reward: bool | None = None,
-                    action_std: float | None = None, say=print) -> Trainer:  # fmt: skip
+                    action_std: float | None = None, settle_caught: list[str] | None = None, say=print) -> Trainer:  # fmt: skip
     """A trainer on the train split of the motion library at `motions` (`clips` N of it, of
     some kinds only if given) for a budget of `steps` env steps. A run folder that holds a last
     state resumes with that run's own settings; `lr`, `target_kl`, `curriculum_floor`,
@@ -335,14 +335,17 @@ def tracker_trainer(run: str | Path, steps: int, envs: int = 128, threads: int =
     the rest pose held still (`reference.standing_bank`) instead of the library's clips: a
     balance policy, trained with shoves; with `settle` they are clips of the library cut at a
     random pose and settling into the rest pose there (`reference.settle_bank`), with the
-    standing ones. `action_std` sets the policy's action spread (every
+    standing ones, and with `settle_caught` the states of those `dit eval --catches` files
+    (`reference.caught_settle_clips`). `action_std` sets the policy's action spread (every
     hinge alike, in units of the action) from here on, e.g. wider to explore a skill the
     trained spread never tries (stepping out of a shove). `say` reports a warm start or a
     resumption."""
     from interagent.tracking.reference import library_bank, settle_bank, standing_bank
 
+    if settle_caught and not settle:
+        raise ValueError("the guard's takes (--settle-caught) are settle references: they need --settle")
     if settle:
-        bank, version = settle_bank(path=motions)
+        bank, version = settle_bank(path=motions, caught=settle_caught)
     elif standing:
         bank, version = standing_bank()
     else:

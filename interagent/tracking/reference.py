@@ -117,12 +117,33 @@ def settle_clip(clip: MotionClip, frame: int, lead_s: float = 0.5, blend_s: floa
     return MotionClip(f"{clip.clip_id}_settle{frame}", "standing", ["(standing)"], out[..., :3], out[..., 3:7], out[..., 7:], fps=clip.fps)
 
 
-def settle_bank(clips: int = 240, seed: int = 0, min_gap: float = 0.55, path: str | None = None) -> tuple[ReferenceBank, str]:
+def caught_settle_clips(files: list[str], min_gap: float = 0.55) -> list[MotionClip]:
+    """A `settle_clip` from the end of every segment of the `dit eval --catches` files (the
+    states up to each take of the balance guard in a model's closed loop, `guard.caught_segments`)
+    whose pelvises are at least `min_gap` m apart there: the half second before the take, then
+    settling into the rest pose where the pair stands. A file given twice counts twice."""
+    from interagent.metrics import pelvis_gap
+
+    out = []
+    for n, f in enumerate(files):
+        try:
+            segments = np.load(f)["segments"]
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"{f} is not a file of the guard's takes (dit eval --guard --catches FILE): {e}") from None
+        for i, q in enumerate(segments):
+            if pelvis_gap(q[-1]) >= min_gap:
+                clip = MotionClip(f"caught{n}_{i:04d}", "standing", ["(standing)"], q[..., :3], q[..., 3:7], q[..., 7:])
+                out.append(settle_clip(clip, len(q) - 1))
+    return out
+
+
+def settle_bank(clips: int = 240, seed: int = 0, min_gap: float = 0.55, path: str | None = None, caught: list[str] | None = None) -> tuple[ReferenceBank, str]:
     """A reference bank of `settle_clip`s from `clips` train clips of the motion library spread
     over its kinds, each cut at a random frame where the pelvises are at least `min_gap` m
     apart (the rest pose needs the room), together with `standing_bank`'s clips: the
     references of a balance policy that must come to rest from any pose of the data, shoved
-    (`track train --settle`)."""
+    (`track train --settle`); with `caught`, also `caught_settle_clips` of those files (the
+    states a model's closed loop hands the guard, `--settle-caught`)."""
     from interagent.metrics import pelvis_gap
     from interagent.motion.library import MotionLibrary
 
@@ -137,5 +158,5 @@ def settle_bank(clips: int = 240, seed: int = 0, min_gap: float = 0.55, path: st
         room = np.flatnonzero([pelvis_gap(f) >= min_gap for f in q])
         if len(room):
             out.append(settle_clip(clip, int(rng.choice(room))))
-    return ReferenceBank.from_clips(out + _standing_clips()), SETTLE_VERSION
+    return ReferenceBank.from_clips(out + caught_settle_clips(caught or [], min_gap) + _standing_clips()), SETTLE_VERSION
 
