@@ -61,13 +61,13 @@ CAUGHT_FRAMES = 16
 """Frames of a take's segment (`caught_segments`): the half second the guard's policy settles from."""
 
 
-def caught_segments(qpos: np.ndarray, caught, frames: int = CAUGHT_FRAMES) -> list[np.ndarray]:
-    """Both agents' states (frames, 2, 35) up to each take of an episode (qpos (T, 2, 35),
-    `caught` its (agent, control step) pairs, `BatchedController.run`'s `guard_caught`): the
-    last `frames` states the guard read before it took the agent, what a balance policy is
-    trained to settle from (`tracking.reference.caught_settle_clips`). Takes too early in the
-    episode for `frames` states are left out."""
-    return [np.asarray(qpos[step - frames : step], np.float32) for _, step in caught if frames <= step <= len(qpos)]
+def caught_segments(qpos: np.ndarray, caught, frames: int = CAUGHT_FRAMES) -> list[tuple[int, int, np.ndarray]]:
+    """(agent, step, both agents' states (frames, 2, 35)) up to each take of an episode (qpos
+    (T, 2, 35), `caught` its (agent, control step) pairs, `BatchedController.run`'s
+    `guard_caught`): the last `frames` states the guard read before it took the agent, what a
+    balance policy is trained to settle from (`tracking.reference.caught_settle_clips`). Takes
+    too early in the episode for `frames` states are left out."""
+    return [(int(a), int(s), np.asarray(qpos[s - frames : s], np.float32)) for a, s in caught if frames <= s <= len(qpos)]
 
 
 def policy_candidates(folder: str | Path) -> list[Path]:

@@ -182,10 +182,10 @@ def test_a_pair_the_tracker_holds_is_guarded_too_and_held_again_where_it_stands_
 
 def test_a_takes_segment_is_the_half_second_the_guard_read_before_it():
     qpos = np.arange(30 * 2 * C.QPOS_PER_AGENT, dtype=np.float64).reshape(30, 2, C.QPOS_PER_AGENT)
-    segments = caught_segments(qpos, [(0, 20), (1, 5), (1, 30)])  # a take 5 steps in has no half second before it
-    assert len(segments) == 2 and segments[0].dtype == np.float32
-    np.testing.assert_array_equal(segments[0], qpos[4:20])  # step 20 was decided on qpos[19]
-    np.testing.assert_array_equal(segments[1], qpos[14:30])
+    takes = caught_segments(qpos, [(0, 20), (1, 5), (1, 30)])  # a take 5 steps in has no half second before it
+    assert [(a, s) for a, s, _ in takes] == [(0, 20), (1, 30)] and takes[0][2].dtype == np.float32
+    np.testing.assert_array_equal(takes[0][2], qpos[4:20])  # step 20 was decided on qpos[19]
+    np.testing.assert_array_equal(takes[1][2], qpos[14:30])
 
 
 def test_the_balance_policy_settles_from_the_guards_takes(tmp_path):

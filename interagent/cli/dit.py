@@ -68,10 +68,9 @@ def save_catches(path: str, episodes: list[dict]) -> dict:
 
     segments, rows = [], []
     for e in episodes:
-        qpos = e.pop("qpos")
-        kept = [(a, s) for a, s in e.get("guard_caught", []) if CAUGHT_FRAMES <= s <= len(qpos)]
-        segments += caught_segments(qpos, kept)
-        rows += [(e["kind"], e["text"], a, s) for a, s in kept]
+        for agent, step, seg in caught_segments(e.pop("qpos"), e.get("guard_caught", [])):
+            segments.append(seg)
+            rows.append((e["kind"], e["text"], agent, step))
     out = Path(path).with_suffix(".npz")
     out.parent.mkdir(parents=True, exist_ok=True)
     seg = np.stack(segments) if segments else np.zeros((0, CAUGHT_FRAMES, 2, C.QPOS_PER_AGENT), np.float32)
