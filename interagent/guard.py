@@ -70,6 +70,24 @@ def caught_segments(qpos: np.ndarray, caught, frames: int = CAUGHT_FRAMES) -> li
     return [(int(a), int(s), np.asarray(qpos[s - frames : s], np.float32)) for a, s in caught if frames <= s <= len(qpos)]
 
 
+def save_takes(path: str | Path, episodes: list[dict]) -> dict:
+    """Write the guard's takes of `episodes` (`dit eval` figures, each with its qpos, which is
+    dropped from them here) to `path` (.npz): `segments` (n, 16, 2, 35), the states up to each
+    take (`caught_segments`), and `kinds`, `texts`, `agents`, `steps` of each; what `track train
+    --settle-caught` reads (`tracking.reference.caught_settle_clips`)."""
+    segments, rows = [], []
+    for e in episodes:
+        for agent, step, seg in caught_segments(e.pop("qpos"), e.get("guard_caught", [])):
+            segments.append(seg)
+            rows.append((e["kind"], e["text"], agent, step))
+    out = Path(path).with_suffix(".npz")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    seg = np.stack(segments) if segments else np.zeros((0, CAUGHT_FRAMES, 2, C.QPOS_PER_AGENT), np.float32)
+    np.savez(out, segments=seg, kinds=np.array([r[0] for r in rows]), texts=np.array([r[1] for r in rows]),
+             agents=np.array([r[2] for r in rows], np.int64), steps=np.array([r[3] for r in rows], np.int64))  # fmt: skip
+    return {"file": str(out), "takes": len(rows)}
+
+
 def policy_candidates(folder: str | Path) -> list[Path]:
     """Where the guard's policy is looked for, in order: balance.safetensors in `folder`, then
     among the shipped checkpoints, then the tracker there (`control.follower_beside`'s)."""

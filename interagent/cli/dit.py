@@ -50,33 +50,10 @@ def cmd_dit_eval(args: argparse.Namespace) -> dict:
         raise ValueError("--catches saves where the balance guard took an agent: it needs --guard")
     res = _eval_seeds(args) if args.seeds else _eval_one_seed(args, args.seed, progress=not args.json)
     if args.catches:
-        res["catches"] = save_catches(args.catches, res["episodes_detail"])
+        from interagent.guard import save_takes
+
+        res["catches"] = save_takes(args.catches, res["episodes_detail"])
     return {"variant": None if args.checkpoint else args.variant, "checkpoint": dit_checkpoint(args), **res}
-
-
-def save_catches(path: str, episodes: list[dict]) -> dict:
-    """Write the guard's takes of `episodes` (each with its qpos, which is dropped from them
-    here) to `path` (.npz): `segments` (n, 16, 2, 35), the states up to each take
-    (`guard.caught_segments`), and `kinds`, `texts`, `agents`, `steps` of each; what `track
-    train --settle-caught` trains a balance policy on."""
-    from pathlib import Path
-
-    import numpy as np
-
-    from interagent.guard import CAUGHT_FRAMES, caught_segments
-    from interagent.sim import constants as C
-
-    segments, rows = [], []
-    for e in episodes:
-        for agent, step, seg in caught_segments(e.pop("qpos"), e.get("guard_caught", [])):
-            segments.append(seg)
-            rows.append((e["kind"], e["text"], agent, step))
-    out = Path(path).with_suffix(".npz")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    seg = np.stack(segments) if segments else np.zeros((0, CAUGHT_FRAMES, 2, C.QPOS_PER_AGENT), np.float32)
-    np.savez(out, segments=seg, kinds=np.array([r[0] for r in rows]), texts=np.array([r[1] for r in rows]),
-             agents=np.array([r[2] for r in rows], np.int64), steps=np.array([r[3] for r in rows], np.int64))  # fmt: skip
-    return {"file": str(out), "takes": len(rows)}
 
 
 def _eval_one_seed(args: argparse.Namespace, seed: int, progress: bool = False) -> dict:
